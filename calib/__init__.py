@@ -1,0 +1,1 @@
+"""Distance-polynomial calibration (off the robot's hot path; uses onboard/)."""

@@ -1,0 +1,164 @@
+"""Scripted scenarios for the simulator: where the robot walks and what
+disturbs it. Scenario drivers steer by the true pose (they stand in for an
+operator); the robot's own behaviour, which steers by the estimate, is the
+runtime's business.
+
+`simulate(...)` yields log records (see docs/log-format.md) frame by frame.
+"""
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hal.simulator import SimConfig, Simulator
+from onboard.angles import wrap_angle
+from onboard.errors import ConfigError
+from onboard.tomlconf import check_number, read_toml
+
+SCENARIOS = ("figure-8", "random-walk", "waypoints", "stand")
+DISTURBANCES = ("none", "collision", "kidnap", "mixed")  # mixed: collision and kidnap in turn
+POINTS_FILE = Path(__file__).resolve().parent.parent / "fields" / "paper-points.toml"
+
+
+def go_to(pose, target, max_speed, max_turn_rate, tolerance=0.05):
+    """Velocity command (vx, vy, vtheta) walking the body at `pose` towards `target` (x, y):
+    turn towards it, walk forward faster the better it is aligned, strafe a little."""
+    x, y, th = pose
+    dx, dy = target[0] - x, target[1] - y
+    dist = math.hypot(dx, dy)
+    if dist < tolerance:
+        return 0.0, 0.0, 0.0
+    beta = float(wrap_angle(math.atan2(dy, dx) - th))
+    speed = max_speed * min(1.0, dist / 0.3)
+    align = max(0.0, math.cos(beta))
+    return speed * align * math.cos(beta), 0.3 * speed * align * math.sin(beta), max(-max_turn_rate, min(max_turn_rate, 2.0 * beta))
+
+
+def turn_to(theta, target_theta, max_turn_rate):
+    return 0.0, 0.0, max(-max_turn_rate, min(max_turn_rate, 2.0 * float(wrap_angle(target_theta - theta))))
+
+
+def figure8_waypoints(field, n=40):
+    """A figure-8 (lemniscate of Gerono) over most of the field, lobes along x."""
+    a = 0.36 * field.length
+    b = 0.36 * field.width
+    s = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return [(a * math.sin(v), b * math.sin(2 * v)) for v in s]
+
+
+def load_points(path=POINTS_FILE):
+    """The go-to-point sequence: [[points]] tables with x, y (m) and theta (rad)."""
+    data = read_toml(path)
+    points = data.get("points")
+    if not isinstance(points, list) or not points:
+        raise ConfigError(f"{path}: expected [[points]] tables with x, y, theta")
+    out = []
+    for i, p in enumerate(points):
+        if not isinstance(p, dict):
+            raise ConfigError(f"{path}: points[{i}]: expected a table")
+        try:
+            out.append(tuple(check_number(p[k], f"{path}: points[{i}].{k}") for k in ("x", "y", "theta")))
+        except KeyError as e:
+            raise ConfigError(f"{path}: points[{i}]: missing key {e}") from None
+    return out
+
+
+class Driver:
+    """Steers the simulated robot by truth along a scenario."""
+
+    def __init__(self, scenario, field, sim_cfg, rng):
+        if scenario not in SCENARIOS:
+            raise ConfigError(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)})")
+        self.scenario, self.field, self.cfg, self.rng = scenario, field, sim_cfg, rng
+        self.k = 0
+        self.pause_until = None
+        if scenario == "figure-8":
+            self.points = figure8_waypoints(field)
+        elif scenario == "waypoints":
+            self.points = load_points()
+        else:
+            self.points = []
+        self.target = self._random_point() if scenario == "random-walk" else None
+
+    def start_pose(self):
+        if self.scenario == "figure-8":
+            return (0.0, 0.0, math.atan2(self.points[1][1], self.points[1][0]))
+        if self.scenario == "waypoints":
+            return (0.0, 0.0, 0.0)
+        return (*self._random_point(), float(self.rng.uniform(-math.pi, math.pi)))
+
+    def _random_point(self):
+        hx, hy = self.field.length / 2 - 0.4, self.field.width / 2 - 0.4
+        return (float(self.rng.uniform(-hx, hx)), float(self.rng.uniform(-hy, hy)))
+
+    def command(self, pose, t):
+        c = self.cfg
+        if self.scenario == "stand":
+            return 0.0, 0.0, 0.0
+        if self.scenario == "random-walk":
+            if math.hypot(self.target[0] - pose[0], self.target[1] - pose[1]) < 0.15:
+                self.target = self._random_point()
+            return go_to(pose, self.target, c.max_speed, c.max_turn_rate, tolerance=0.0)
+        if self.scenario == "figure-8":
+            p = self.points[self.k % len(self.points)]
+            if math.hypot(p[0] - pose[0], p[1] - pose[1]) < 0.25:
+                self.k += 1
+                p = self.points[self.k % len(self.points)]
+            return go_to(pose, p, c.max_speed, c.max_turn_rate, tolerance=0.0)
+        # waypoints: walk to each point, turn to its heading, stand 2 s scanning.
+        x, y, th = self.points[self.k % len(self.points)]
+        if self.pause_until is not None:
+            if t >= self.pause_until:
+                self.pause_until = None
+                self.k += 1
+            return 0.0, 0.0, 0.0
+        if math.hypot(x - pose[0], y - pose[1]) > 0.05:
+            return go_to(pose, (x, y), c.max_speed, c.max_turn_rate)
+        if abs(float(wrap_angle(th - pose[2]))) > math.radians(3):
+            return turn_to(pose[2], th, c.max_turn_rate)
+        self.pause_until = t + 2.0
+        return 0.0, 0.0, 0.0
+
+
+def simulate(field, scenario="figure-8", seconds=60.0, seed=0, sim_cfg=SimConfig(),
+             disturbance="none", every=30.0, hold=5.0, inline_field=True):
+    """Yield the log records of a simulated run: a header, then per frame
+    odometry, truth and landmarks records (and a `disturbance` record when one happens)."""
+    if disturbance not in DISTURBANCES:
+        raise ConfigError(f"unknown disturbance '{disturbance}' (known: {', '.join(DISTURBANCES)})")
+    rng = np.random.default_rng(seed)
+    driver = Driver(scenario, field, sim_cfg, rng)
+    sim = Simulator(field, sim_cfg, seed=int(rng.integers(2**63)), pose=driver.start_pose())
+    yield {
+        "type": "header", "t": 0.0, "version": 1, "source": "sim",
+        "field": field.to_dict() if inline_field else field.name,
+        "seed": seed, "scenario": scenario, "disturbance": disturbance,
+        "rate": sim_cfg.rate,
+    }
+    yield truth_record(sim)
+    n_frames = int(round(seconds * sim_cfg.rate))
+    next_disturbance = every
+    count = 0
+    for _ in range(n_frames):
+        cmd = driver.command(sim.pose, sim.t)
+        dx, dy, dth = sim.step(*cmd)
+        t = round(sim.t, 6)
+        if disturbance != "none" and sim.t >= next_disturbance:
+            next_disturbance += every
+            kind = disturbance if disturbance != "mixed" else ("collision", "kidnap")[count % 2]
+            count += 1
+            if kind == "collision":
+                sim.collide(hold)
+            else:
+                sim.kidnap()
+            yield {"type": "disturbance", "t": t, "kind": kind}
+        yield {"type": "odometry", "t": t, "dx": round(dx, 7), "dy": round(dy, 7), "dtheta": round(dth, 7)}
+        yield truth_record(sim)
+        yield {"type": "landmarks", "t": t, "observations": sim.observe()}
+
+
+def truth_record(sim):
+    x, y, th = sim.pose
+    return {"type": "truth", "t": round(sim.t, 6), "x": round(float(x), 6), "y": round(float(y), 6),
+            "theta": round(float(th), 6)}

@@ -1,0 +1,172 @@
+"""Landmark-level simulator, as in the paper's own: no images, no physics;
+the robot walks by velocity commands, its head pans, and it reports what the
+localization layer sees: landmark observations and odometry.
+
+Noise model (all in `SimConfig`, every number configurable):
+- observations: landmarks inside the camera's horizontal field of view
+  (56.9 deg, ERS-7) of the panning head are detected with a probability falling
+  with range; bearing gets Gaussian noise; the raw distance is biased short,
+  more so with range (bias(d) = bias_far * (d / bias_range)^bias_exponent,
+  20 % at 5 m by default), times Gaussian relative noise; the confidence follows
+  the landmark's apparent size in pixels; a few detections are misread as
+  another landmark of the same kind.
+- odometry: the walk engine reports the commanded displacement; the body truly
+  moves a noisy, systematically shorter (slip) and slightly curving version of it.
+Disturbances: collision (body held, odometry runs on) and kidnap (teleport).
+Seeded and deterministic: one numpy Generator drives everything.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from onboard.angles import wrap_angle
+from onboard.tomlconf import from_table, read_toml
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    rate: float = 30.0  # camera frames (and odometry records) per s
+    fov: float = math.radians(56.9)  # horizontal field of view, rad
+    image_width: int = 208  # px, for apparent sizes
+    head_pan_limit: float = math.radians(80.0)  # head scans +- this, rad
+    head_pan_speed: float = math.radians(100.0)  # rad/s
+    min_range: float = 0.15  # m: closer landmarks are not recognised
+    max_range: float = 7.0  # m
+    detect_near: float = 0.95  # detection probability at 0 m ...
+    detect_far: float = 0.6  # ... falling linearly to this at max_range
+    bearing_sigma: float = math.radians(2.5)  # rad
+    distance_sigma: float = 0.06  # relative
+    bias_far: float = 0.20  # fraction underestimated at bias_range
+    bias_range: float = 5.0  # m
+    bias_exponent: float = 1.5
+    distance_dropout: float = 0.05  # probability a detection has no distance (cut by the image border)
+    misread_rate: float = 0.01  # probability a detection is reported as another landmark of its kind
+    confidence_pixels: float = 20.0  # apparent height (px) at which confidence reaches 1
+    # Odometry: true motion = commanded * (1 - slip) + noise, curving by drift.
+    slip_translation: float = 0.08
+    slip_rotation: float = 0.05
+    drift: float = 0.05  # rad of unreported turn per m walked
+    odometry_sigma_translation: float = 0.05  # relative, per step
+    odometry_sigma_rotation: float = 0.05  # relative, per step
+    max_speed: float = 0.3  # m/s forward (ERS-7 walk)
+    max_turn_rate: float = 1.5  # rad/s
+
+    def validate(self):
+        for name in ("rate", "fov", "max_range", "bias_range", "confidence_pixels", "max_speed", "max_turn_rate"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0")
+        for name in ("detect_near", "detect_far", "distance_dropout", "misread_rate", "bias_far"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in [0, 1]")
+
+    def focal_pixels(self) -> float:
+        return (self.image_width / 2) / math.tan(self.fov / 2)
+
+
+def load_sim_config(path=None) -> SimConfig:
+    """Simulator settings from a TOML file's [sim] table (defaults for the rest)."""
+    if path is None:
+        return SimConfig()
+    return from_table(SimConfig, read_toml(path).get("sim", {}), f"{path}: [sim]")
+
+
+def distance_bias(d, cfg: SimConfig):
+    """Fraction by which vision underestimates a distance d (m)."""
+    return cfg.bias_far * (np.asarray(d) / cfg.bias_range) ** cfg.bias_exponent
+
+
+class Simulator:
+    """The simulated robot: truth pose, head pan, clock; steps at cfg.rate."""
+
+    def __init__(self, field, cfg=SimConfig(), seed=0, pose=(0.0, 0.0, 0.0)):
+        self.field = field
+        self.cfg = cfg
+        self.rng = np.random.default_rng(seed)
+        self.pose = np.array(pose, dtype=float)
+        self.t = 0.0
+        self.pan = 0.0
+        self.pan_dir = 1.0
+        self.held_until = -1.0  # collision: body held while t < held_until
+        self.kinds = [lm.kind for lm in field.landmarks]
+
+    @property
+    def dt(self):
+        return 1.0 / self.cfg.rate
+
+    def step(self, vx, vy, vtheta):
+        """Advance one frame under a walk command (m/s, m/s, rad/s, robot frame).
+        Returns the odometry increment (dx, dy, dtheta) the walk engine reports."""
+        c, dt, rng = self.cfg, self.dt, self.rng
+        speed = math.hypot(vx, vy)
+        if speed > c.max_speed:
+            vx, vy = vx * c.max_speed / speed, vy * c.max_speed / speed
+        vtheta = float(np.clip(vtheta, -c.max_turn_rate, c.max_turn_rate))
+        odo = (vx * dt, vy * dt, vtheta * dt)
+        self.t += dt
+        self._pan_head()
+        if self.t < self.held_until:
+            return odo  # collision: legs move, body does not
+        e = rng.standard_normal(3)
+        trans = math.hypot(odo[0], odo[1])
+        k = 1.0 - c.slip_translation
+        tdx = odo[0] * k * (1 + c.odometry_sigma_translation * e[0])
+        tdy = odo[1] * k * (1 + c.odometry_sigma_translation * e[1])
+        tdt = odo[2] * (1 - c.slip_rotation) * (1 + c.odometry_sigma_rotation * e[2]) + c.drift * trans
+        x, y, th = self.pose
+        mid = th + 0.5 * tdt
+        x += math.cos(mid) * tdx - math.sin(mid) * tdy
+        y += math.sin(mid) * tdx + math.cos(mid) * tdy
+        xmin, xmax, ymin, ymax = self.field.carpet
+        self.pose = np.array([min(max(x, xmin), xmax), min(max(y, ymin), ymax), float(wrap_angle(th + tdt))])
+        return odo
+
+    def _pan_head(self):
+        c = self.cfg
+        self.pan += self.pan_dir * c.head_pan_speed * self.dt
+        if abs(self.pan) > c.head_pan_limit:
+            self.pan = math.copysign(2 * c.head_pan_limit - abs(self.pan), self.pan)
+            self.pan_dir = -self.pan_dir
+
+    def observe(self):
+        """This frame's landmark observations: list of dicts as in the log format."""
+        c, rng, f = self.cfg, self.rng, self.field
+        x, y, th = self.pose
+        dx, dy = f.xy[:, 0] - x, f.xy[:, 1] - y
+        dist = np.hypot(dx, dy)
+        bearing = wrap_angle(np.arctan2(dy, dx) - th)
+        in_view = (np.abs(wrap_angle(bearing - self.pan)) < c.fov / 2) & (dist > c.min_range) & (dist < c.max_range)
+        p_detect = c.detect_near + (c.detect_far - c.detect_near) * np.clip(dist / c.max_range, 0, 1)
+        u = rng.random((4, len(dist)))
+        seen = np.flatnonzero(in_view & (u[0] < p_detect))
+        out = []
+        for i in seen:
+            d_true = dist[i]
+            b = float(wrap_angle(bearing[i] + c.bearing_sigma * rng.standard_normal()))
+            d_raw = d_true * (1.0 - distance_bias(d_true, c)) * (1.0 + c.distance_sigma * rng.standard_normal())
+            pixels = c.focal_pixels() * f.landmarks[i].height / d_true
+            conf = float(min(1.0, pixels / c.confidence_pixels))
+            lid = f.landmarks[i].id
+            if u[1, i] < c.misread_rate:
+                same = [lm.id for lm in f.landmarks if lm.kind == self.kinds[i] and lm.id != lid]
+                if same:
+                    lid = same[int(u[3, i] * len(same)) % len(same)]
+            out.append({
+                "landmark": lid,
+                "bearing": round(b, 6),
+                "distance": None if u[2, i] < c.distance_dropout else round(max(d_raw, 0.01), 6),
+                "confidence": round(conf, 4),
+            })
+        return out
+
+    # -- disturbances ------------------------------------------------------------
+    def collide(self, seconds):
+        """Hold the body for `seconds` while odometry keeps reporting the commands."""
+        self.held_until = self.t + seconds
+
+    def kidnap(self):
+        """Teleport to a random spot on the field with a random heading."""
+        hx, hy = self.field.length / 2 - 0.3, self.field.width / 2 - 0.3
+        u = self.rng.random(3)
+        self.pose = np.array([hx * (2 * u[0] - 1), hy * (2 * u[1] - 1), math.pi * (2 * u[2] - 1)])

@@ -1,0 +1,24 @@
+"""Angle helpers (radians). All functions accept scalars or numpy arrays."""
+
+import numpy as np
+
+TWO_PI = 2.0 * np.pi
+
+
+def wrap_angle(a):
+    """Wrap angle(s) to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % TWO_PI - np.pi
+
+
+def circular_mean(angles, weights=None):
+    """Weighted circular mean of `angles` (rad), in [-pi, pi].
+
+    Weights need not be normalised; with all-zero weights the plain circular
+    mean is returned.
+    """
+    angles = np.asarray(angles, dtype=float)
+    if weights is None or not np.any(weights):
+        weights = np.ones_like(angles)
+    s = np.dot(weights, np.sin(angles))
+    c = np.dot(weights, np.cos(angles))
+    return float(np.arctan2(s, c))

@@ -1,0 +1,184 @@
+"""Filter configuration: dataclasses with the documented defaults, loaded from
+one TOML file per robot (`configs/ers7.toml`), validated on load.
+
+The paper's six experimental conditions are three switches
+(`history`, `distance_updates`, `distance_correction`); `apply_condition`
+sets them from a condition name.
+"""
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from onboard.errors import ConfigError
+from onboard.tomlconf import from_table, read_toml
+
+# condition name -> (history, distance_updates, distance_correction)
+CONDITIONS = {
+    "none": (False, False, False),
+    "hst": (True, False, False),
+    "dst": (False, True, False),
+    "fa": (False, False, True),
+    "dst+fa": (False, True, True),
+    "all": (True, True, True),
+}
+
+
+def _nonneg(obj, *names):
+    for n in names:
+        if getattr(obj, n) < 0:
+            raise ValueError(f"{n} must be >= 0, got {getattr(obj, n)}")
+
+
+def _pos(obj, *names):
+    for n in names:
+        if getattr(obj, n) <= 0:
+            raise ValueError(f"{n} must be > 0, got {getattr(obj, n)}")
+
+
+@dataclass(frozen=True)
+class MotionNoise:
+    """Odometry noise of the motion update (robot frame). Standard deviations:
+    translation sigma = trans_per_trans * |d| + trans_per_rot * |dtheta|  (m),
+    rotation sigma    = rot_per_rot * |dtheta| + rot_per_trans * |d|      (rad),
+    plus a diffusion floor of trans_diffusion m/sqrt(s) and rot_diffusion
+    rad/sqrt(s) so a standing robot's cloud does not collapse. The defaults cover
+    a legged walk's ~10 % odometry scale error and slip."""
+
+    trans_per_trans: float = 0.15
+    trans_per_rot: float = 0.02  # m per rad turned
+    rot_per_rot: float = 0.15
+    rot_per_trans: float = 0.15  # rad per m walked
+    trans_diffusion: float = 0.01  # m / sqrt(s)
+    rot_diffusion: float = 0.02  # rad / sqrt(s)
+
+    def validate(self):
+        _nonneg(self, *(f.name for f in dataclasses.fields(self)))
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Landmark sensor model. `bearing_sharpness` is the 50 of eq. 4.
+    The distance similarity (used when distance updates are on) is a relative
+    error model: s_d = exp(-0.5 * (ln(d_meas / d_exp) / distance_sigma)^2),
+    suited to similar-triangle distances whose error grows with range.
+    `out_of_range_confidence` scales the confidence of an observation whose raw
+    distance lies outside the calibration's valid range."""
+
+    bearing_sharpness: float = 50.0
+    distance_sigma: float = 0.15
+    out_of_range_confidence: float = 0.5
+
+    def validate(self):
+        _pos(self, "bearing_sharpness", "distance_sigma")
+        if not 0 <= self.out_of_range_confidence <= 1:
+            raise ValueError("out_of_range_confidence must be in [0, 1]")
+
+
+@dataclass(frozen=True)
+class CappedStep:
+    """The probability filter of eq. 6: a particle's probability rises by at
+    most `up` and falls by at most `down` per sensor update."""
+
+    up: float = 0.1
+    down: float = 0.05
+
+    def validate(self):
+        _pos(self, "up", "down")
+
+
+@dataclass(frozen=True)
+class HistoryConfig:
+    """Landmark history, eq. 10: an observation is dropped when older than
+    max_age s, or the robot walked more than max_travel m or turned more than
+    max_turn rad since it was made. capacity bounds the stored observations."""
+
+    max_age: float = 3.0
+    max_travel: float = 0.15
+    max_turn: float = math.radians(10.0)
+    capacity: int = 48
+
+    def validate(self):
+        _pos(self, "max_age", "max_travel", "max_turn", "capacity")
+
+
+@dataclass(frozen=True)
+class ReseedConfig:
+    """Sensor resetting. `fit` = per-observation geometric-mean likelihood of
+    the particles, smoothed over frames with weight `smoothing`. When it falls
+    below `fit_threshold`, a fraction max_fraction * (1 - fit / fit_threshold)
+    of the particles (the least probable) is replaced by poses triangulated
+    from the landmarks seen, jittered by the measurement noise below."""
+
+    enabled: bool = True
+    fit_threshold: float = 0.5
+    max_fraction: float = 0.25
+    smoothing: float = 0.3
+    bearing_sigma: float = math.radians(4.0)
+    distance_sigma: float = 0.10  # relative
+
+    def validate(self):
+        _nonneg(self, "fit_threshold", "bearing_sigma", "distance_sigma")
+        for n in ("max_fraction", "smoothing"):
+            if not 0 <= getattr(self, n) <= 1:
+                raise ValueError(f"{n} must be in [0, 1]")
+
+
+@dataclass(frozen=True)
+class EstimateConfig:
+    """Best-cluster estimate: particles are binned in cells of `cluster_cell` m;
+    the 3x3 block of cells with the most probability is the best cluster.
+    Confidence falls with the cluster's position spread on a scale of
+    `confidence_spread` m."""
+
+    cluster_cell: float = 0.4
+    confidence_spread: float = 0.3
+
+    def validate(self):
+        _pos(self, "cluster_cell", "confidence_spread")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Everything the localizer needs besides the field and the calibration."""
+
+    particles: int = 400
+    history: bool = True
+    distance_updates: bool = True
+    distance_correction: bool = True
+    motion: MotionNoise = field(default_factory=MotionNoise)
+    sensor: SensorModel = field(default_factory=SensorModel)
+    capped_step: CappedStep = field(default_factory=CappedStep)
+    landmark_history: HistoryConfig = field(default_factory=HistoryConfig)
+    reseed: ReseedConfig = field(default_factory=ReseedConfig)
+    estimate: EstimateConfig = field(default_factory=EstimateConfig)
+
+    def validate(self):
+        if not 1 <= self.particles <= 1_000_000:
+            raise ValueError(f"particles must be in 1..1000000, got {self.particles}")
+
+    @property
+    def condition(self) -> str:
+        """The paper's condition name these switches correspond to, or 'custom'."""
+        key = (self.history, self.distance_updates, self.distance_correction)
+        return next((n for n, v in CONDITIONS.items() if v == key), "custom")
+
+
+def apply_condition(cfg: FilterConfig, condition: str) -> FilterConfig:
+    """Return `cfg` with the three switches set for one of the paper's conditions."""
+    if condition not in CONDITIONS:
+        raise ConfigError(f"unknown condition '{condition}' (known: {', '.join(CONDITIONS)})")
+    h, d, c = CONDITIONS[condition]
+    return dataclasses.replace(cfg, history=h, distance_updates=d, distance_correction=c)
+
+
+def load_config(path=None) -> FilterConfig:
+    """Load a robot config TOML; its [filter] table overrides the defaults.
+    None gives the defaults."""
+    if path is None:
+        return FilterConfig()
+    data = read_toml(path)
+    for key in data:
+        if key not in ("filter",):
+            raise ConfigError(f"{path}: unknown table '{key}' (known: filter)")
+    return from_table(FilterConfig, data.get("filter", {}), f"{path}: [filter]")

@@ -1,0 +1,72 @@
+"""Pose estimates from a weighted particle set.
+
+`weighted_estimate` is the weighted mean (circular for theta) and covariance;
+`best_cluster_estimate` restricts it to the densest cluster so a cloud split
+between two hypotheses reports one of them, not the midpoint.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """x, y (m, field frame), theta (rad); cov the 3x3 covariance of (x, y, theta);
+    confidence in [0, 1]; weight the share of probability in the reported cluster."""
+
+    x: float
+    y: float
+    theta: float
+    cov: np.ndarray
+    confidence: float
+    weight: float
+
+
+def weighted_estimate(pose, w):
+    """Weighted mean (circular mean of theta) and covariance of poses (3, N).
+    Weights need not be normalised; all-zero weights count equally."""
+    total = w.sum()
+    if not np.isfinite(total) or total <= 0:
+        w = np.ones_like(w)
+        total = float(len(w))
+    wn = w / total
+    mx, my = pose[0] @ wn, pose[1] @ wn
+    mt = np.arctan2(np.sin(pose[2]) @ wn, np.cos(pose[2]) @ wn)
+    d = np.empty_like(pose)
+    d[0] = pose[0] - mx
+    d[1] = pose[1] - my
+    d[2] = (pose[2] - mt + np.pi) % (2 * np.pi) - np.pi
+    cov = (d * wn) @ d.T
+    return np.array([mx, my, mt]), cov
+
+
+def best_cluster_estimate(pose, p, carpet, cfg):
+    """Estimate from the best cluster: bin particles on a grid of cfg.cluster_cell m,
+    sum probability over every 3x3 block of cells, keep the particles of the best
+    block, and take their weighted mean.
+
+    confidence = (mean probability in the cluster) * (share of probability in it)
+                 * exp(-position spread / cfg.confidence_spread):
+    high only when the particles explain the observations and agree on one pose.
+    """
+    xmin, xmax, ymin, ymax = carpet
+    cell = cfg.cluster_cell
+    nx = int(np.ceil((xmax - xmin) / cell))
+    ny = int(np.ceil((ymax - ymin) / cell))
+    ix = np.clip(((pose[0] - xmin) / cell).astype(np.intp), 0, nx - 1)
+    iy = np.clip(((pose[1] - ymin) / cell).astype(np.intp), 0, ny - 1)
+    grid = np.zeros((nx + 2, ny + 2))
+    grid[1:-1, 1:-1] = np.bincount(ix * ny + iy, weights=p, minlength=nx * ny).reshape(nx, ny)
+    # 3x3 box sum: block (i, j) covers cells i-1..i+1, j-1..j+1.
+    rows = grid[:-2] + grid[1:-1] + grid[2:]
+    block = rows[:, :-2] + rows[:, 1:-1] + rows[:, 2:]
+    bi, bj = np.unravel_index(np.argmax(block), block.shape)
+    member = (np.abs(ix - bi) <= 1) & (np.abs(iy - bj) <= 1)
+    total = p.sum()
+    mean, cov = weighted_estimate(pose[:, member], p[member])
+    weight = float(block[bi, bj] / total) if total > 0 else float(member.mean())
+    spread = float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))
+    mean_p = float(p[member].mean()) if member.any() else 0.0
+    confidence = float(np.clip(mean_p * weight * np.exp(-spread / cfg.confidence_spread), 0.0, 1.0))
+    return Estimate(float(mean[0]), float(mean[1]), float(mean[2]), cov, confidence, weight)

@@ -1,0 +1,60 @@
+"""Run the localizer over a stream of log records (a recorded or simulated run).
+
+Pure driving logic, no file output: `replay_records` yields one `ReplayStep`
+per landmarks record, with the latest ground truth when the log has it.
+"""
+
+from dataclasses import dataclass
+
+from onboard.errors import ConfigError, LogError
+from onboard.field import field_from_dict, load_field
+from onboard.localizer import Localizer
+
+
+@dataclass(frozen=True)
+class ReplayStep:
+    t: float
+    estimate: object  # onboard.estimate.Estimate
+    truth: tuple | None  # (x, y, theta) at or before t, or None
+
+
+def field_from_header(header, where="header"):
+    """The field a log was recorded on: an inline table is used as given, a name
+    is looked up among the shipped fields."""
+    f = header["field"]
+    try:
+        return field_from_dict(f, where=f"{where}: field") if isinstance(f, dict) else load_field(f)
+    except ConfigError as e:
+        raise LogError(f"{where}: {e}") from None
+
+
+class LogReplay:
+    """A fresh Localizer fed record by record: `feed(record)` returns a ReplayStep
+    for each landmarks record, None for the others. The field is the header's
+    unless one is given."""
+
+    def __init__(self, header, cfg, calibration, seed, field=None):
+        self.field = field or field_from_header(header)
+        self.localizer = Localizer(self.field, cfg, calibration, seed=seed)
+        self.truth = None
+
+    def feed(self, rec):
+        kind = rec["type"]
+        if kind == "odometry":
+            self.localizer.odometry(rec["t"], rec["dx"], rec["dy"], rec["dtheta"])
+        elif kind == "landmarks":
+            return ReplayStep(rec["t"], self.localizer.landmarks(rec["t"], rec["observations"]), self.truth)
+        elif kind == "truth":
+            self.truth = (rec["x"], rec["y"], rec["theta"])
+        # other record types (frames, joints, scans, disturbances...) are skipped
+        return None
+
+
+def replay_records(records, cfg, calibration, seed, field=None):
+    """Yield the ReplayStep of every landmarks record of `records` (header first)."""
+    it = iter(records)
+    replay = LogReplay(next(it), cfg, calibration, seed, field)
+    for rec in it:
+        step = replay.feed(rec)
+        if step is not None:
+            yield step

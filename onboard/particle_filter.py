@@ -1,0 +1,99 @@
+"""The particle machinery, independent of any sensor model.
+
+A particle set is `pose` (3, N) = x, y (m, field frame), theta (rad) and `p`
+(N,), each particle's probability in [0, 1]. A sensor model (landmarks here,
+laser scans later) only has to turn poses into likelihoods; this module does
+the capped-step update, resampling, replacement (the reseeding hook) and
+the estimate.
+"""
+
+import numpy as np
+
+from onboard.estimate import best_cluster_estimate
+from onboard.motion_model import sample_motion
+
+
+def capped_step(p_old, p_sensor, up=0.1, down=0.05):
+    """Eq. 6: move each probability towards the sensor's, by at most +up / -down."""
+    return np.clip(p_sensor, p_old - down, p_old + up)
+
+
+def low_variance_resample(weights, rng):
+    """Eq. 3: indices of the new set; particle i gets m * p_i / sum p copies in
+    expectation (within one), by one systematic pass with a single random draw.
+    Non-finite or all-zero weights keep the set as it is."""
+    n = len(weights)
+    c = np.cumsum(weights)
+    total = c[-1]
+    if not np.isfinite(total) or total <= 0:
+        return np.arange(n)
+    u = (rng.random() + np.arange(n)) * (total / n)
+    return np.minimum(np.searchsorted(c, u, side="right"), n - 1)
+
+
+class ParticleFilter:
+    """A particle set and the operations of one MCL cycle."""
+
+    def __init__(self, n, rng, carpet, initial_probability=0.5):
+        self.rng = rng
+        self.carpet = carpet  # (xmin, xmax, ymin, ymax): particles are kept on it
+        self.initial_probability = initial_probability
+        self.pose = np.zeros((3, n))
+        self.p = np.full(n, initial_probability)
+
+    @property
+    def n(self):
+        return self.p.shape[0]
+
+    def reset_uniform(self):
+        """Uniform prior over the carpet, every heading."""
+        xmin, xmax, ymin, ymax = self.carpet
+        u = self.rng.random((3, self.n))
+        self.pose[0] = xmin + (xmax - xmin) * u[0]
+        self.pose[1] = ymin + (ymax - ymin) * u[1]
+        self.pose[2] = np.pi * (2.0 * u[2] - 1.0)
+        self.p[:] = self.initial_probability
+
+    def reset_gaussian(self, x, y, theta, sigma_xy, sigma_theta):
+        """A Gaussian cloud around a known pose."""
+        e = self.rng.standard_normal((3, self.n))
+        self.pose[0] = x + sigma_xy * e[0]
+        self.pose[1] = y + sigma_xy * e[1]
+        self.pose[2] = theta + sigma_theta * e[2]
+        self.pose[2] = (self.pose[2] + np.pi) % (2 * np.pi) - np.pi
+        self.p[:] = self.initial_probability
+        self.keep_on_carpet()
+
+    def predict(self, dx, dy, dtheta, dt, noise):
+        """Motion update (eq. 1) by a robot-frame increment."""
+        sample_motion(self.pose, dx, dy, dtheta, dt, noise, self.rng)
+        self.keep_on_carpet()
+
+    def keep_on_carpet(self):
+        """The robot cannot leave the carpet: clip particles back onto it."""
+        xmin, xmax, ymin, ymax = self.carpet
+        np.clip(self.pose[0], xmin, xmax, out=self.pose[0])
+        np.clip(self.pose[1], ymin, ymax, out=self.pose[1])
+
+    def update(self, likelihood, step):
+        """Sensor update through the capped-step filter (eq. 6); `step` a CappedStep."""
+        self.p = capped_step(self.p, likelihood, step.up, step.down)
+
+    def replace_least_probable(self, poses, p):
+        """The reseeding hook: the len(p) least probable particles become `poses` (3, k)."""
+        k = poses.shape[1]
+        if k == 0:
+            return
+        idx = np.argpartition(self.p, k - 1)[:k] if k < self.n else np.arange(self.n)
+        self.pose[:, idx] = poses[:, : len(idx)]
+        self.p[idx] = p[: len(idx)]
+
+    def resample(self):
+        """Resample in proportion to probability (eq. 3); copies keep their probability."""
+        idx = low_variance_resample(self.p, self.rng)
+        self.pose = self.pose[:, idx]
+        self.p = self.p[idx]
+
+    def estimate(self, cfg):
+        """Best-cluster pose estimate (see `onboard.estimate`)."""
+        return best_cluster_estimate(self.pose, self.p, self.carpet, cfg)

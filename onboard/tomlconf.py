@@ -1,0 +1,104 @@
+"""Load TOML files into dataclasses, with one-line errors naming file and key.
+
+Every configuration in legged-mcl is a (possibly nested) dataclass whose
+defaults are the documented defaults; a TOML file overrides any subset of
+them. Unknown keys, wrong types and non-finite numbers are rejected here;
+range checks live in each dataclass's `validate()` method.
+"""
+
+import dataclasses
+import math
+import tomllib
+import typing
+from pathlib import Path
+
+from onboard.errors import ConfigError
+
+
+def read_toml(path) -> dict:
+    """Parse a TOML file; raise ConfigError (one line) on a missing file or bad syntax."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, expected a TOML file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: cannot read: {e}") from None
+
+
+def check_number(value, where: str, *, positive=False, nonnegative=False) -> float:
+    """Return `value` as a finite float or raise ConfigError naming `where`."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where}: expected a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(f"{where}: must be finite, got {value}")
+    if positive and value <= 0:
+        raise ConfigError(f"{where}: must be > 0, got {value}")
+    if nonnegative and value < 0:
+        raise ConfigError(f"{where}: must be >= 0, got {value}")
+    return value
+
+
+def _convert(value, hint, where: str):
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a table")
+        return from_table(hint, value, where)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        return check_number(value, where)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: expected an array")
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
+        return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if origin is typing.Union or str(origin) == "<class 'types.UnionType'>":
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _convert(value, args[0], where)
+    raise TypeError(f"unsupported config type {hint} at {where}")  # a programming error
+
+
+def from_table(cls, table: dict, where: str):
+    """Build dataclass `cls` from a TOML table, defaults for missing keys.
+
+    `where` prefixes error messages, e.g. "configs/ers7.toml: [motion]".
+    """
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in table:
+        if key not in names:
+            raise ConfigError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(names))})")
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name in table:
+            kwargs[f.name] = _convert(table[f.name], hints[f.name], f"{where}.{f.name}")
+    obj = cls(**kwargs)
+    validate = getattr(obj, "validate", None)
+    if validate is not None:
+        try:
+            validate()
+        except ValueError as e:
+            raise ConfigError(f"{where}: {e}") from None
+    return obj

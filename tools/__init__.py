@@ -1,0 +1,1 @@
+"""Off-board tools: the legged-mcl CLI, experiments, benchmarks."""

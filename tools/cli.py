@@ -1,0 +1,47 @@
+"""`legged-mcl`: one command, with subcommands. Errors a user can cause print
+one line and exit 2; nothing a user does should show a traceback."""
+
+import argparse
+import sys
+
+from onboard import __version__
+from onboard.errors import LeggedMclError
+
+from tools import bench, demo, replay_cmd, sim_cmd
+
+COMMANDS = {
+    "demo": demo,
+    "sim": sim_cmd,
+    "replay": replay_cmd,
+    "bench": bench,
+}
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="legged-mcl", description="Vision-based Monte Carlo Localization for legged robots.")
+    parser.add_argument("--version", action="version", version=f"legged-mcl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, module in COMMANDS.items():
+        p = sub.add_parser(name, help=module.HELP, description=module.__doc__)
+        module.add_arguments(p)
+        p.set_defaults(run=module.run)
+    return parser
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args) or 0
+    except LeggedMclError as e:
+        print(f"legged-mcl {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"legged-mcl {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

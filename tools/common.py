@@ -1,0 +1,32 @@
+"""Options shared by several subcommands, and what they resolve to."""
+
+from onboard.config import CONDITIONS, apply_condition, load_config
+from onboard.distance_correction import load_calibration
+
+
+def add_filter_options(p, seed_help="seed of the filter's random numbers"):
+    p.add_argument("--config", metavar="CFG", help="robot config TOML ([filter] table; default: built-in defaults)")
+    p.add_argument("--condition", choices=list(CONDITIONS), help="the paper's condition: sets history / distance_updates / distance_correction")
+    p.add_argument("--calibration", metavar="CAL", help="distance-correction TOML (eq. 11); identity when absent")
+    p.add_argument("--seed", type=int, default=0, help=seed_help)
+    p.add_argument("--particles", type=int, help="override the particle count")
+
+
+def filter_config(args):
+    """The FilterConfig the options ask for."""
+    cfg = load_config(args.config)
+    if args.condition:
+        cfg = apply_condition(cfg, args.condition)
+    if getattr(args, "particles", None):
+        import dataclasses
+
+        from onboard.errors import ConfigError
+
+        if args.particles < 1:
+            raise ConfigError(f"--particles must be >= 1, got {args.particles}")
+        cfg = dataclasses.replace(cfg, particles=args.particles)
+    return cfg
+
+
+def calibration(args):
+    return load_calibration(args.calibration)

@@ -1,0 +1,71 @@
+"""A simulated robot walks a figure-8 and is kicked about (collisions and
+kidnaps in turn); the filter localizes it live. Prints a progress line every
+few simulated seconds and an error summary at the end."""
+
+import math
+import time
+
+from hal.scenarios import simulate
+from hal.simulator import SimConfig
+from onboard.field import load_field
+from onboard.log_replay import LogReplay
+
+from tools.common import add_filter_options, filter_config
+from tools.metrics import format_errors, pose_errors
+from tools.sim_calibration import simulated_calibration
+
+HELP = "localize a simulated robot live, with disturbances"
+
+
+def add_arguments(p):
+    p.add_argument("--seconds", type=float, default=120.0, help="simulated time (s)")
+    p.add_argument("--every", type=float, default=30.0, help="seconds between disturbances")
+    p.add_argument("--field", help="field name or TOML path (default: the paper's field)")
+    p.add_argument("--progress", type=float, default=5.0, help="simulated seconds between progress lines")
+    add_filter_options(p, seed_help="seed of the simulated run (the filter uses it too)")
+
+
+def run(args):
+    field = load_field(args.field)
+    cfg = filter_config(args)
+    if args.condition is None and args.config is None:
+        print("condition all (history, distance updates, distance correction); --condition to change")
+    start = time.perf_counter()
+    cal = None
+    if cfg.distance_correction and not args.calibration:
+        cal = simulated_calibration(field)
+        lo, hi = cal.valid_range
+        print(f"fitted the distance correction on a separate simulated calibration run: "
+              f"actual = {' + '.join(f'{c:.4g} X^{k}' for k, c in enumerate(cal.coefficients))} "
+              f"for measured {lo:.2f}..{hi:.2f} m")
+    else:
+        from onboard.distance_correction import load_calibration
+
+        cal = load_calibration(args.calibration)
+    records = simulate(field, "figure-8", args.seconds, seed=args.seed, sim_cfg=SimConfig(), disturbance="mixed",
+                       every=args.every)
+    replay = LogReplay(next(records), cfg, cal, args.seed, field)
+    steps, next_print, event = [], 0.0, ""
+    for rec in records:
+        if rec["type"] == "disturbance":
+            event = f"  <- {rec['kind']}"
+            print(f"t={rec['t']:6.1f} s  disturbance: {rec['kind']}")
+        step = replay.feed(rec)
+        if step is None:
+            continue
+        steps.append(step)
+        if step.t >= next_print:
+            next_print += args.progress
+            e, tr = step.estimate, step.truth
+            err = math.hypot(e.x - tr[0], e.y - tr[1])
+            dth = math.degrees(abs((e.theta - tr[2] + math.pi) % (2 * math.pi) - math.pi))
+            print(f"t={step.t:6.1f} s  estimate ({e.x:+.2f}, {e.y:+.2f}, {math.degrees(e.theta):+6.1f} deg)  "
+                  f"truth ({tr[0]:+.2f}, {tr[1]:+.2f}, {math.degrees(tr[2]):+6.1f} deg)  "
+                  f"error {100 * err:5.1f} cm {dth:5.1f} deg  confidence {e.confidence:.2f}{event}")
+            event = ""
+    pos, ang = pose_errors(steps)
+    elapsed = time.perf_counter() - start
+    s = replay.localizer.stats
+    print(f"done: {args.seconds:g} s simulated in {elapsed:.1f} s, {cfg.particles} particles, "
+          f"{s.observations} observations, {s.reseeded} particles reseeded")
+    print(format_errors(pos, ang))

@@ -1,0 +1,33 @@
+"""Error statistics of estimates against ground truth."""
+
+import numpy as np
+
+from onboard.angles import wrap_angle
+
+
+def pose_errors(steps):
+    """Position (m) and absolute angle (rad) errors of ReplaySteps that have truth."""
+    pairs = [(s.estimate, s.truth) for s in steps if s.truth is not None]
+    if not pairs:
+        return np.zeros(0), np.zeros(0)
+    est = np.array([(e.x, e.y, e.theta) for e, _ in pairs])
+    tru = np.array([t for _, t in pairs])
+    pos = np.hypot(est[:, 0] - tru[:, 0], est[:, 1] - tru[:, 1])
+    ang = np.abs(wrap_angle(est[:, 2] - tru[:, 2]))
+    return pos, ang
+
+
+def summarize(values):
+    """mean, median, 95th percentile (nan for no values)."""
+    v = np.asarray(values, dtype=float)
+    if len(v) == 0:
+        return {"mean": float("nan"), "median": float("nan"), "p95": float("nan")}
+    return {"mean": float(v.mean()), "median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
+
+
+def format_errors(pos, ang) -> str:
+    """One line: position error in cm and angle error in deg, mean / median / p95."""
+    p, a = summarize(pos), summarize(np.degrees(ang))
+    return (f"position error mean {100 * p['mean']:.1f} cm, median {100 * p['median']:.1f} cm, "
+            f"p95 {100 * p['p95']:.1f} cm; angle error mean {a['mean']:.1f} deg, "
+            f"median {a['median']:.1f} deg, p95 {a['p95']:.1f} deg ({len(pos)} frames)")

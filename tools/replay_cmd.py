@@ -1,0 +1,74 @@
+"""Run the filter over a log; write one JSON line per camera frame and print a summary."""
+
+import json
+import sys
+
+from onboard.errors import LeggedMclError, LogError
+from onboard.field import load_field
+from onboard.log_replay import LogReplay
+from onboard.logformat import read_log
+
+from tools.common import add_filter_options, calibration, filter_config
+from tools.metrics import format_errors, pose_errors
+
+HELP = "run the filter over a log and write its estimates"
+
+
+def add_arguments(p):
+    p.add_argument("log", metavar="LOG")
+    p.add_argument("--out", metavar="EST.jsonl", help="estimates, one JSON line per landmarks record ('-' for stdout)")
+    p.add_argument("--field", help="use this field instead of the log's")
+    add_filter_options(p)
+
+
+def estimate_line(step) -> str:
+    e = step.estimate
+    return json.dumps({"t": round(step.t, 6), "x": round(e.x, 6), "y": round(e.y, 6),
+                       "theta": round(e.theta, 6), "confidence": round(e.confidence, 6)})
+
+
+def run(args):
+    cfg = filter_config(args)
+    cal = calibration(args)
+    field = load_field(args.field) if args.field else None
+    if cfg.distance_correction and cal.is_identity:
+        print("note: distance correction is on but no --calibration was given: distances stay uncorrected",
+              file=sys.stderr)
+    out = None
+    if args.out == "-":
+        out = sys.stdout
+    elif args.out:
+        try:
+            out = open(args.out, "w")
+        except OSError as e:
+            raise LeggedMclError(f"{args.out}: cannot write: {e.strerror}") from None
+    steps, replay, failure = [], None, None
+    try:
+        records = read_log(args.log)
+        for rec in records:
+            if replay is None:
+                replay = LogReplay(rec, cfg, cal, args.seed, field)
+                continue
+            step = replay.feed(rec)
+            if step is not None:
+                steps.append(step)
+                if out is not None:
+                    out.write(estimate_line(step) + "\n")
+    except LogError as e:
+        failure = e
+    finally:
+        if out is not None and out is not sys.stdout:
+            out.close()
+    info = sys.stderr if out is sys.stdout else sys.stdout
+    if replay is not None:
+        s = replay.localizer.stats
+        print(f"{args.log}: {len(steps)} frames, {s.odometry} odometry records, {s.observations} observations "
+              f"({s.rejected_observations} rejected), {s.reseeded} particles reseeded; "
+              f"condition {cfg.condition}, {cfg.particles} particles, seed {args.seed}", file=info)
+        pos, ang = pose_errors(steps)
+        if len(pos):
+            print(format_errors(pos, ang), file=info)
+    if failure is not None:
+        kept = f"; the {len(steps)} estimates before it were written to {args.out}" if args.out and args.out != "-" else ""
+        raise LogError(f"{failure}{kept}")
+    return 0

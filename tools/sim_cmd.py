@@ -1,0 +1,44 @@
+"""Simulate a run of the landmark-level simulator and record it as a log."""
+
+from hal.scenarios import DISTURBANCES, SCENARIOS, simulate
+from hal.simulator import load_sim_config
+from onboard.errors import LeggedMclError
+from onboard.field import load_field
+from onboard.logformat import LogWriter
+
+HELP = "simulate a run and record it as a log"
+
+
+def add_arguments(p):
+    p.add_argument("--scenario", choices=SCENARIOS, default="figure-8")
+    p.add_argument("--seconds", type=float, default=60.0, help="simulated time (s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--record", metavar="LOG", required=True, help="log file to write")
+    p.add_argument("--field", help="field name or TOML path (default: the paper's field)")
+    p.add_argument("--sim-config", metavar="TOML", help="simulator noise settings ([sim] table)")
+    p.add_argument("--disturbance", choices=DISTURBANCES, default="none")
+    p.add_argument("--every", type=float, default=30.0, help="seconds between disturbances")
+    p.add_argument("--hold", type=float, default=5.0, help="seconds a collision holds the body")
+
+
+def run(args):
+    if not args.seconds > 0:
+        raise LeggedMclError(f"--seconds must be > 0, got {args.seconds}")
+    if not args.every > 0:
+        raise LeggedMclError(f"--every must be > 0, got {args.every}")
+    field = load_field(args.field)
+    cfg = load_sim_config(args.sim_config)
+    frames = observations = 0
+    try:
+        writer = LogWriter(args.record)
+    except OSError as e:
+        raise LeggedMclError(f"{args.record}: cannot write: {e.strerror}") from None
+    with writer:
+        for rec in simulate(field, args.scenario, args.seconds, args.seed, cfg, args.disturbance, args.every, args.hold):
+            writer.write(rec)
+            if rec["type"] == "landmarks":
+                frames += 1
+                observations += len(rec["observations"])
+    print(f"wrote {args.record}: {writer.records} records, {frames} frames, "
+          f"{observations / max(frames, 1):.2f} observations per frame, {args.seconds:g} s of {args.scenario}"
+          + (f" with {args.disturbance} every {args.every:g} s" if args.disturbance != "none" else ""))
