@@ -34,10 +34,12 @@ class DistanceCorrection:
         (corrected distances, in_range mask)."""
         x = np.asarray(measured, dtype=float)
         lo, hi = self.valid_range
-        poly = np.polynomial.Polynomial(self.coefficients)
-        xc = np.clip(x, lo, hi)
-        y = poly(xc) + poly.deriv()(xc) * (x - xc)
-        return y, (x >= lo) & (x <= hi)
+        xc = np.minimum(np.maximum(x, lo), hi)
+        value, slope = 0.0, 0.0
+        for a in reversed(self.coefficients):  # Horner for the polynomial and its derivative
+            slope = slope * xc + value
+            value = value * xc + a
+        return value + slope * (x - xc), (x >= lo) & (x <= hi)
 
     def to_toml(self) -> str:
         """The [calibration] table as TOML text."""

@@ -26,17 +26,15 @@ class Estimate:
 def weighted_estimate(pose, w):
     """Weighted mean (circular mean of theta) and covariance of poses (3, N).
     Weights need not be normalised; all-zero weights count equally."""
-    total = w.sum()
+    total = float(w.sum())
     if not np.isfinite(total) or total <= 0:
         w = np.ones_like(w)
         total = float(len(w))
-    wn = w / total
-    mx, my = pose[0] @ wn, pose[1] @ wn
-    mt = np.arctan2(np.sin(pose[2]) @ wn, np.cos(pose[2]) @ wn)
-    d = np.empty_like(pose)
-    d[0] = pose[0] - mx
-    d[1] = pose[1] - my
-    d[2] = (pose[2] - mt + np.pi) % (2 * np.pi) - np.pi
+    wn = w * (1.0 / total)
+    mx, my = pose[:2] @ wn
+    mt = float(np.arctan2(np.sin(pose[2]) @ wn, np.cos(pose[2]) @ wn))
+    d = pose - np.array([[mx], [my], [mt]])
+    d[2] = (d[2] + np.pi) % (2 * np.pi) - np.pi
     cov = (d * wn) @ d.T
     return np.array([mx, my, mt]), cov
 
@@ -54,19 +52,23 @@ def best_cluster_estimate(pose, p, carpet, cfg):
     cell = cfg.cluster_cell
     nx = int(np.ceil((xmax - xmin) / cell))
     ny = int(np.ceil((ymax - ymin) / cell))
-    ix = np.clip(((pose[0] - xmin) / cell).astype(np.intp), 0, nx - 1)
-    iy = np.clip(((pose[1] - ymin) / cell).astype(np.intp), 0, ny - 1)
+    # Particles are on the carpet (ParticleFilter keeps them there), so only the
+    # far edge needs clamping into the last cell.
+    cells = ((pose[:2] - np.array([[xmin], [ymin]])) * (1.0 / cell)).astype(np.intp)
+    np.minimum(cells, np.array([[nx - 1], [ny - 1]]), out=cells)
+    ix, iy = cells
     grid = np.zeros((nx + 2, ny + 2))
     grid[1:-1, 1:-1] = np.bincount(ix * ny + iy, weights=p, minlength=nx * ny).reshape(nx, ny)
     # 3x3 box sum: block (i, j) covers cells i-1..i+1, j-1..j+1.
     rows = grid[:-2] + grid[1:-1] + grid[2:]
     block = rows[:, :-2] + rows[:, 1:-1] + rows[:, 2:]
     bi, bj = np.unravel_index(np.argmax(block), block.shape)
-    member = (np.abs(ix - bi) <= 1) & (np.abs(iy - bj) <= 1)
-    total = p.sum()
-    mean, cov = weighted_estimate(pose[:, member], p[member])
-    weight = float(block[bi, bj] / total) if total > 0 else float(member.mean())
+    member = np.flatnonzero((np.abs(ix - bi) <= 1) & (np.abs(iy - bj) <= 1))
+    pm = p[member]
+    total = float(p.sum())
+    mean, cov = weighted_estimate(pose[:, member], pm)
+    weight = float(block[bi, bj]) / total if total > 0 else len(member) / len(p)
     spread = float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))
-    mean_p = float(p[member].mean()) if member.any() else 0.0
-    confidence = float(np.clip(mean_p * weight * np.exp(-spread / cfg.confidence_spread), 0.0, 1.0))
+    mean_p = float(pm.sum()) / len(member) if len(member) else 0.0
+    confidence = min(1.0, max(0.0, mean_p * weight * float(np.exp(-spread / cfg.confidence_spread))))
     return Estimate(float(mean[0]), float(mean[1]), float(mean[2]), cov, confidence, weight)

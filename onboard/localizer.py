@@ -94,7 +94,7 @@ class Localizer:
         if len(obs):
             likelihood, n_factors = self._likelihood(self.pf.pose, obs)
             self.pf.update(likelihood, self.cfg.capped_step)
-            frame_fit = float(np.mean(likelihood)) ** (1.0 / max(n_factors, 1))
+            frame_fit = (float(likelihood.sum()) / len(likelihood)) ** (1.0 / max(n_factors, 1))
             a = self.cfg.reseed.smoothing
             self.fit = (1.0 - a) * self.fit + a * frame_fit
             self._reseed(obs)

@@ -1,9 +1,9 @@
 """Motion update: move every particle by a robot-frame odometry increment plus
 noise (eq. 1, h' ~ p(h' | h, a)). Pure functions of arrays."""
 
-import numpy as np
+import math
 
-from onboard.angles import wrap_angle
+import numpy as np
 
 
 def motion_sigmas(dx, dy, dtheta, dt, noise):
@@ -12,9 +12,9 @@ def motion_sigmas(dx, dy, dtheta, dt, noise):
     Grow linearly with the distance walked and the angle turned (the
     `MotionNoise` coefficients) plus a diffusion floor growing with sqrt(dt).
     """
-    trans = np.hypot(dx, dy)
+    trans = math.hypot(dx, dy)
     rot = abs(dtheta)
-    root_dt = np.sqrt(max(dt, 0.0))
+    root_dt = math.sqrt(max(dt, 0.0))
     sigma_t = noise.trans_per_trans * trans + noise.trans_per_rot * rot + noise.trans_diffusion * root_dt
     sigma_r = noise.rot_per_rot * rot + noise.rot_per_trans * trans + noise.rot_diffusion * root_dt
     return sigma_t, sigma_r
@@ -36,5 +36,7 @@ def sample_motion(pose, dx, dy, dtheta, dt, noise, rng):
     c, s = np.cos(mid), np.sin(mid)
     pose[0] += c * ldx - s * ldy
     pose[1] += s * ldx + c * ldy
-    pose[2] = wrap_angle(pose[2] + ldt)
+    pose[2] += ldt + math.pi  # wrap to [-pi, pi) in place
+    pose[2] %= 2.0 * math.pi
+    pose[2] -= math.pi
     return pose

@@ -15,7 +15,7 @@ from onboard.motion_model import sample_motion
 
 def capped_step(p_old, p_sensor, up=0.1, down=0.05):
     """Eq. 6: move each probability towards the sensor's, by at most +up / -down."""
-    return np.clip(p_sensor, p_old - down, p_old + up)
+    return np.minimum(np.maximum(p_sensor, p_old - down), p_old + up)
 
 
 def low_variance_resample(weights, rng):
@@ -37,6 +37,8 @@ class ParticleFilter:
     def __init__(self, n, rng, carpet, initial_probability=0.5):
         self.rng = rng
         self.carpet = carpet  # (xmin, xmax, ymin, ymax): particles are kept on it
+        self._lo = np.array([[carpet[0]], [carpet[2]]])
+        self._hi = np.array([[carpet[1]], [carpet[3]]])
         self.initial_probability = initial_probability
         self.pose = np.zeros((3, n))
         self.p = np.full(n, initial_probability)
@@ -71,9 +73,8 @@ class ParticleFilter:
 
     def keep_on_carpet(self):
         """The robot cannot leave the carpet: clip particles back onto it."""
-        xmin, xmax, ymin, ymax = self.carpet
-        np.clip(self.pose[0], xmin, xmax, out=self.pose[0])
-        np.clip(self.pose[1], ymin, ymax, out=self.pose[1])
+        xy = self.pose[:2]
+        np.minimum(np.maximum(xy, self._lo, out=xy), self._hi, out=xy)
 
     def update(self, likelihood, step):
         """Sensor update through the capped-step filter (eq. 6); `step` a CappedStep."""

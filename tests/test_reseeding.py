@@ -1,0 +1,89 @@
+"""Triangulation round trips and the sensor-resetting count."""
+
+import math
+
+import numpy as np
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from onboard.angles import wrap_angle
+from onboard.config import ReseedConfig
+from onboard.field import load_field
+from onboard.reseeding import (
+    poses_from_range_bearing,
+    poses_from_three_bearings,
+    poses_from_two_ranges,
+    reseed_count,
+    triangulate,
+)
+
+XY = load_field().xy
+poses = st.tuples(st.floats(-2.1, 2.1), st.floats(-1.4, 1.4), st.floats(-math.pi, math.pi))
+
+
+def view(pose, idx):
+    x, y, th = pose
+    lm = XY[list(idx)]
+    return lm, wrap_angle(np.arctan2(lm[:, 1] - y, lm[:, 0] - x) - th), np.hypot(lm[:, 0] - x, lm[:, 1] - y)
+
+
+def close(got, pose, tol=1e-6):
+    x, y, th = (float(np.asarray(v).ravel()[0]) for v in got)
+    assert math.hypot(x - pose[0], y - pose[1]) < tol
+    assert abs(wrap_angle(th - pose[2])) < tol
+
+
+@given(poses, st.sampled_from([(0, 1), (0, 4), (2, 5), (3, 1), (4, 5)]))
+def test_two_ranges_round_trip(pose, pair):
+    lm, b, d = view(pose, pair)
+    # skip poses almost on the line through the two landmarks (the two solutions merge)
+    ex, ey = lm[1] - lm[0]
+    cross = ex * (pose[1] - lm[0, 1]) - ey * (pose[0] - lm[0, 0])
+    assume(abs(cross) / math.hypot(ex, ey) > 0.05)
+    close(poses_from_two_ranges(lm[0], lm[1], d[0], b[0], d[1], b[1]), pose)
+
+
+@settings(max_examples=200)
+@given(poses, st.sampled_from([(0, 1, 4), (0, 2, 5), (1, 3, 4), (0, 3, 5), (2, 3, 4)]))
+def test_three_bearings_round_trip(pose, triple):
+    lm, b, _ = view(pose, triple)
+    x, y, _ = poses_from_three_bearings(lm[0], lm[1], lm[2], b[0], b[1], b[2])
+    # near the circle through the three landmarks the problem is ill-conditioned:
+    # only require the answer where the geometry pins it down
+    sep = np.abs(np.sin(np.diff(np.r_[b, b[0]])))
+    assume(sep.min() > 0.2)
+    if np.isfinite(x):
+        close(poses_from_three_bearings(lm[0], lm[1], lm[2], b[0], b[1], b[2]), pose, tol=1e-4)
+
+
+@given(poses)
+def test_range_bearing_circle_contains_the_pose(pose):
+    lm, b, d = view(pose, (0,))
+    phi = math.atan2(pose[1] - lm[0, 1], pose[0] - lm[0, 0])
+    close(poses_from_range_bearing(lm[0, 0], lm[0, 1], d[0], b[0], phi), pose)
+
+
+def test_triangulate_picks_methods_and_spreads_by_noise():
+    rng = np.random.default_rng(0)
+    pose = (0.3, -0.2, 0.4)
+    cfg = ReseedConfig()
+    lm, b, d = view(pose, (0, 1, 4))
+    c = triangulate(lm, b, d, 200, rng, cfg)
+    assert c.shape == (3, 200)
+    err = np.hypot(c[0] - pose[0], c[1] - pose[1])
+    assert 0.005 < np.median(err) < 0.5  # ~10 % of the 2-3 m ranges, plus 4 deg bearings
+    # one ranged landmark: a circle of radius d around it
+    c = triangulate(lm[:1], b[:1], d[:1], 100, rng, ReseedConfig(bearing_sigma=0, distance_sigma=0))
+    np.testing.assert_allclose(np.hypot(c[0] - lm[0, 0], c[1] - lm[0, 1]), d[0])
+    # a single bearing gives nothing to triangulate
+    assert triangulate(lm[:1], b[:1], np.array([np.nan]), 100, rng, cfg).shape == (3, 0)
+
+
+def test_reseed_count_follows_the_fit():
+    cfg = ReseedConfig(fit_threshold=0.5, max_fraction=0.2)
+    assert reseed_count(0.6, 1000, cfg) == 0
+    assert reseed_count(0.5, 1000, cfg) == 0
+    assert reseed_count(0.25, 1000, cfg) == 100
+    assert reseed_count(0.0, 1000, cfg) == 200
+    assert reseed_count(0.0, 1000, ReseedConfig(enabled=False)) == 0
+    assert reseed_count(float("nan"), 1000, cfg) == 0
