@@ -111,7 +111,7 @@ class ReseedConfig:
     from the landmarks seen, jittered by the measurement noise below."""
 
     enabled: bool = True
-    fit_threshold: float = 0.5
+    fit_threshold: float = 0.8
     max_fraction: float = 0.25
     smoothing: float = 0.3
     bearing_sigma: float = math.radians(4.0)

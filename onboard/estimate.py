@@ -30,7 +30,7 @@ def weighted_estimate(pose, w):
     if not np.isfinite(total) or total <= 0:
         w = np.ones_like(w)
         total = float(len(w))
-    wn = w * (1.0 / total)
+    wn = w / total  # (not w * (1 / total): 1 / a subnormal total overflows)
     mx, my = pose[:2] @ wn
     mt = float(np.arctan2(np.sin(pose[2]) @ wn, np.cos(pose[2]) @ wn))
     d = pose - np.array([[mx], [my], [mt]])

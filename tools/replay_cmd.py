@@ -31,9 +31,6 @@ def run(args):
     cfg = filter_config(args)
     cal = calibration(args)
     field = load_field(args.field) if args.field else None
-    if cfg.distance_correction and cal.is_identity:
-        print("note: distance correction is on but no --calibration was given: distances stay uncorrected",
-              file=sys.stderr)
     out = None
     if args.out == "-":
         out = sys.stdout
@@ -65,6 +62,9 @@ def run(args):
         print(f"{args.log}: {len(steps)} frames, {s.odometry} odometry records, {s.observations} observations "
               f"({s.rejected_observations} rejected), {s.reseeded} particles reseeded; "
               f"condition {cfg.condition}, {cfg.particles} particles, seed {args.seed}", file=info)
+        if cfg.distance_correction and cal.is_identity:
+            print("note: distance correction is on but no --calibration was given: distances stay uncorrected",
+                  file=info)
         pos, ang = pose_errors(steps)
         if len(pos):
             print(format_errors(pos, ang), file=info)

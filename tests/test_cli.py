@@ -1,0 +1,145 @@
+"""The CLI end to end: sim -> record -> replay, determinism, bad logs, bench, demo."""
+
+import json
+import subprocess
+import sys
+
+import msgpack
+import pytest
+
+from onboard.logformat import read_log
+from tools.cli import main
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    path = tmp_path_factory.mktemp("sim") / "run.log"
+    assert main(["sim", "--scenario", "figure-8", "--seconds", "20", "--seed", "3", "--record", str(path),
+                 "--disturbance", "kidnap", "--every", "10"]) == 0
+    return path
+
+
+def test_sim_writes_a_valid_log(sim_log):
+    recs = list(read_log(sim_log))
+    assert recs[0]["type"] == "header" and recs[0]["source"] == "sim" and isinstance(recs[0]["field"], dict)
+    kinds = {r["type"] for r in recs}
+    assert {"odometry", "truth", "landmarks", "disturbance"} <= kinds
+    assert sum(r["type"] == "landmarks" for r in recs) == 600
+    ts = [r["t"] for r in recs]
+    assert ts == sorted(ts)
+
+
+def test_replay_round_trip_and_determinism(sim_log, tmp_path, capsys):
+    a, b, c = tmp_path / "a.jsonl", tmp_path / "b.jsonl", tmp_path / "c.jsonl"
+    assert main(["replay", str(sim_log), "--out", str(a), "--seed", "5", "--condition", "hst"]) == 0
+    out = capsys.readouterr().out
+    assert "600 frames" in out and "position error mean" in out
+    assert main(["replay", str(sim_log), "--out", str(b), "--seed", "5", "--condition", "hst"]) == 0
+    assert main(["replay", str(sim_log), "--out", str(c), "--seed", "6", "--condition", "hst"]) == 0
+    assert a.read_bytes() == b.read_bytes()
+    assert a.read_bytes() != c.read_bytes()
+    lines = [json.loads(x) for x in a.read_text().splitlines()]
+    assert len(lines) == 600 and set(lines[0]) == {"t", "x", "y", "theta", "confidence"}
+    assert all(0.0 <= x["confidence"] <= 1.0 for x in lines)
+
+
+def test_replay_with_calibration_and_config(sim_log, tmp_path, calibration, capsys):
+    cal = tmp_path / "cal.toml"
+    cal.write_text(calibration.to_toml())
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text("[filter]\nparticles = 150\n")
+    out = tmp_path / "e.jsonl"
+    assert main(["replay", str(sim_log), "--calibration", str(cal), "--config", str(cfg), "--out", str(out)]) == 0
+    assert "condition all, 150 particles" in capsys.readouterr().out
+
+
+def _records(path):
+    return list(read_log(path))
+
+
+def _write(path, records):
+    with open(path, "wb") as f:
+        for r in records:
+            f.write(msgpack.packb(r))
+
+
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        ("truncate", "truncated: record"),
+        ("wrong-type", "field 'dx' must be a number"),
+        ("nan", "field 'theta' is not finite"),
+        ("unknown-field", "unknown field 'atlantis'"),
+    ],
+)
+def test_bad_log_one_line_error_keeps_estimates(sim_log, tmp_path, capsys, damage, message):
+    recs = _records(sim_log)
+    bad = tmp_path / "bad.log"
+    cut = 1200  # a record well into the run
+    if damage == "truncate":
+        _write(bad, recs)
+        data = bad.read_bytes()
+        bad.write_bytes(data[: len(data) * 2 // 3])
+    elif damage == "wrong-type":
+        i = next(k for k in range(cut, len(recs)) if recs[k]["type"] == "odometry")
+        recs[i]["dx"] = "0.1"
+        _write(bad, recs)
+    elif damage == "nan":
+        i = next(k for k in range(cut, len(recs)) if recs[k]["type"] == "truth")
+        recs[i]["theta"] = float("nan")
+        _write(bad, recs)
+    else:
+        recs[0]["field"] = "atlantis"
+        _write(bad, recs)
+    out = tmp_path / "est.jsonl"
+    assert main(["replay", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
+    kept = out.read_text().splitlines() if out.exists() else []
+    if damage == "unknown-field":
+        assert kept == []
+    else:
+        assert len(kept) > 100 and all(json.loads(x) for x in kept)
+        assert "estimates before it were written" in err[0]
+
+
+def test_unknown_landmark_ids_are_counted_not_fatal(sim_log, tmp_path, capsys):
+    recs = _records(sim_log)
+    for r in recs:
+        if r["type"] == "landmarks":
+            r["observations"].append({"landmark": "ufo", "bearing": 0.0, "distance": 1.0, "confidence": 1.0})
+    path = tmp_path / "ufo.log"
+    _write(path, recs)
+    assert main(["replay", str(path)]) == 0
+    assert "(600 rejected)" in capsys.readouterr().out
+
+
+def test_user_errors_are_one_line(tmp_path, capsys):
+    assert main(["replay", str(tmp_path / "none.log")]) == 2
+    assert main(["replay", str(tmp_path / "none.log"), "--config", str(tmp_path / "no.toml")]) == 2
+    assert main(["sim", "--seconds", "-1", "--record", str(tmp_path / "x.log")]) == 2
+    assert main(["sim", "--seconds", "1", "--record", str(tmp_path / "nodir" / "x.log")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 4 and all(line.startswith("legged-mcl ") for line in err)
+
+
+def test_bench_cycles_and_timing(capsys):
+    assert main(["bench", "--cycles", "50", "--particles", "100"]) == 0
+    assert main(["bench", "--counts", "100,200", "--repeat", "30"]) == 0
+    out = capsys.readouterr().out
+    assert "median us" in out and "growth:" in out
+
+
+def test_demo_runs_and_reports(capsys):
+    assert main(["demo", "--seconds", "40", "--every", "15"]) == 0
+    out = capsys.readouterr().out
+    assert "disturbance: collision" in out and "disturbance: kidnap" in out
+    assert "position error mean" in out
+
+
+def test_console_script_and_module_entry(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "tools.cli", "--version"], capture_output=True, text=True)
+    assert res.returncode == 0 and "legged-mcl" in res.stdout
+    res = subprocess.run([sys.executable, "-m", "tools.cli", "replay", str(tmp_path / "x.log")],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1

@@ -1,0 +1,67 @@
+"""Localization quality on the simulator, against the issue's and the paper's figures.
+
+The FA correction comes from a separate simulated calibration run (conftest).
+"""
+
+import numpy as np
+import pytest
+
+from hal.scenarios import simulate
+from onboard.config import FilterConfig, apply_condition
+from onboard.distance_correction import IDENTITY
+from onboard.log_replay import replay_records
+from tools.metrics import pose_errors
+
+
+def errors(field, cfg, cal, scenario, seconds, seed, **kw):
+    steps = list(replay_records(simulate(field, scenario, seconds, seed=seed, **kw), cfg, cal, seed=seed))
+    return pose_errors(steps)
+
+
+def test_global_localization_from_uniform_prior(field, calibration):
+    """Condition all, uniform prior: within 20 cm and 10 deg within 15 s of walking, 19 of 20 seeds."""
+    cfg = apply_condition(FilterConfig(), "all")
+    ok_seeds = 0
+    for seed in range(20):
+        pos, ang = errors(field, cfg, calibration, "random-walk", 15.0, seed)
+        ok = (pos < 0.20) & (ang < np.radians(10))
+        ok_seeds += bool(ok.any())
+    assert ok_seeds >= 19
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+def test_tracking_figure8_under_10cm(field, calibration, seed):
+    """Condition all on a 5-minute undisturbed figure-8: mean position error under 10 cm
+    (after the first 10 s of global localization)."""
+    pos, ang = errors(field, apply_condition(FilterConfig(), "all"), calibration, "figure-8", 300.0, seed)
+    assert len(pos) == 9000
+    assert pos[300:].mean() < 0.10
+    assert np.degrees(ang[300:].mean()) < 5.0
+
+
+def test_all_beats_none_when_kidnapped(field, calibration):
+    kw = dict(disturbance="kidnap", every=30.0)
+    none_pos, _ = errors(field, apply_condition(FilterConfig(), "none"), IDENTITY, "figure-8", 300.0, 21, **kw)
+    all_pos, _ = errors(field, apply_condition(FilterConfig(), "all"), calibration, "figure-8", 300.0, 21, **kw)
+    assert all_pos.mean() < none_pos.mean()
+
+
+def test_uncorrected_distances_hurt_and_corrected_help(field, calibration):
+    """The paper's central finding (Table I): DST without FA is worse than the
+    bearing-only baseline, DST+FA better."""
+    res = {}
+    for cond in ("none", "dst", "dst+fa"):
+        pos, _ = errors(field, apply_condition(FilterConfig(), cond), calibration, "figure-8", 120.0, 31)
+        res[cond] = pos[300:].mean()
+    assert res["dst"] > res["none"] > res["dst+fa"]
+
+
+def test_misread_landmarks_do_not_derail_tracking(field, calibration):
+    """Robustness: 5 % of detections reported as another landmark of the same kind."""
+    import dataclasses
+
+    from hal.simulator import SimConfig
+
+    sim = dataclasses.replace(SimConfig(), misread_rate=0.05)
+    pos, _ = errors(field, FilterConfig(), calibration, "figure-8", 120.0, 41, sim_cfg=sim)
+    assert pos[300:].mean() < 0.15
