@@ -63,14 +63,16 @@ class SensorModel:
     error model: s_d = exp(-0.5 * (ln(d_meas / d_exp) / distance_sigma)^2),
     suited to similar-triangle distances whose error grows with range.
     `out_of_range_confidence` scales the confidence of an observation whose raw
-    distance lies outside the calibration's valid range."""
+    distance lies outside the calibration's valid range; a raw distance beyond
+    `max_distance` m is implausible and treated as unknown."""
 
     bearing_sharpness: float = 50.0
     distance_sigma: float = 0.15
     out_of_range_confidence: float = 0.5
+    max_distance: float = 15.0
 
     def validate(self):
-        _pos(self, "bearing_sharpness", "distance_sigma")
+        _pos(self, "bearing_sharpness", "distance_sigma", "max_distance")
         if not 0 <= self.out_of_range_confidence <= 1:
             raise ValueError("out_of_range_confidence must be in [0, 1]")
 

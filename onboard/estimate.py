@@ -56,19 +56,22 @@ def best_cluster_estimate(pose, p, carpet, cfg):
     # far edge needs clamping into the last cell.
     cells = ((pose[:2] - np.array([[xmin], [ymin]])) * (1.0 / cell)).astype(np.intp)
     np.minimum(cells, np.array([[nx - 1], [ny - 1]]), out=cells)
-    ix, iy = cells
-    grid = np.zeros((nx + 2, ny + 2))
-    grid[1:-1, 1:-1] = np.bincount(ix * ny + iy, weights=p, minlength=nx * ny).reshape(nx, ny)
-    # 3x3 box sum: block (i, j) covers cells i-1..i+1, j-1..j+1.
+    cell_id = cells[0] * ny + cells[1]
+    grid = np.zeros((nx + 2, ny + 2))  # one empty cell of padding on every side
+    grid[1:-1, 1:-1] = np.bincount(cell_id, weights=p, minlength=nx * ny).reshape(nx, ny)
+    # 3x3 box sum: block (i, j) covers cells i-1..i+1, j-1..j+1 (padded i..i+2, j..j+2).
     rows = grid[:-2] + grid[1:-1] + grid[2:]
     block = rows[:, :-2] + rows[:, 1:-1] + rows[:, 2:]
-    bi, bj = np.unravel_index(np.argmax(block), block.shape)
-    member = np.flatnonzero((np.abs(ix - bi) <= 1) & (np.abs(iy - bj) <= 1))
+    bi, bj = divmod(int(np.argmax(block)), ny)
+    in_block = np.zeros((nx + 2, ny + 2), dtype=bool)
+    in_block[bi : bi + 3, bj : bj + 3] = True
+    member = in_block[1:-1, 1:-1].ravel()[cell_id]
     pm = p[member]
     total = float(p.sum())
     mean, cov = weighted_estimate(pose[:, member], pm)
-    weight = float(block[bi, bj]) / total if total > 0 else len(member) / len(p)
+    n_member = len(pm)
+    weight = float(block[bi, bj]) / total if total > 0 else n_member / len(p)
     spread = float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))
-    mean_p = float(pm.sum()) / len(member) if len(member) else 0.0
+    mean_p = float(pm.sum()) / n_member if n_member else 0.0
     confidence = min(1.0, max(0.0, mean_p * weight * float(np.exp(-spread / cfg.confidence_spread))))
     return Estimate(float(mean[0]), float(mean[1]), float(mean[2]), cov, confidence, weight)

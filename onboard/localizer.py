@@ -107,6 +107,7 @@ class Localizer:
     # -- internals ------------------------------------------------------------
     def _arrays(self, observations):
         index, bearing, distance, confidence = [], [], [], []
+        max_d = self.cfg.sensor.max_distance
         for o in observations:
             i = self.field.index.get(o.get("landmark"))
             b, d, c = o.get("bearing"), o.get("distance"), o.get("confidence", 1.0)
@@ -115,7 +116,7 @@ class Localizer:
                 continue
             index.append(i)
             bearing.append(b)
-            distance.append(d if _finite(d) and d > 0 else np.nan)
+            distance.append(d if _finite(d) and 0 < d <= max_d else np.nan)
             confidence.append(c)
         self.stats.observations += len(index)
         obs = Observations(

@@ -123,3 +123,32 @@ def test_estimate_finite_confidence_in_unit_range(p):
     est = best_cluster_estimate(pose, p, CARPET, EstimateConfig())
     assert all(math.isfinite(v) for v in (est.x, est.y, est.theta, est.confidence))
     assert 0.0 <= est.confidence <= 1.0
+
+
+observation = st.fixed_dictionaries({
+    "landmark": st.sampled_from(["goal-blue", "goal-yellow", "beacon-pink-yellow", "nowhere"]),
+    "bearing": st.floats(-1e6, 1e6) | st.just(float("nan")),
+    "distance": st.none() | st.floats(0, 1e300) | st.just(float("inf")),
+    "confidence": st.floats(0, 1),
+})
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3), st.floats(-1e3, 1e3),
+                          st.lists(observation, max_size=4)), min_size=1, max_size=6))
+def test_localizer_stays_finite_under_extreme_inputs(steps):
+    from onboard.config import FilterConfig
+    from onboard.distance_correction import DistanceCorrection
+    from onboard.field import load_field
+    from onboard.localizer import Localizer
+
+    loc = Localizer(load_field(), FilterConfig(particles=64), DistanceCorrection((0.1, 1.1, 0.01, 0.001), (0.3, 4.0)))
+    t = 0.0
+    for dx, dy, dth, obs in steps:
+        t += 1 / 30
+        loc.odometry(t, dx, dy, dth)
+        est = loc.landmarks(t, obs)
+        assert np.all(np.isfinite(loc.pf.pose)) and np.all(np.isfinite(loc.pf.p))
+        assert np.all(loc.pf.p >= 0) and np.all(loc.pf.p <= 1)
+        assert all(np.isfinite(v) for v in (est.x, est.y, est.theta, est.confidence))
+        assert 0 <= est.confidence <= 1
