@@ -1,16 +1,42 @@
-"""(measured, actual) distance pairs from logs that carry ground truth."""
+"""(measured, actual) distance samples: derived from logs with ground truth,
+and stored as CSV.
 
+CSV columns: landmark, measured, actual, bearing, count, spread, time
+(m, m, rad, frames averaged, m, s). A sample from a log is one frame
+(count 1, spread 0).
+"""
+
+import csv
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.errors import LeggedMclError
+
+COLUMNS = ("landmark", "measured", "actual", "bearing", "count", "spread", "time")
+
+
+class SamplesError(LeggedMclError):
+    """A samples CSV is missing, malformed or has a bad row."""
+
+
+@dataclass(frozen=True)
+class Sample:
+    landmark: str
+    measured: float
+    actual: float
+    bearing: float
+    count: int = 1
+    spread: float = 0.0
+    time: float = 0.0
+
 
 def samples_from_records(records, field):
-    """Pair every observation with a distance with the true distance from the
-    latest truth pose to the landmark it names. Returns (landmark ids, measured,
-    actual) arrays."""
+    """One Sample per observation with a distance, paired with the true distance
+    from the latest truth pose to the landmark it names."""
     truth = None
-    ids, measured, actual = [], [], []
+    out = []
     for rec in records:
         if rec["type"] == "truth":
             truth = (rec["x"], rec["y"])
@@ -20,7 +46,60 @@ def samples_from_records(records, field):
                 if i is None or o.get("distance") is None:
                     continue
                 lm = field.landmarks[i]
-                ids.append(lm.id)
-                measured.append(o["distance"])
-                actual.append(math.hypot(lm.x - truth[0], lm.y - truth[1]))
-    return np.array(ids), np.array(measured, float), np.array(actual, float)
+                out.append(Sample(lm.id, float(o["distance"]), math.hypot(lm.x - truth[0], lm.y - truth[1]),
+                                  float(o["bearing"]), 1, 0.0, float(rec["t"])))
+    return out
+
+
+def as_arrays(samples):
+    """(measured, actual) arrays of a list of Samples."""
+    return np.array([s.measured for s in samples], float), np.array([s.actual for s in samples], float)
+
+
+def write_samples(path, samples, append=False):
+    """Write (or append, header only for a new file) samples as CSV."""
+    new = not append
+    try:
+        if append:
+            try:
+                new = open(path).read(1) == ""
+            except FileNotFoundError:
+                new = True
+        with open(path, "a" if append else "w", newline="") as f:
+            w = csv.writer(f)
+            if new:
+                w.writerow(COLUMNS)
+            for s in samples:
+                w.writerow([s.landmark, f"{s.measured:.6f}", f"{s.actual:.6f}", f"{s.bearing:.6f}", s.count,
+                            f"{s.spread:.6f}", f"{s.time:.3f}"])
+    except OSError as e:
+        raise SamplesError(f"{path}: cannot write: {e.strerror}") from None
+
+
+def read_samples(path):
+    """Read a samples CSV; SamplesError names the row and column at fault."""
+    try:
+        f = open(path, newline="")
+    except OSError as e:
+        raise SamplesError(f"{path}: cannot open: {e.strerror}") from None
+    with f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None or [h.strip() for h in header[: len(COLUMNS)]] != list(COLUMNS):
+            raise SamplesError(f"{path}: first row must be the header {','.join(COLUMNS)}")
+        out = []
+        for row_no, row in enumerate(reader, start=2):
+            if not row:
+                continue
+            if len(row) < len(COLUMNS):
+                raise SamplesError(f"{path}: row {row_no}: expected {len(COLUMNS)} columns, got {len(row)}")
+            values = {}
+            for name, cell, kind in zip(COLUMNS, row, (str, float, float, float, int, float, float)):
+                try:
+                    values[name] = kind(cell)
+                except ValueError:
+                    raise SamplesError(f"{path}: row {row_no}: column '{name}': not a number: {cell!r}") from None
+                if kind is float and not math.isfinite(values[name]):
+                    raise SamplesError(f"{path}: row {row_no}: column '{name}': not finite")
+            out.append(Sample(**values))
+    return out

@@ -153,10 +153,10 @@ def test_sim_fitted_calibration_removes_the_bias(field, calibration):
     brings the worst relative error from ~20 % down to the paper's ~5 % scale."""
     import numpy as np
 
-    from calib.samples import samples_from_records
+    from calib.samples import as_arrays, samples_from_records
     from hal.scenarios import simulate
 
-    _, measured, actual = samples_from_records(simulate(field, "random-walk", 60, seed=99), field)
+    measured, actual = as_arrays(samples_from_records(simulate(field, "random-walk", 60, seed=99), field))
     inside = (measured > calibration.valid_range[0]) & (measured < calibration.valid_range[1])
     raw_rel = (measured - actual) / actual
     fixed_rel = (calibration.correct(measured)[0] - actual) / actual

@@ -7,13 +7,14 @@ import sys
 from onboard import __version__
 from onboard.errors import LeggedMclError
 
-from tools import bench, demo, replay_cmd, sim_cmd
+from tools import bench, calib_cmd, demo, replay_cmd, sim_cmd
 
 COMMANDS = {
     "demo": demo,
     "sim": sim_cmd,
     "replay": replay_cmd,
     "bench": bench,
+    "calib": calib_cmd,
 }
 
 

@@ -6,7 +6,7 @@ distances, and a cubic is fitted. It never reads the simulator's bias formula.
 """
 
 from calib.fit import fit_polynomial
-from calib.samples import samples_from_records
+from calib.samples import as_arrays, samples_from_records
 from hal.scenarios import simulate
 from hal.simulator import SimConfig
 
@@ -16,5 +16,5 @@ CALIBRATION_SEED = 1_000_003  # a run of its own, apart from any evaluation seed
 def simulated_calibration(field, sim_cfg=SimConfig(), seconds=120.0, seed=CALIBRATION_SEED, degree=3):
     """Fit eq. 11 on a simulated random walk of `seconds`; returns a DistanceCorrection."""
     records = simulate(field, "random-walk", seconds, seed=seed, sim_cfg=sim_cfg)
-    _, measured, actual = samples_from_records(records, field)
-    return fit_polynomial(measured, actual, degree=degree)
+    cal, _ = fit_polynomial(*as_arrays(samples_from_records(records, field)), degree=degree)
+    return cal
