@@ -10,6 +10,12 @@ def wrap_angle(a):
     return (np.asarray(a) + np.pi) % TWO_PI - np.pi
 
 
+def wrap_angle_fast(a):
+    """Wrap angle(s) to [-pi, pi] (either end for an exact odd multiple of pi).
+    Cheaper than `wrap_angle` on arrays: rounding instead of a floating modulo."""
+    return a - TWO_PI * np.rint(a * (1.0 / TWO_PI))
+
+
 def circular_mean(angles, weights=None):
     """Weighted circular mean of `angles` (rad), in [-pi, pi].
 

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.angles import wrap_angle_fast
+
 
 @dataclass(frozen=True)
 class Estimate:
@@ -34,7 +36,7 @@ def weighted_estimate(pose, w):
     mx, my = pose[:2] @ wn
     mt = float(np.arctan2(np.sin(pose[2]) @ wn, np.cos(pose[2]) @ wn))
     d = pose - np.array([[mx], [my], [mt]])
-    d[2] = (d[2] + np.pi) % (2 * np.pi) - np.pi
+    d[2] = wrap_angle_fast(d[2])
     cov = (d * wn) @ d.T
     return np.array([mx, my, mt]), cov
 
@@ -56,16 +58,18 @@ def best_cluster_estimate(pose, p, carpet, cfg):
     # far edge needs clamping into the last cell.
     cells = ((pose[:2] - np.array([[xmin], [ymin]])) * (1.0 / cell)).astype(np.intp)
     np.minimum(cells, np.array([[nx - 1], [ny - 1]]), out=cells)
-    cell_id = cells[0] * ny + cells[1]
-    grid = np.zeros((nx + 2, ny + 2))  # one empty cell of padding on every side
-    grid[1:-1, 1:-1] = np.bincount(cell_id, weights=p, minlength=nx * ny).reshape(nx, ny)
-    # 3x3 box sum: block (i, j) covers cells i-1..i+1, j-1..j+1 (padded i..i+2, j..j+2).
+    # Cell ids on a grid padded by one empty cell on every side, so the 3x3 box
+    # sums below need no edge cases.
+    py = ny + 2
+    cell_id = cells[0] * py + cells[1] + (py + 1)
+    grid = np.bincount(cell_id, weights=p, minlength=(nx + 2) * py).reshape(nx + 2, py)
+    # 3x3 box sum: block (i, j) covers padded cells i..i+2, j..j+2.
     rows = grid[:-2] + grid[1:-1] + grid[2:]
     block = rows[:, :-2] + rows[:, 1:-1] + rows[:, 2:]
     bi, bj = divmod(int(np.argmax(block)), ny)
-    in_block = np.zeros((nx + 2, ny + 2), dtype=bool)
+    in_block = np.zeros((nx + 2, py), dtype=bool)
     in_block[bi : bi + 3, bj : bj + 3] = True
-    member = in_block[1:-1, 1:-1].ravel()[cell_id]
+    member = in_block.ravel()[cell_id]
     pm = p[member]
     total = float(p.sum())
     mean, cov = weighted_estimate(pose[:, member], pm)

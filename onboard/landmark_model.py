@@ -7,15 +7,15 @@ the field's landmarks, `bearing` (rad, body frame, CCW, 0 ahead), `distance`
 
 import numpy as np
 
-from onboard.angles import TWO_PI
+from onboard.angles import wrap_angle_fast
 
 
 def bearing_similarity(measured, expected, sharpness=50.0):
-    """Eq. 4: s = exp(-50 w^2) if w < 1 else exp(-50 (2 - w)^2), w = |a_meas - a_exp| / pi,
-    the difference taken in [0, 2 pi)."""
-    w = np.abs((measured - expected) % TWO_PI) / np.pi
-    w = np.where(w < 1.0, w, 2.0 - w)
-    return np.exp(-sharpness * w * w)
+    """Eq. 4: s = exp(-50 w^2) if w < 1 else exp(-50 (2 - w)^2), w = |a_meas - a_exp| / pi
+    with the difference in [0, 2 pi). Both branches are exp(-50 (d / pi)^2) for the
+    difference d wrapped to [-pi, pi], which is what is computed."""
+    w = wrap_angle_fast(measured - expected)
+    return np.exp((-sharpness / (np.pi * np.pi)) * (w * w))
 
 
 def distance_similarity(measured, expected, sigma_rel):

@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 
+from onboard.angles import wrap_angle_fast
+
 
 def motion_sigmas(dx, dy, dtheta, dt, noise):
     """Standard deviations (translation m, rotation rad) of one increment.
@@ -36,7 +38,5 @@ def sample_motion(pose, dx, dy, dtheta, dt, noise, rng):
     c, s = np.cos(mid), np.sin(mid)
     pose[0] += c * ldx - s * ldy
     pose[1] += s * ldx + c * ldy
-    pose[2] += ldt + math.pi  # wrap to [-pi, pi) in place
-    pose[2] %= 2.0 * math.pi
-    pose[2] -= math.pi
+    pose[2] = wrap_angle_fast(pose[2] + ldt)
     return pose

@@ -9,6 +9,7 @@ the estimate.
 
 import numpy as np
 
+from onboard.angles import wrap_angle
 from onboard.estimate import best_cluster_estimate
 from onboard.motion_model import sample_motion
 
@@ -61,8 +62,7 @@ class ParticleFilter:
         e = self.rng.standard_normal((3, self.n))
         self.pose[0] = x + sigma_xy * e[0]
         self.pose[1] = y + sigma_xy * e[1]
-        self.pose[2] = theta + sigma_theta * e[2]
-        self.pose[2] = (self.pose[2] + np.pi) % (2 * np.pi) - np.pi
+        self.pose[2] = wrap_angle(theta + sigma_theta * e[2])
         self.p[:] = self.initial_probability
         self.keep_on_carpet()
 

@@ -89,7 +89,7 @@ def test_motion_keeps_particles_finite_on_carpet(dx, dy, dth, dt):
     pf.reset_uniform()
     pf.predict(dx, dy, dth, dt, MotionNoise())
     assert np.all(np.isfinite(pf.pose))
-    assert np.all(pf.pose[2] >= -math.pi) and np.all(pf.pose[2] < math.pi)
+    assert np.all(pf.pose[2] >= -math.pi) and np.all(pf.pose[2] <= math.pi)
     assert pf.pose[0].min() >= -2.5 and pf.pose[0].max() <= 2.5
 
 
