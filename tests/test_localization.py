@@ -10,7 +10,7 @@ from hal.scenarios import simulate
 from onboard.config import FilterConfig, apply_condition
 from onboard.distance_correction import IDENTITY
 from onboard.log_replay import replay_records
-from tools.metrics import pose_errors
+from tools.metrics import pose_errors, time_to_localize
 
 
 def errors(field, cfg, cal, scenario, seconds, seed, **kw):
@@ -23,9 +23,9 @@ def test_global_localization_from_uniform_prior(field, calibration):
     cfg = apply_condition(FilterConfig(), "all")
     ok_seeds = 0
     for seed in range(20):
-        pos, ang = errors(field, cfg, calibration, "random-walk", 15.0, seed)
-        ok = (pos < 0.20) & (ang < np.radians(10))
-        ok_seeds += bool(ok.any())
+        steps = list(replay_records(simulate(field, "random-walk", 15.0, seed=seed), cfg, calibration, seed=seed))
+        t = time_to_localize(steps, 0.20, np.radians(10))
+        ok_seeds += t is not None and t <= 15.0
     assert ok_seeds >= 19
 
 

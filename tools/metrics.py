@@ -31,3 +31,14 @@ def format_errors(pos, ang) -> str:
     return (f"position error mean {100 * p['mean']:.1f} cm, median {100 * p['median']:.1f} cm, "
             f"p95 {100 * p['p95']:.1f} cm; angle error mean {a['mean']:.1f} deg, "
             f"median {a['median']:.1f} deg, p95 {a['p95']:.1f} deg ({len(pos)} frames)")
+
+
+def time_to_localize(steps, max_position=0.20, max_angle=np.radians(10.0)):
+    """Seconds from the first frame until the estimate is first within max_position m
+    and max_angle rad of the truth; None if it never is."""
+    with_truth = [s for s in steps if s.truth is not None]
+    pos, ang = pose_errors(with_truth)
+    ok = np.flatnonzero((pos < max_position) & (ang < max_angle))
+    if len(ok) == 0:
+        return None
+    return with_truth[ok[0]].t - with_truth[0].t

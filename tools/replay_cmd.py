@@ -9,7 +9,7 @@ from onboard.log_replay import LogReplay
 from onboard.logformat import read_log
 
 from tools.common import add_filter_options, calibration, filter_config
-from tools.metrics import format_errors, pose_errors
+from tools.metrics import format_errors, pose_errors, time_to_localize
 
 HELP = "run the filter over a log and write its estimates"
 
@@ -68,6 +68,9 @@ def run(args):
         pos, ang = pose_errors(steps)
         if len(pos):
             print(format_errors(pos, ang), file=info)
+            t_loc = time_to_localize(steps)
+            print("localized (within 20 cm and 10 deg) after "
+                  + (f"{t_loc:.2f} s" if t_loc is not None else "never"), file=info)
     if failure is not None:
         kept = f"; the {len(steps)} estimates before it were written to {args.out}" if args.out and args.out != "-" else ""
         raise LogError(f"{failure}{kept}")
