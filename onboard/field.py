@@ -6,7 +6,6 @@ theta counter-clockwise; metres. A field is one TOML file (see
 one from the same keys (used for fields inlined in a log header).
 """
 
-import math
 from dataclasses import dataclass, field as dc_field
 from pathlib import Path
 
@@ -151,9 +150,3 @@ def load_field(name_or_path=None) -> Field:
             known = sorted(p.stem for p in FIELDS_DIR.glob("*.toml"))
             raise ConfigError(f"unknown field '{name_or_path}' (known: {', '.join(known)}; or give a .toml path)")
     return field_from_dict(read_toml(path), where=str(path))
-
-
-def field_distance_max(field: Field) -> float:
-    """Diagonal of the carpet (m): the longest distance at which anything is seen."""
-    x0, x1, y0, y1 = field.carpet
-    return math.hypot(x1 - x0, y1 - y0)

@@ -17,7 +17,6 @@ import time
 import numpy as np
 
 from hal.scenarios import simulate
-from onboard.config import FilterConfig
 from onboard.errors import LeggedMclError
 from onboard.field import load_field
 from onboard.localizer import Localizer
@@ -64,10 +63,6 @@ def run_cycles(loc, cycles, n, timer=None):
     return times
 
 
-def make_localizer(field, cfg, cal, seed):
-    return Localizer(field, cfg, cal, seed=seed)
-
-
 def run(args):
     cfg = filter_config(args)
     field, cycles = bench_input()
@@ -75,7 +70,7 @@ def run(args):
     if args.cycles is not None:
         if args.cycles < 0:
             raise LeggedMclError(f"--cycles must be >= 0, got {args.cycles}")
-        run_cycles(make_localizer(field, cfg, cal, args.seed), cycles, args.cycles)
+        run_cycles(Localizer(field, cfg, cal, seed=args.seed), cycles, args.cycles)
         return 0
     if args.instructions:
         return count_instructions(args, cfg)
@@ -88,7 +83,7 @@ def run(args):
     print(f"{'particles':>9} {'median us':>10} {'p99 us':>9} {'mean us':>9}")
     medians = []
     for n in counts:
-        loc = make_localizer(field, dataclasses.replace(cfg, particles=n), cal, args.seed)
+        loc = Localizer(field, dataclasses.replace(cfg, particles=n), cal, seed=args.seed)
         run_cycles(loc, cycles, 60)  # warm up
         t = run_cycles(loc, cycles, args.repeat, time.perf_counter) * 1e6
         medians.append(np.median(t))

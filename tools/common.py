@@ -1,7 +1,10 @@
 """Options shared by several subcommands, and what they resolve to."""
 
+import dataclasses
+
 from onboard.config import CONDITIONS, apply_condition, load_config
 from onboard.distance_correction import load_calibration
+from onboard.errors import ConfigError
 
 
 def add_filter_options(p, seed_help="seed of the filter's random numbers"):
@@ -17,11 +20,7 @@ def filter_config(args):
     cfg = load_config(args.config)
     if args.condition:
         cfg = apply_condition(cfg, args.condition)
-    if getattr(args, "particles", None):
-        import dataclasses
-
-        from onboard.errors import ConfigError
-
+    if getattr(args, "particles", None) is not None:
         if args.particles < 1:
             raise ConfigError(f"--particles must be >= 1, got {args.particles}")
         cfg = dataclasses.replace(cfg, particles=args.particles)

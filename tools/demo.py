@@ -10,7 +10,7 @@ from hal.simulator import SimConfig
 from onboard.field import load_field
 from onboard.log_replay import LogReplay
 
-from tools.common import add_filter_options, filter_config
+from tools.common import add_filter_options, calibration, filter_config
 from tools.metrics import format_errors, pose_errors
 from tools.sim_calibration import simulated_calibration
 
@@ -31,17 +31,13 @@ def run(args):
     if args.condition is None and args.config is None:
         print("condition all (history, distance updates, distance correction); --condition to change")
     start = time.perf_counter()
-    cal = None
+    cal = calibration(args)
     if cfg.distance_correction and not args.calibration:
         cal = simulated_calibration(field)
         lo, hi = cal.valid_range
         print(f"fitted the distance correction on a separate simulated calibration run: "
               f"actual = {' + '.join(f'{c:.4g} X^{k}' for k, c in enumerate(cal.coefficients))} "
               f"for measured {lo:.2f}..{hi:.2f} m")
-    else:
-        from onboard.distance_correction import load_calibration
-
-        cal = load_calibration(args.calibration)
     records = simulate(field, "figure-8", args.seconds, seed=args.seed, sim_cfg=SimConfig(), disturbance="mixed",
                        every=args.every)
     replay = LogReplay(next(records), cfg, cal, args.seed, field)
