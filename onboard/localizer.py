@@ -109,9 +109,13 @@ class Localizer:
         index, bearing, distance, confidence = [], [], [], []
         max_d = self.cfg.sensor.max_distance
         for o in observations:
-            i = self.field.index.get(o.get("landmark"))
+            lid = o.get("landmark") if isinstance(o, dict) else None
+            i = self.field.index.get(lid) if isinstance(lid, str) else None
+            if i is None:
+                self.stats.rejected_observations += 1
+                continue
             b, d, c = o.get("bearing"), o.get("distance"), o.get("confidence", 1.0)
-            if i is None or not _finite(b) or not _finite(c) or not 0.0 <= c <= 1.0:
+            if not _finite(b) or not _finite(c) or not 0.0 <= c <= 1.0:
                 self.stats.rejected_observations += 1
                 continue
             index.append(i)
@@ -125,7 +129,8 @@ class Localizer:
         if self.cfg.distance_correction and not self.calibration.is_identity and len(obs):
             ranged = np.isfinite(obs.distance)
             corrected, in_range = self.calibration.correct(np.where(ranged, obs.distance, 1.0))
-            obs.distance = np.where(ranged, corrected, np.nan)
+            # a correction extrapolated far below its range can reach zero: no distance then
+            obs.distance = np.where(ranged & (corrected > 0), corrected, np.nan)
             outside = ranged & ~in_range
             obs.confidence = np.where(outside, obs.confidence * self.cfg.sensor.out_of_range_confidence, obs.confidence)
         return obs

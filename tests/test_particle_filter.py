@@ -125,24 +125,27 @@ def test_estimate_finite_confidence_in_unit_range(p):
     assert 0.0 <= est.confidence <= 1.0
 
 
-observation = st.fixed_dictionaries({
+observation = st.one_of(st.integers(), st.none(), st.fixed_dictionaries({"landmark": st.lists(st.integers())}),
+                        st.fixed_dictionaries({
     "landmark": st.sampled_from(["goal-blue", "goal-yellow", "beacon-pink-yellow", "nowhere"]),
     "bearing": st.floats(-1e6, 1e6) | st.just(float("nan")),
-    "distance": st.none() | st.floats(0, 1e300) | st.just(float("inf")),
+    "distance": st.none() | st.floats(0, 20) | st.floats(0, 1e300) | st.just(float("inf")),
     "confidence": st.floats(0, 1),
-})
+}))
 
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3), st.floats(-1e3, 1e3),
-                          st.lists(observation, max_size=4)), min_size=1, max_size=6))
-def test_localizer_stays_finite_under_extreme_inputs(steps):
+                          st.lists(observation, max_size=4)), min_size=1, max_size=6),
+       st.sampled_from([(0.1, 1.1, 0.01, 0.001), (-2.0, 1.0, 0.3, -0.2)]))
+def test_localizer_stays_finite_under_extreme_inputs(steps, coefficients):
     from onboard.config import FilterConfig
     from onboard.distance_correction import DistanceCorrection
     from onboard.field import load_field
     from onboard.localizer import Localizer
 
-    loc = Localizer(load_field(), FilterConfig(particles=64), DistanceCorrection((0.1, 1.1, 0.01, 0.001), (0.3, 4.0)))
+    # the second correction goes negative below its range (extrapolated: -2 m at 0 m)
+    loc = Localizer(load_field(), FilterConfig(particles=64), DistanceCorrection(coefficients, (0.3, 4.0)))
     t = 0.0
     for dx, dy, dth, obs in steps:
         t += 1 / 30
