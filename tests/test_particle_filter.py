@@ -155,3 +155,17 @@ def test_localizer_stays_finite_under_extreme_inputs(steps, coefficients):
         assert np.all(loc.pf.p >= 0) and np.all(loc.pf.p <= 1)
         assert all(np.isfinite(v) for v in (est.x, est.y, est.theta, est.confidence))
         assert 0 <= est.confidence <= 1
+
+
+@settings(max_examples=80)
+@given(arrays(float, 30, elements=st.floats(1e-300, 1e300)), st.floats(1e-100, 1e100))
+def test_estimate_normalises_weights(w, scale):
+    """Only relative probabilities matter: scaling every weight changes nothing."""
+    rng = np.random.default_rng(0)
+    pose = np.vstack([rng.uniform(-2, 2, 30), rng.uniform(-1, 1, 30), rng.uniform(-3, 3, 30)])
+    w = w / w.max()  # keep the sum finite
+    m1, c1 = weighted_estimate(pose, w)
+    m2, c2 = weighted_estimate(pose, w * scale)
+    assert np.all(np.isfinite(m1)) and np.all(np.isfinite(c1))
+    np.testing.assert_allclose(m1, m2, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(c1, c2, rtol=1e-9, atol=1e-12)
