@@ -11,7 +11,10 @@ Noise model (all in `SimConfig`, every number configurable):
   the landmark's apparent size in pixels; a few detections are misread as
   another landmark of the same kind.
 - odometry: the walk engine reports the commanded displacement; the body truly
-  moves a noisy, systematically shorter (slip) and slightly curving version of it.
+  moves a noisy, systematically shorter (slip) and slightly curving version of
+  the velocity it has actually reached, which follows the command with a first-
+  order lag (a legged walk needs a few steps to speed up or stop), so odometry
+  is worst when the command changes abruptly (the paper's motion-model problem).
 Disturbances: collision (body held, odometry runs on) and kidnap (teleport).
 Seeded and deterministic: one numpy Generator drives everything.
 """
@@ -52,11 +55,14 @@ class SimConfig:
     odometry_sigma_rotation: float = 0.05  # relative, per step
     max_speed: float = 0.3  # m/s forward (ERS-7 walk)
     max_turn_rate: float = 1.5  # rad/s
+    walk_time_constant: float = 0.25  # s: the body's velocity follows the command with this lag
 
     def validate(self):
         for name in ("rate", "fov", "max_range", "bias_range", "confidence_pixels", "max_speed", "max_turn_rate"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0")
+        if self.walk_time_constant < 0:
+            raise ValueError("walk_time_constant must be >= 0")
         for name in ("detect_near", "detect_far", "distance_dropout", "misread_rate", "bias_far"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be in [0, 1]")
@@ -89,14 +95,16 @@ class Simulator:
         self.pan = 0.0
         self.pan_dir = 1.0
         self.held_until = -1.0  # collision: body held while t < held_until
+        self.velocity = np.zeros(3)  # the body's actual walk velocity (robot frame)
         self.kinds = [lm.kind for lm in field.landmarks]
 
     @property
     def dt(self):
         return 1.0 / self.cfg.rate
 
-    def step(self, vx, vy, vtheta):
-        """Advance one frame under a walk command (m/s, m/s, rad/s, robot frame).
+    def step(self, vx, vy, vtheta, pan=None):
+        """Advance one frame under a walk command (m/s, m/s, rad/s, robot frame) and,
+        optionally, a head pan command (rad; None: the head scans by itself).
         Returns the odometry increment (dx, dy, dtheta) the walk engine reports."""
         c, dt, rng = self.cfg, self.dt, self.rng
         speed = math.hypot(vx, vy)
@@ -105,15 +113,18 @@ class Simulator:
         vtheta = float(np.clip(vtheta, -c.max_turn_rate, c.max_turn_rate))
         odo = (vx * dt, vy * dt, vtheta * dt)
         self.t += dt
-        self._pan_head()
+        self._move_head(pan)
+        lag = 1.0 - math.exp(-dt / c.walk_time_constant) if c.walk_time_constant > 0 else 1.0
+        self.velocity += lag * (np.array([vx, vy, vtheta]) - self.velocity)
         if self.t < self.held_until:
             return odo  # collision: legs move, body does not
         e = rng.standard_normal(3)
-        trans = math.hypot(odo[0], odo[1])
+        v = self.velocity * dt
+        trans = math.hypot(v[0], v[1])
         k = 1.0 - c.slip_translation
-        tdx = odo[0] * k * (1 + c.odometry_sigma_translation * e[0])
-        tdy = odo[1] * k * (1 + c.odometry_sigma_translation * e[1])
-        tdt = odo[2] * (1 - c.slip_rotation) * (1 + c.odometry_sigma_rotation * e[2]) + c.drift * trans
+        tdx = v[0] * k * (1 + c.odometry_sigma_translation * e[0])
+        tdy = v[1] * k * (1 + c.odometry_sigma_translation * e[1])
+        tdt = v[2] * (1 - c.slip_rotation) * (1 + c.odometry_sigma_rotation * e[2]) + c.drift * trans
         x, y, th = self.pose
         mid = th + 0.5 * tdt
         x += math.cos(mid) * tdx - math.sin(mid) * tdy
@@ -122,8 +133,13 @@ class Simulator:
         self.pose = np.array([min(max(x, xmin), xmax), min(max(y, ymin), ymax), float(wrap_angle(th + tdt))])
         return odo
 
-    def _pan_head(self):
+    def _move_head(self, target):
         c = self.cfg
+        if target is not None:  # commanded: move towards it at the head's speed
+            target = min(max(target, -c.head_pan_limit), c.head_pan_limit)
+            step = c.head_pan_speed * self.dt
+            self.pan += min(max(target - self.pan, -step), step)
+            return
         self.pan += self.pan_dir * c.head_pan_speed * self.dt
         if abs(self.pan) > c.head_pan_limit:
             self.pan = math.copysign(2 * c.head_pan_limit - abs(self.pan), self.pan)
@@ -169,4 +185,9 @@ class Simulator:
         """Teleport to a random spot on the field with a random heading."""
         hx, hy = self.field.length / 2 - 0.3, self.field.width / 2 - 0.3
         u = self.rng.random(3)
-        self.pose = np.array([hx * (2 * u[0] - 1), hy * (2 * u[1] - 1), math.pi * (2 * u[2] - 1)])
+        self.place((hx * (2 * u[0] - 1), hy * (2 * u[1] - 1), math.pi * (2 * u[2] - 1)))
+
+    def place(self, pose):
+        """Pick the robot up and put it down at `pose` (x, y, theta), standing still."""
+        self.pose = np.array(pose, dtype=float)
+        self.velocity[:] = 0.0

@@ -110,9 +110,13 @@ class ReseedConfig:
     the particles, smoothed over frames with weight `smoothing`. When it falls
     below `fit_threshold`, a fraction max_fraction * (1 - fit / fit_threshold)
     of the particles (the least probable) is replaced by poses triangulated
-    from the landmarks seen, jittered by the measurement noise below."""
+    from the landmarks seen, jittered by the measurement noise below.
+    `single_landmark`: with only one ranged landmark to go on, seed a circle of
+    candidates around it (our addition: the paper's reseeding needs two or
+    three landmarks)."""
 
     enabled: bool = True
+    single_landmark: bool = True
     fit_threshold: float = 0.8
     max_fraction: float = 0.25
     smoothing: float = 0.3

@@ -72,7 +72,8 @@ def triangulate(landmark_xy, bearing, distance, n, rng, cfg):
 
     Uses the most constraining methods the observations allow: two ranges
     (two or more distances) and three bearings (three or more landmarks), half
-    each when both apply; a circle around a single ranged landmark otherwise.
+    each when both apply; otherwise a circle around a single ranged landmark
+    (when cfg.single_landmark).
     Noise: bearing cfg.bearing_sigma rad, distance cfg.distance_sigma relative.
     """
     k = len(bearing)
@@ -82,7 +83,7 @@ def triangulate(landmark_xy, bearing, distance, n, rng, cfg):
         methods.append("ranges")
     if k >= 3:
         methods.append("bearings")
-    if not methods and len(ranged) == 1:
+    if not methods and len(ranged) == 1 and cfg.single_landmark:
         methods.append("circle")
     if not methods or n <= 0:
         return np.zeros((3, 0))

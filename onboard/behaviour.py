@@ -1,0 +1,82 @@
+"""Behaviour: where the robot walks and looks, steered by the filter's estimate
+(never by truth), so localization errors show up as they do on a robot.
+
+- `go_to_point`: walk to a target pose (x, y, theta). With the paper's extended
+  motion model it walks at full speed far from the target and slows
+  progressively inside `slow_radius` (300 mm); without it, full speed until it
+  believes it has arrived, which overshoots when odometry lags the walk.
+- `HeadScanner`: the head pans back and forth over +-pan_limit, while walking
+  and while standing, so the 56.9 deg camera sweeps the landmarks.
+"""
+
+import math
+from dataclasses import dataclass
+
+from onboard.angles import wrap_angle
+
+
+@dataclass(frozen=True)
+class BehaviourConfig:
+    max_speed: float = 0.3  # m/s
+    max_turn_rate: float = 1.5  # rad/s
+    turn_gain: float = 2.0  # 1/s: turn rate per rad of heading error
+    extended_motion_model: bool = True
+    slow_radius: float = 0.3  # m: inside it the extended model slows down
+    min_speed_fraction: float = 0.1  # of max_speed, at the target (the paper: "almost 0")
+    align_radius: float = 0.5  # m: inside it, turn to the target heading and strafe
+    arrive_distance: float = 0.05  # m: arrived when the estimate is this close ...
+    arrive_angle: float = math.radians(8.0)  # rad ... and this well aligned
+    pan_limit: float = math.radians(80.0)  # rad
+    pan_speed: float = math.radians(100.0)  # rad/s
+
+    def validate(self):
+        for name in ("max_speed", "max_turn_rate", "turn_gain", "slow_radius", "align_radius",
+                     "arrive_distance", "arrive_angle", "pan_limit", "pan_speed"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0")
+        if not 0 < self.min_speed_fraction <= 1:
+            raise ValueError("min_speed_fraction must be in (0, 1]")
+
+
+def walk_speed(distance, cfg: BehaviourConfig):
+    """Forward speed (m/s) at `distance` m from the target: the extended motion model
+    scales it down linearly inside slow_radius, never below min_speed_fraction."""
+    if not cfg.extended_motion_model:
+        return cfg.max_speed
+    return cfg.max_speed * min(1.0, max(cfg.min_speed_fraction, distance / cfg.slow_radius))
+
+
+def go_to_point(estimate, target, cfg: BehaviourConfig):
+    """Walk command towards `target` (x, y, theta) from the estimated pose (x, y, theta).
+
+    Returns ((vx, vy, vtheta) robot frame, arrived). Far away the robot faces
+    where it walks; inside align_radius it strafes and turns to the target heading."""
+    x, y, th = estimate
+    tx, ty, tth = target
+    dx, dy = tx - x, ty - y
+    dist = math.hypot(dx, dy)
+    heading_error = float(wrap_angle(tth - th))
+    if dist < cfg.arrive_distance and abs(heading_error) < cfg.arrive_angle:
+        return (0.0, 0.0, 0.0), True
+    bearing = float(wrap_angle(math.atan2(dy, dx) - th))  # of the target, body frame
+    speed = 0.0 if dist < cfg.arrive_distance else walk_speed(dist, cfg)
+    if dist > cfg.align_radius:
+        turn = bearing  # face the way we walk
+        speed *= max(0.0, math.cos(bearing))  # turn first when facing away
+    else:
+        turn = heading_error
+    vtheta = max(-cfg.max_turn_rate, min(cfg.max_turn_rate, cfg.turn_gain * turn))
+    return (speed * math.cos(bearing), speed * math.sin(bearing), vtheta), False
+
+
+class HeadScanner:
+    """Triangle-wave head pan over +-pan_limit at pan_speed: `pan(t)` (rad) for time t (s)."""
+
+    def __init__(self, cfg: BehaviourConfig):
+        self.cfg = cfg
+
+    def pan(self, t):
+        c = self.cfg
+        period = 4.0 * c.pan_limit / c.pan_speed
+        phase = (t % period) / period  # 0..1: 0 -> +limit -> 0 -> -limit -> 0
+        return c.pan_limit * (4.0 * phase if phase < 0.25 else 2.0 - 4.0 * phase if phase < 0.75 else 4.0 * phase - 4.0)
