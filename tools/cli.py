@@ -7,7 +7,7 @@ import sys
 from onboard import __version__
 from onboard.errors import LeggedMclError
 
-from tools import bench, calib_cmd, demo, replay_cmd, sim_cmd
+from tools import bench, calib_cmd, demo, experiment_cmd, replay_cmd, sim_cmd
 
 COMMANDS = {
     "demo": demo,
@@ -15,6 +15,7 @@ COMMANDS = {
     "replay": replay_cmd,
     "bench": bench,
     "calib": calib_cmd,
+    "experiment": experiment_cmd,
 }
 
 

@@ -1,0 +1,223 @@
+"""The experiment report: report.md (our figures beside the paper's, p-values,
+the checks the reproduction must pass), results.json (every raw sample) and
+PNG plots. Statistics with scipy, plots with matplotlib (the tools extra)."""
+
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+PAPER_FILE = Path(__file__).resolve().parent / "data" / "paper_results.toml"
+LABELS = {"none": "None", "hst": "HST", "dst": "DST", "fa": "FA", "dst+fa": "DST+FA", "all": "All",
+          "ours": "ours (All + single-landmark reseeding)", "emm": "Extended MM"}
+TTEST = "Student's two-sample t-test, equal variances, two-sided (scipy.stats.ttest_ind), against None"
+
+
+def _paper():
+    with PAPER_FILE.open("rb") as f:
+        return tomllib.load(f)
+
+
+def _pvalue(a, b):
+    from scipy.stats import ttest_ind
+
+    if len(a) < 2 or len(b) < 2 or (np.std(a) == 0 and np.std(b) == 0):
+        return float("nan")
+    return float(ttest_ind(a, b, equal_var=True).pvalue)
+
+
+def _fmt_p(p):
+    return "-" if not math.isfinite(p) else (f"{p:.2g}" if p >= 1e-15 else "<1e-15")
+
+
+def _fmt_paper(v):
+    if v is None:
+        return "n/a"
+    return f"{v[0]:g} ± {v[1]:g}" if len(v) > 1 else f"{v[0]:g}"
+
+
+def _stat(values, scale):
+    v = np.asarray(values, float) * scale
+    return v, f"{v.mean():.2f} ± {v.std(ddof=1) if len(v) > 1 else 0.0:.2f}"
+
+
+def _collect(runs, field):
+    """Concatenate a per-run list field over runs."""
+    out = []
+    for r in runs:
+        x = r[field]
+        out.extend(x if isinstance(x, list) else [x])
+    return out
+
+
+def _table(title, rows, unit_cols, paper, baseline="none"):
+    """rows: key -> {col: samples (already scaled)}; unit_cols: [(col, header, paper_key)]."""
+    head = "| condition | " + " | ".join(f"{h} | p | paper" for _, h, _ in unit_cols) + " |"
+    sep = "|---|" + "---:|---:|---:|" * len(unit_cols)
+    lines = [f"### {title}", "", head, sep]
+    for key, cols in rows.items():
+        cells = []
+        for col, _, pkey in unit_cols:
+            v = np.asarray(cols[col])
+            p = _pvalue(v, np.asarray(rows[baseline][col])) if key != baseline and baseline in rows else float("nan")
+            sd = v.std(ddof=1) if len(v) > 1 else 0.0
+            cells.append(f"{v.mean():.2f} ± {sd:.2f} | {_fmt_p(p)} | {_fmt_paper(paper.get(pkey, {}).get(key))}")
+        lines.append(f"| {LABELS.get(key, key)} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def write_report(out: Path, results: dict, meta: dict):
+    """Write report.md, results.json and plots; return the check lines."""
+    paper = _paper()
+    (out / "results.json").write_text(json.dumps({"meta": meta, "results": results}, indent=1))
+    md = [f"# Reproduction of the legged-robot MCL paper's experiments", "",
+          f"Command: `{meta['command']}`  ", f"Date: {meta['date']}; {meta['runs']} runs per condition; "
+          f"seeds from {meta['seed']}; {meta['seconds']:.0f} s on {meta['jobs']} worker(s).", "",
+          "Simulator: `hal/simulator.py` at its defaults; the distance correction (FA) is fitted on a "
+          "separate simulated calibration run. The paper's six conditions use the paper's reseeding "
+          "(triangulation needs two ranged or three seen landmarks); `ours` is condition All with "
+          "legged-mcl's default filter, which also reseeds from a single ranged landmark.", "",
+          f"p-values: {TTEST}. Paper figures are the published ones (`tools/data/paper_results.toml`); "
+          "'n/a' where the source text is illegible.", ""]
+    checks = []
+    rows = {}
+    if "accuracy" in results:
+        acc = results["accuracy"]
+        rows = {k: {"pos": np.asarray(_collect(acc[k], "position")) * 100,
+                    "ang": np.degrees(_collect(acc[k], "angle")),
+                    "time": np.asarray(_collect(acc[k], "time"))} for k in _ordered(acc)}
+        timeouts = {k: sum(r["timeouts"] for r in acc[k]) for k in acc}
+        md += _table("Table I: error at each of the 14 points when the robot believes it has arrived",
+                     rows, [("pos", "position (cm)", "position_cm"), ("ang", "angle (deg)", "angle_deg")],
+                     {"position_cm": paper["accuracy"]["position_cm"], "angle_deg": paper["accuracy"]["angle_deg"]})
+        md += _table("Table II: time per run (s)", rows, [("time", "time (s)", "time_s")],
+                     {"time_s": paper["accuracy"]["time_s"]})
+        md += [f"Points not reached within {40} s (error taken there): "
+               + ", ".join(f"{LABELS.get(k, k)} {v}" for k, v in timeouts.items()), ""]
+        m = {k: rows[k]["pos"].mean() for k in rows}
+        p_all = _pvalue(rows["all"]["pos"], rows["none"]["pos"])
+        checks += [
+            _check("accuracy: All position error at least 50 % below None, p < 0.05",
+                   m["all"] <= 0.5 * m["none"] and p_all < 0.05, f"{m['all']:.1f} vs {m['none']:.1f} cm, p={_fmt_p(p_all)}"),
+            _check("accuracy: All angle error below None", rows["all"]["ang"].mean() < rows["none"]["ang"].mean(),
+                   f"{rows['all']['ang'].mean():.2f} vs {rows['none']['ang'].mean():.2f} deg"),
+            _check("accuracy: DST worse than None", m["dst"] > m["none"], f"{m['dst']:.1f} vs {m['none']:.1f} cm"),
+            _check("accuracy: FA better than None", m["fa"] < m["none"], f"{m['fa']:.1f} vs {m['none']:.1f} cm"),
+            _check("accuracy: DST+FA better than None", m["dst+fa"] < m["none"], f"{m['dst+fa']:.1f} vs {m['none']:.1f} cm"),
+        ]
+        _boxplot(out / "accuracy.png", rows, [("pos", "position error (cm)"), ("ang", "angle error (deg)")],
+                 "Accuracy at the 14 points")
+    if "stability" in results:
+        st = results["stability"]
+        srows = {k: {"pos": np.asarray(_collect(st[k], "position")) * 100, "ang": np.degrees(_collect(st[k], "angle"))}
+                 for k in _ordered(st)}
+        md += _table("Table III: deviation of the estimate standing 20 s at each point after 10 s to settle",
+                     srows, [("pos", "position (cm)", "position_cm"), ("ang", "angle (deg)", "angle_deg")],
+                     {"position_cm": paper["stability"]["position_cm"], "angle_deg": paper["stability"]["angle_deg"]})
+        ms = {k: srows[k]["pos"].mean() for k in srows}
+        checks += [
+            _check("stability: All deviation below None", ms["all"] < ms["none"], f"{ms['all']:.2f} vs {ms['none']:.2f} cm"),
+            _check("stability: DST the worst", max(ms, key=ms.get) == "dst",
+                   ", ".join(f"{LABELS[k]} {v:.2f}" for k, v in ms.items())),
+        ]
+        _boxplot(out / "stability.png", srows, [("pos", "deviation (cm)"), ("ang", "deviation (deg)")], "Stability")
+    if "keeper" in results:
+        ke = results["keeper"]
+        krows = {k: {"pos": np.asarray(_collect(ke[k], "position")) * 100, "ang": np.degrees(_collect(ke[k], "angle")),
+                     "time": np.asarray(_collect(ke[k], "time"))} for k in ("none", "emm") if k in ke}
+        md += _table("Table IV: keeper returning from the centre, without and with the extended motion model",
+                     krows, [("pos", "position (cm)", "position_cm"), ("ang", "angle (deg)", "angle_deg"),
+                             ("time", "time (s)", "time_s")],
+                     {k: paper["keeper"][k] for k in ("position_cm", "angle_deg", "time_s")})
+        mk = {k: krows[k]["pos"].mean() + 0.0 for k in krows}
+        checks.append(_check("keeper: the extended motion model lowers the error", mk["emm"] < mk["none"],
+                             f"{mk['emm']:.1f} vs {mk['none']:.1f} cm"))
+    if "recovery" in results:
+        rec = results["recovery"]
+        for col, title, pkey, scale in (("position", "Table V: distance error (cm)", "position_cm", 100.0),
+                                        ("angle", "Table VI: angle error (deg)", "angle_deg", 180 / math.pi)):
+            md += [f"### {title}, sampled twice per second, disturbed every 30 s", "",
+                   "| condition | " + " | ".join(f"{d} | p | paper" for d in ("undisturbed", "colliding", "kidnapped")) + " |",
+                   "|---|" + "---:|---:|---:|" * 3]
+            for c in ("none", "hst", "dst+fa", "all", "ours"):
+                cells = []
+                for d in ("undisturbed", "collision", "kidnap"):
+                    if f"{c}/{d}" not in rec:
+                        cells.append("- | - | -")
+                        continue
+                    v = np.asarray(_collect(rec[f"{c}/{d}"], col)) * scale
+                    base = np.asarray(_collect(rec[f"none/{d}"], col)) * scale
+                    p = _pvalue(v, base) if c != "none" else float("nan")
+                    cells.append(f"{v.mean():.2f} ± {v.std(ddof=1):.2f} | {_fmt_p(p)} | "
+                                 f"{_fmt_paper(paper['recovery'][pkey].get(c, {}).get(d))}")
+                md.append(f"| {LABELS[c]} | " + " | ".join(cells) + " |")
+            md.append("")
+        kid = {c: np.mean(_collect(rec[f"{c}/kidnap"], "position")) * 100 for c in ("none", "all", "ours")
+               if f"{c}/kidnap" in rec}
+        checks.append(_check("recovery: kidnapped All error at most a third of None", kid["all"] <= kid["none"] / 3,
+                             f"{kid['all']:.1f} vs {kid['none']:.1f} cm"))
+        _recovery_plot(out / "recovery.png", rec)
+    md += ["## Checks", "", *[f"- {c}" for c in checks], ""]
+    (out / "report.md").write_text("\n".join(md))
+    return checks
+
+
+def _ordered(d):
+    order = ["none", "hst", "dst", "fa", "dst+fa", "all", "ours"]
+    return [k for k in order if k in d]
+
+
+def _check(what, ok, detail):
+    return f"{'PASS' if ok else 'FAIL'}: {what} ({detail})"
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _boxplot(path, rows, cols, title):
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(cols), figsize=(5 * len(cols), 4))
+    for ax, (col, label) in zip(np.atleast_1d(axes), cols):
+        keys = list(rows)
+        ax.boxplot([rows[k][col] for k in keys], showfliers=False)
+        ax.set_xticks(range(1, len(keys) + 1), [LABELS.get(k, k).split(" (")[0] for k in keys], rotation=30)
+        ax.set_ylabel(label)
+        ax.grid(axis="y", alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _recovery_plot(path, rec):
+    """Mean position error against the time since the last disturbance (1 s bins)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, d in zip(axes, ("collision", "kidnap")):
+        for c in ("none", "hst", "dst+fa", "all", "ours"):
+            if f"{c}/{d}" not in rec:
+                continue
+            since = np.asarray(_collect(rec[f"{c}/{d}"], "since"))
+            pos = np.asarray(_collect(rec[f"{c}/{d}"], "position")) * 100
+            ok = since >= 0
+            bins = np.floor(since[ok]).astype(int)
+            if not len(bins):
+                continue
+            mean = np.bincount(bins, weights=pos[ok]) / np.maximum(np.bincount(bins), 1)
+            ax.plot(np.arange(len(mean)) + 0.5, mean, label=LABELS[c].split(" (")[0])
+        ax.set_title(f"{d}: error after the disturbance")
+        ax.set_xlabel("time since disturbance (s)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("mean position error (cm)")
+    axes[1].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
