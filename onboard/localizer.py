@@ -155,7 +155,7 @@ class Localizer:
 
     def _reseed(self, obs):
         """Replace the least probable particles by triangulated poses, as many as
-        the smoothed fit says (sensor resetting); they start at their own likelihood."""
+        the smoothed fit says (sensor resetting)."""
         n = reseed_count(self.fit, self.pf.n, self.cfg.reseed)
         if n == 0:
             return
@@ -169,7 +169,7 @@ class Localizer:
         if poses.shape[1] == 0:
             return
         likelihood, _ = self._likelihood(poses, obs)
-        self.pf.replace_least_probable(poses, likelihood)
+        self.pf.replace_least_probable(poses, likelihood, self.cfg.capped_step)
         self.stats.reseeded += poses.shape[1]
 
     def _reseed_inputs(self, obs):

@@ -80,14 +80,17 @@ class ParticleFilter:
         """Sensor update through the capped-step filter (eq. 6); `step` a CappedStep."""
         self.p = capped_step(self.p, likelihood, step.up, step.down)
 
-    def replace_least_probable(self, poses, p):
-        """The reseeding hook: the len(p) least probable particles become `poses` (3, k)."""
-        k = poses.shape[1]
+    def replace_least_probable(self, poses, likelihood, step):
+        """The reseeding hook: the k = poses.shape[1] least probable particles become
+        `poses` (3, k). Each new particle starts from the probability of the one it
+        replaces and moves towards its own `likelihood` through the capped step
+        (eq. 6), so a single frame's triangulation cannot take over the set at once."""
+        k = min(poses.shape[1], self.n)
         if k == 0:
             return
         idx = np.argpartition(self.p, k - 1)[:k] if k < self.n else np.arange(self.n)
-        self.pose[:, idx] = poses[:, : len(idx)]
-        self.p[idx] = p[: len(idx)]
+        self.pose[:, idx] = poses[:, :k]
+        self.p[idx] = capped_step(self.p[idx], likelihood[:k], step.up, step.down)
 
     def resample(self):
         """Resample in proportion to probability (eq. 3); copies keep their probability."""

@@ -107,8 +107,8 @@ def _work(task):
 
 
 def run(args):
-    runs = args.runs or (2 if args.quick else 10)
-    minutes = args.minutes or (2.0 if args.quick else 120.0)
+    runs = args.runs if args.runs is not None else (2 if args.quick else 10)
+    minutes = args.minutes if args.minutes is not None else (2.0 if args.quick else 120.0)
     if runs < 1 or minutes <= 0 or args.jobs < 1:
         raise LeggedMclError("--runs and --jobs must be >= 1 and --minutes > 0")
     out = Path(args.out)

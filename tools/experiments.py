@@ -19,6 +19,7 @@ from onboard.config import apply_condition
 from onboard.localizer import Localizer
 
 SETTLE_S = 5.0  # s of scanning in place before a task starts
+REST_S = 1.0  # s standing after arrival before the true pose is measured (the body coasts to a stop)
 POINT_TIMEOUT_S = 40.0  # s allowed to reach one point
 RECOVERY_SAMPLE_S = 0.5  # error sampled twice per second (the paper)
 WAYPOINT_REACHED = 0.25  # m: figure-8 waypoints are passed, not stopped at
@@ -77,6 +78,14 @@ class ClosedLoop:
             self.step(command)
         return self.t - t0, False
 
+    def arrive(self, target, timeout):
+        """go_to, then stand REST_S while the body comes to rest; the true error
+        against the target is measured there, as a tape measure would.
+        Returns (seconds to arrival, arrived?, position error m, angle error rad)."""
+        took, arrived = self.go_to(target, timeout)
+        self.stand(REST_S)
+        return (took, arrived, *self.true_error(target))
+
     def true_error(self, target):
         """Position (m) and angle (rad) error of the true pose against a target pose."""
         x, y, th = self.sim.pose
@@ -90,16 +99,16 @@ class ClosedLoop:
 
 def run_accuracy(setup, condition, seed):
     """Tables I-II: visit the 14 points; error of the true pose against each target
-    when the robot believes it has arrived, and the time for the whole sequence."""
+    where the robot stops when it believes it has arrived, and the time for the
+    whole sequence (walking only; the rest after each arrival not counted)."""
     points = load_points()
     loop = ClosedLoop(setup, condition, seed, (0.0, 0.0, 0.0))
     loop.stand(SETTLE_S)
     pos, ang, timeouts, total = [], [], 0, 0.0
     for p in points:
-        took, arrived = loop.go_to(p, POINT_TIMEOUT_S)
+        took, arrived, e_pos, e_ang = loop.arrive(p, POINT_TIMEOUT_S)
         total += took
         timeouts += not arrived
-        e_pos, e_ang = loop.true_error(p)
         pos.append(e_pos)
         ang.append(e_ang)
     return {"position": pos, "angle": ang, "time": total, "timeouts": timeouts}
@@ -139,8 +148,7 @@ def run_keeper(setup, extended, seed, trips=3):
         loop.sim.place((0.0, 0.0, float(rng.uniform(-math.pi, math.pi))))
         loop.loc.reset()
         loop.stand(SETTLE_S)
-        took, _ = loop.go_to(base, POINT_TIMEOUT_S)
-        e_pos, e_ang = loop.true_error(base)
+        took, _, e_pos, e_ang = loop.arrive(base, POINT_TIMEOUT_S)
         out["position"].append(e_pos)
         out["angle"].append(e_ang)
         out["time"].append(SETTLE_S + took)
