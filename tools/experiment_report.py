@@ -71,7 +71,7 @@ def _table(title, rows, unit_cols, paper, baseline="none"):
 def write_report(out: Path, results: dict, meta: dict):
     """Write report.md, results.json and plots; return the check lines."""
     paper = _paper()
-    (out / "results.json").write_text(json.dumps({"meta": meta, "results": results}, indent=1))
+    (out / "results.json").write_text(json.dumps({"meta": meta, "results": _rounded(results)}, separators=(",", ":")))
     md = [f"# Reproduction of the legged-robot MCL paper's experiments", "",
           f"Command: `{meta['command']}`  ", f"Date: {meta['date']}; {meta['runs']} runs per condition; "
           f"seeds from {meta['seed']}; {meta['seconds']:.0f} s on {meta['jobs']} worker(s).", "",
@@ -131,9 +131,10 @@ def write_report(out: Path, results: dict, meta: dict):
                      krows, [("pos", "position (cm)", "position_cm"), ("ang", "angle (deg)", "angle_deg"),
                              ("time", "time (s)", "time_s")],
                      {k: paper["keeper"][k] for k in ("position_cm", "angle_deg", "time_s")})
-        mk = {k: krows[k]["pos"].mean() + 0.0 for k in krows}
-        checks.append(_check("keeper: the extended motion model lowers the error", mk["emm"] < mk["none"],
-                             f"{mk['emm']:.1f} vs {mk['none']:.1f} cm"))
+        mk = {k: krows[k]["pos"].mean() for k in krows}
+        pk = _pvalue(krows["emm"]["pos"], krows["none"]["pos"])
+        checks.append(_check("keeper: the extended motion model lowers the error, p < 0.05",
+                             mk["emm"] < mk["none"] and pk < 0.05, f"{mk['emm']:.1f} vs {mk['none']:.1f} cm, p={_fmt_p(pk)}"))
     if "recovery" in results:
         rec = results["recovery"]
         for col, title, pkey, scale in (("position", "Table V: distance error (cm)", "position_cm", 100.0),
@@ -162,6 +163,17 @@ def write_report(out: Path, results: dict, meta: dict):
     md += ["## Checks", "", *[f"- {c}" for c in checks], ""]
     (out / "report.md").write_text("\n".join(md))
     return checks
+
+
+def _rounded(x, digits=5):
+    """Raw samples to 5 decimals (10 um, 0.6 mdeg): plenty, and a third of the size."""
+    if isinstance(x, float):
+        return round(x, digits)
+    if isinstance(x, list):
+        return [_rounded(v, digits) for v in x]
+    if isinstance(x, dict):
+        return {k: _rounded(v, digits) for k, v in x.items()}
+    return x
 
 
 def _ordered(d):
