@@ -94,7 +94,9 @@ def write_report(out: Path, results: dict, meta: dict):
                      {"position_cm": paper["accuracy"]["position_cm"], "angle_deg": paper["accuracy"]["angle_deg"]})
         md += _table("Table II: time per run (s)", rows, [("time", "time (s)", "time_s")],
                      {"time_s": paper["accuracy"]["time_s"]})
-        md += [f"Points not reached within {40} s (error taken there): "
+        from tools.experiments import POINT_TIMEOUT_S
+
+        md += [f"Points not reached within {POINT_TIMEOUT_S:g} s (error taken there): "
                + ", ".join(f"{LABELS.get(k, k)} {v}" for k, v in timeouts.items()), ""]
         m = {k: rows[k]["pos"].mean() for k in rows}
         p_all = _pvalue(rows["all"]["pos"], rows["none"]["pos"])
