@@ -143,3 +143,16 @@ def test_console_script_and_module_entry(tmp_path):
     res = subprocess.run([sys.executable, "-m", "tools.cli", "replay", str(tmp_path / "x.log")],
                          capture_output=True, text=True)
     assert res.returncode == 2 and "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_replay_named_field_and_stdout(sim_log, tmp_path, capsys):
+    recs = _records(sim_log)
+    recs[0]["field"] = "paper"  # a shipped field by name instead of inline
+    path = tmp_path / "named.log"
+    _write(path, recs)
+    assert main(["replay", str(path), "--out", "-", "--field", "paper"]) == 0
+    captured = capsys.readouterr()
+    lines = captured.out.strip().splitlines()
+    assert len(lines) == 600 and all(json.loads(x)["t"] > 0 for x in lines)
+    assert "600 frames" in captured.err  # the summary goes to stderr when estimates go to stdout
+    assert main(["replay", str(path)]) == 0
