@@ -26,7 +26,7 @@ class Landmark:
     means several landmarks look alike (e.g. reflective markers): an observation
     of one cannot say which."""
 
-    id: str
+    id: str | int
     kind: str
     x: float
     y: float
@@ -82,6 +82,11 @@ class Field:
         }
 
 
+def is_landmark_id(value) -> bool:
+    """Landmark ids are non-empty strings or integers (not booleans)."""
+    return (isinstance(value, str) and value != "") or (isinstance(value, int) and not isinstance(value, bool))
+
+
 def _require(table: dict, key: str, where: str):
     if key not in table:
         raise ConfigError(f"{where}: missing key '{key}'")
@@ -114,8 +119,8 @@ def field_from_dict(data, where: str = "field") -> Field:
             if key not in {"id", "kind", "x", "y", "height", "unique"}:
                 raise ConfigError(f"{lw}: unknown key '{key}'")
         lid = _require(lm, "id", lw)
-        if not isinstance(lid, str) or not lid:
-            raise ConfigError(f"{lw}: 'id' must be a non-empty string")
+        if not is_landmark_id(lid):
+            raise ConfigError(f"{lw}: 'id' must be a non-empty string or an integer")
         lw = f"{where}: landmark '{lid}'"
         if lid in seen:
             raise ConfigError(f"{lw}: duplicate id")

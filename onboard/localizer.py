@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.distance_correction import IDENTITY
+from onboard.field import is_landmark_id
 from onboard.landmark_history import LandmarkHistory
 from onboard.landmark_model import observation_likelihood
 from onboard.particle_filter import ParticleFilter
@@ -110,7 +111,7 @@ class Localizer:
         max_d = self.cfg.sensor.max_distance
         for o in observations:
             lid = o.get("landmark") if isinstance(o, dict) else None
-            i = self.field.index.get(lid) if isinstance(lid, str) else None
+            i = self.field.index.get(lid) if is_landmark_id(lid) else None
             if i is None:
                 self.stats.rejected_observations += 1
                 continue

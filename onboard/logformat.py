@@ -12,6 +12,7 @@ import os
 import msgpack
 
 from onboard.errors import LogError
+from onboard.field import is_landmark_id
 
 LOG_VERSION = 1
 MAX_RECORD_BYTES = 16 * 1024 * 1024  # no single record may claim more (hostile length fields)
@@ -68,8 +69,8 @@ def _check_observations(rec, where):
         if not isinstance(o, dict):
             raise LogError(f"{ow}: must be a map")
         lid = o.get("landmark")
-        if not isinstance(lid, str):
-            raise LogError(f"{ow}: field 'landmark' must be a string id")
+        if not is_landmark_id(lid):
+            raise LogError(f"{ow}: field 'landmark' must be a landmark id (string or integer)")
         _num(o, "bearing", ow)
         d = _num(o, "distance", ow, optional=True)
         if d is not None and d < 0:

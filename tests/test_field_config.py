@@ -62,6 +62,28 @@ def test_field_file_errors(tmp_path):
         load_field(tmp_path / "missing.toml")
 
 
+def test_integer_landmark_ids(tmp_path, capsys):
+    """Fields and logs may number their landmarks instead of naming them."""
+    from hal.scenarios import simulate
+    from onboard.logformat import LogWriter
+    from tools.cli import main
+
+    d = base()
+    for k, lm in enumerate(d["landmarks"]):
+        lm["id"] = k + 1
+    f = field_from_dict(d)
+    assert f.index[3] == 2
+    log = tmp_path / "int.log"
+    with LogWriter(log) as w:
+        for rec in simulate(f, "figure-8", 10, seed=2):
+            w.write(rec)
+    assert main(["replay", str(log), "--out", str(tmp_path / "e.jsonl")]) == 0
+    assert "(0 rejected)" in capsys.readouterr().out
+    d["landmarks"][0]["id"] = True
+    with pytest.raises(ConfigError, match="string or an integer"):
+        field_from_dict(d)
+
+
 def test_markers_are_not_unique_by_default():
     d = base()
     d["landmarks"] += [{"id": f"m{k}", "kind": "marker", "x": k, "y": 1.0, "height": 0.1} for k in range(3)]

@@ -46,7 +46,7 @@ def test_round_trip(tmp_path):
         ({"type": "odometry", "t": 1.0, "dx": 0, "dy": 0}, "missing field 'dtheta'"),
         ({"type": "truth", "t": math.inf, "x": 0, "y": 0, "theta": 0}, "record 1 (truth): field 't' is not finite"),
         ({"type": "landmarks", "t": 1.0, "observations": {}}, "'observations' must be a list"),
-        ({"type": "landmarks", "t": 1.0, "observations": [{"landmark": 3, "bearing": 0}]}, "observations[0]: field 'landmark' must be a string"),
+        ({"type": "landmarks", "t": 1.0, "observations": [{"landmark": 3.5, "bearing": 0}]}, "observations[0]: field 'landmark' must be a landmark id"),
         ({"type": "landmarks", "t": 1.0, "observations": [{"landmark": "a", "bearing": 0, "distance": -1}]}, "'distance' is negative"),
         ({"type": "landmarks", "t": 1.0, "observations": [{"landmark": "a", "bearing": 0, "confidence": 2}]}, "'confidence' must be in [0, 1]"),
         ({"t": 1.0}, "record 1: missing or non-string 'type'"),
