@@ -65,3 +65,21 @@ def test_misread_landmarks_do_not_derail_tracking(field, calibration):
     sim = dataclasses.replace(SimConfig(), misread_rate=0.05)
     pos, _ = errors(field, FilterConfig(), calibration, "figure-8", 120.0, 41, sim_cfg=sim)
     assert pos[300:].mean() < 0.15
+
+
+def test_other_field_with_look_alike_markers():
+    """Nothing assumes the paper's field: a 9 x 6 m field with the beacons and goals
+    moved out and two indistinguishable markers localizes too (calibrated on it)."""
+    from onboard.field import field_from_dict, load_field
+    from tools.sim_calibration import simulated_calibration
+
+    d = load_field().to_dict()
+    d.update(name="big", length=9.0, width=6.0)
+    for lm in d["landmarks"]:
+        lm["x"] *= 9.0 / 4.4
+        lm["y"] *= 6.0 / 2.9
+    d["landmarks"] += [{"id": f"m{k}", "kind": "marker", "x": 0.0, "y": y, "height": 0.2}
+                       for k, y in enumerate((3.3, -3.3))]
+    big = field_from_dict(d)
+    pos, ang = errors(big, FilterConfig(), simulated_calibration(big), "random-walk", 60.0, 2)
+    assert pos[300:].mean() < 0.25 and np.degrees(ang[300:].mean()) < 8
