@@ -38,11 +38,6 @@ def _fmt_paper(v):
     return f"{v[0]:g} ± {v[1]:g}" if len(v) > 1 else f"{v[0]:g}"
 
 
-def _stat(values, scale):
-    v = np.asarray(values, float) * scale
-    return v, f"{v.mean():.2f} ± {v.std(ddof=1) if len(v) > 1 else 0.0:.2f}"
-
-
 def _collect(runs, field):
     """Concatenate a per-run list field over runs."""
     out = []
@@ -72,7 +67,7 @@ def write_report(out: Path, results: dict, meta: dict):
     """Write report.md, results.json and plots; return the check lines."""
     paper = _paper()
     (out / "results.json").write_text(json.dumps({"meta": meta, "results": _rounded(results)}, separators=(",", ":")))
-    md = [f"# Reproduction of the legged-robot MCL paper's experiments", "",
+    md = ["# Reproduction of the legged-robot MCL paper's experiments", "",
           f"Command: `{meta['command']}`  ", f"Date: {meta['date']}; {meta['runs']} runs per condition; "
           f"seeds from {meta['seed']}; {meta['seconds']:.0f} s on {meta['jobs']} worker(s).", "",
           "Simulator: `hal/simulator.py` at its defaults; the distance correction (FA) is fitted on a "
