@@ -106,7 +106,16 @@ def _work(task):
     return exp, key, getattr(ex, fn)(_SETUPS[setup], *fargs)
 
 
+def _require_tools_extra():
+    for module in ("scipy", "matplotlib"):
+        try:
+            __import__(module)
+        except ImportError:
+            raise LeggedMclError(f"experiment needs {module} for its report: pip install -e '.[tools]'") from None
+
+
 def run(args):
+    _require_tools_extra()
     runs = args.runs if args.runs is not None else (2 if args.quick else 10)
     minutes = args.minutes if args.minutes is not None else (2.0 if args.quick else 120.0)
     if runs < 1 or minutes <= 0 or args.jobs < 1:
