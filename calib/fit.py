@@ -48,11 +48,11 @@ def fit_statistics(cal, measured, actual):
     return error_statistics(measured, actual), error_statistics(cal.correct(measured)[0], actual)
 
 
-def calibration_toml(cal, measured, actual, provenance: dict) -> str:
+def calibration_toml(cal, samples, before, after, provenance: dict) -> str:
     """The calibration file: [calibration] (what the runtime reads), [statistics]
-    before and after the correction over the samples the fit kept, and [provenance]."""
-    before, after = fit_statistics(cal, measured, actual)
-    lines = [cal.to_toml(), "[statistics]", f"samples = {len(measured)}"]
+    (`before` / `after` from fit_statistics over the `samples` the fit kept) and
+    [provenance]."""
+    lines = [cal.to_toml(), "[statistics]", f"samples = {samples}"]
     lines += [f"{k}_before = {v:.6f}" for k, v in before.items()]
     lines += [f"{k}_after = {v:.6f}" for k, v in after.items()]
     lines += ["", "[provenance]"]

@@ -1,7 +1,7 @@
 """Scripted scenarios for the simulator: where the robot walks and what
-disturbs it. Scenario drivers steer by the true pose (they stand in for an
-operator); the robot's own behaviour, which steers by the estimate, is the
-runtime's business.
+disturbs it. Scenario drivers use the on-board behaviour (`onboard.behaviour`)
+but steer it by the true pose, standing in for an operator; the robot's own
+runs steer it by the estimate (`tools/experiments.py`, the runtime).
 
 `simulate(...)` yields log records (see docs/log-format.md) frame by frame.
 """
@@ -12,31 +12,13 @@ from pathlib import Path
 import numpy as np
 
 from hal.simulator import SimConfig, Simulator
-from onboard.angles import wrap_angle
+from onboard.behaviour import BehaviourConfig, WaypointFollower, go_to_point
 from onboard.errors import ConfigError
 from onboard.tomlconf import check_number, read_toml
 
 SCENARIOS = ("figure-8", "random-walk", "waypoints", "stand")
 DISTURBANCES = ("none", "collision", "kidnap", "mixed")  # mixed: collision and kidnap in turn
 POINTS_FILE = Path(__file__).resolve().parent.parent / "fields" / "paper-points.toml"
-
-
-def go_to(pose, target, max_speed, max_turn_rate, tolerance=0.05):
-    """Velocity command (vx, vy, vtheta) walking the body at `pose` towards `target` (x, y):
-    turn towards it, walk forward faster the better it is aligned, strafe a little."""
-    x, y, th = pose
-    dx, dy = target[0] - x, target[1] - y
-    dist = math.hypot(dx, dy)
-    if dist < tolerance:
-        return 0.0, 0.0, 0.0
-    beta = float(wrap_angle(math.atan2(dy, dx) - th))
-    speed = max_speed * min(1.0, dist / 0.3)
-    align = max(0.0, math.cos(beta))
-    return speed * align * math.cos(beta), 0.3 * speed * align * math.sin(beta), max(-max_turn_rate, min(max_turn_rate, 2.0 * beta))
-
-
-def turn_to(theta, target_theta, max_turn_rate):
-    return 0.0, 0.0, max(-max_turn_rate, min(max_turn_rate, 2.0 * float(wrap_angle(target_theta - theta))))
 
 
 def figure8_waypoints(field, n=40):
@@ -70,15 +52,13 @@ class Driver:
     def __init__(self, scenario, field, sim_cfg, rng):
         if scenario not in SCENARIOS:
             raise ConfigError(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)})")
-        self.scenario, self.field, self.cfg, self.rng = scenario, field, sim_cfg, rng
+        self.scenario, self.field, self.rng = scenario, field, rng
+        self.behaviour = BehaviourConfig(max_speed=sim_cfg.max_speed, max_turn_rate=sim_cfg.max_turn_rate)
         self.k = 0
         self.pause_until = None
+        self.points = {"figure-8": figure8_waypoints(field), "waypoints": load_points()}.get(scenario, [])
         if scenario == "figure-8":
-            self.points = figure8_waypoints(field)
-        elif scenario == "waypoints":
-            self.points = load_points()
-        else:
-            self.points = []
+            self.follower = WaypointFollower(self.points, self.behaviour)
         self.target = self._random_point() if scenario == "random-walk" else None
 
     def start_pose(self):
@@ -93,32 +73,26 @@ class Driver:
         return (float(self.rng.uniform(-hx, hx)), float(self.rng.uniform(-hy, hy)))
 
     def command(self, pose, t):
-        c = self.cfg
         if self.scenario == "stand":
             return 0.0, 0.0, 0.0
-        if self.scenario == "random-walk":
-            if math.hypot(self.target[0] - pose[0], self.target[1] - pose[1]) < 0.15:
-                self.target = self._random_point()
-            return go_to(pose, self.target, c.max_speed, c.max_turn_rate, tolerance=0.0)
         if self.scenario == "figure-8":
-            p = self.points[self.k % len(self.points)]
-            if math.hypot(p[0] - pose[0], p[1] - pose[1]) < 0.25:
-                self.k += 1
-                p = self.points[self.k % len(self.points)]
-            return go_to(pose, p, c.max_speed, c.max_turn_rate, tolerance=0.0)
-        # waypoints: walk to each point, turn to its heading, stand 2 s scanning.
-        x, y, th = self.points[self.k % len(self.points)]
+            return self.follower.command(pose)
+        if self.scenario == "random-walk":
+            tx, ty = self.target
+            if math.hypot(tx - pose[0], ty - pose[1]) < 0.15:
+                self.target = tx, ty = self._random_point()
+            heading = math.atan2(ty - pose[1], tx - pose[0])  # pass through, facing onwards
+            return go_to_point(pose, (tx, ty, heading), self.behaviour)[0]
+        # waypoints: walk to each point and its heading, then stand 2 s scanning.
         if self.pause_until is not None:
             if t >= self.pause_until:
                 self.pause_until = None
                 self.k += 1
             return 0.0, 0.0, 0.0
-        if math.hypot(x - pose[0], y - pose[1]) > 0.05:
-            return go_to(pose, (x, y), c.max_speed, c.max_turn_rate)
-        if abs(float(wrap_angle(th - pose[2]))) > math.radians(3):
-            return turn_to(pose[2], th, c.max_turn_rate)
-        self.pause_until = t + 2.0
-        return 0.0, 0.0, 0.0
+        command, arrived = go_to_point(pose, self.points[self.k % len(self.points)], self.behaviour)
+        if arrived:
+            self.pause_until = t + 2.0
+        return command
 
 
 def simulate(field, scenario="figure-8", seconds=60.0, seed=0, sim_cfg=SimConfig(),

@@ -5,6 +5,7 @@
   motion model it walks at full speed far from the target and slows
   progressively inside `slow_radius` (300 mm); without it, full speed until it
   believes it has arrived, which overshoots when odometry lags the walk.
+- `WaypointFollower`: walk through a closed list of waypoints without stopping.
 - `HeadScanner`: the head pans back and forth over +-pan_limit, while walking
   and while standing, so the 56.9 deg camera sweeps the landmarks.
 """
@@ -67,6 +68,25 @@ def go_to_point(estimate, target, cfg: BehaviourConfig):
         turn = heading_error
     vtheta = max(-cfg.max_turn_rate, min(cfg.max_turn_rate, cfg.turn_gain * turn))
     return (speed * math.cos(bearing), speed * math.sin(bearing), vtheta), False
+
+
+class WaypointFollower:
+    """Walk a closed path of waypoints (x, y) without stopping at them: the next one
+    becomes the target within `reached` m, and each is approached heading for the
+    one after it. `command(pose)` returns the walk command for a pose (x, y, theta)."""
+
+    def __init__(self, waypoints, cfg: BehaviourConfig, reached=0.25):
+        self.waypoints, self.cfg, self.reached = list(waypoints), cfg, reached
+        self.k = 0
+
+    def command(self, pose):
+        n = len(self.waypoints)
+        wx, wy = self.waypoints[self.k % n]
+        if math.hypot(wx - pose[0], wy - pose[1]) < self.reached:
+            self.k += 1
+            wx, wy = self.waypoints[self.k % n]
+        nx, ny = self.waypoints[(self.k + 1) % n]
+        return go_to_point(pose, (wx, wy, math.atan2(ny - wy, nx - wx)), self.cfg)[0]
 
 
 class HeadScanner:

@@ -164,9 +164,7 @@ class Localizer:
         if len(index) == 0:
             return
         poses = triangulate(self.field.xy[index], bearing, distance, n, self.rng, self.cfg.reseed)
-        xmin, xmax, ymin, ymax = self.pf.carpet
-        on = (poses[0] >= xmin) & (poses[0] <= xmax) & (poses[1] >= ymin) & (poses[1] <= ymax)
-        poses = poses[:, on]
+        poses = poses[:, self.pf.on_carpet(poses)]
         if poses.shape[1] == 0:
             return
         likelihood, _ = self._likelihood(poses, obs)

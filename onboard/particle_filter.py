@@ -76,6 +76,11 @@ class ParticleFilter:
         xy = self.pose[:2]
         np.minimum(np.maximum(xy, self._lo, out=xy), self._hi, out=xy)
 
+    def on_carpet(self, poses):
+        """Mask of the poses (3, k) that lie on the carpet."""
+        xy = poses[:2]
+        return ((xy >= self._lo) & (xy <= self._hi)).all(axis=0)
+
     def update(self, likelihood, step):
         """Sensor update through the capped-step filter (eq. 6); `step` a CappedStep."""
         self.p = capped_step(self.p, likelihood, step.up, step.down)

@@ -37,11 +37,13 @@ def test_from_log_fit_replay(tmp_path, capsys):
     assert "before RMS" in out and "after  RMS" in out
     correction = load_calibration(cal)
     assert not correction.is_identity
-    # the fitted correction undoes the far-range underestimate
-    far = [r for r in rows if r.actual > 3.5]
+    # the fitted correction undoes the far-range underestimate. Samples are selected
+    # by what the robot measured (the fit's input), since selecting by the true
+    # distance biases the comparison by the measurement noise itself.
+    far = [r for r in rows if 3.0 < r.measured <= correction.valid_range[1]]
     raw = np.mean([(r.measured - r.actual) / r.actual for r in far])
     fixed = np.mean([(correction.correct([r.measured])[0][0] - r.actual) / r.actual for r in far])
-    assert raw < -0.1 and abs(fixed) < abs(raw) / 3
+    assert raw < -0.1 and abs(fixed) < 0.03
     assert main(["replay", str(log), "--calibration", str(cal), "--out", str(tmp_path / "e.jsonl")]) == 0
 
 

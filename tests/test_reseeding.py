@@ -47,13 +47,11 @@ def test_two_ranges_round_trip(pose, pair):
 @given(poses, st.sampled_from([(0, 1, 4), (0, 2, 5), (1, 3, 4), (0, 3, 5), (2, 3, 4)]))
 def test_three_bearings_round_trip(pose, triple):
     lm, b, _ = view(pose, triple)
-    x, y, _ = poses_from_three_bearings(lm[0], lm[1], lm[2], b[0], b[1], b[2])
     # near the circle through the three landmarks the problem is ill-conditioned:
     # only require the answer where the geometry pins it down
     sep = np.abs(np.sin(np.diff(np.r_[b, b[0]])))
     assume(sep.min() > 0.2)
-    if np.isfinite(x):
-        close(poses_from_three_bearings(lm[0], lm[1], lm[2], b[0], b[1], b[2]), pose, tol=1e-4)
+    close(poses_from_three_bearings(lm[0], lm[1], lm[2], b[0], b[1], b[2]), pose, tol=1e-4)
 
 
 @given(poses)

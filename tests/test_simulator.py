@@ -32,6 +32,7 @@ def test_every_scenario_runs_and_stays_on_the_carpet(field, scenario):
 
 def test_observations_inside_the_field_of_view(field):
     sim = Simulator(field, SimConfig(), seed=2, pose=(0.3, -0.2, 0.5))
+    checked = 0
     for _ in range(300):
         sim.step(0.0, 0.0, 0.0)
         for o in sim.observe():
@@ -40,6 +41,8 @@ def test_observations_inside_the_field_of_view(field):
             # misreads aside, every detection lies within the FOV of the head (plus noise)
             if abs(wrap_angle(true_b - o["bearing"])) < 0.2:
                 assert abs(wrap_angle(true_b - sim.pan)) < SimConfig().fov / 2 + 1e-9
+                checked += 1
+    assert checked > 100
 
 
 def test_distance_bias_shape():

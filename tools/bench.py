@@ -65,6 +65,8 @@ def run_cycles(loc, cycles, n, timer=None):
 
 def run(args):
     cfg = filter_config(args)
+    if args.instructions and args.cycles is None:
+        return count_instructions(args, cfg)  # the counted child processes build their own input
     field, cycles = bench_input()
     cal = simulated_calibration(field)
     if args.cycles is not None:
@@ -72,8 +74,6 @@ def run(args):
             raise LeggedMclError(f"--cycles must be >= 0, got {args.cycles}")
         run_cycles(Localizer(field, cfg, cal, seed=args.seed), cycles, args.cycles)
         return 0
-    if args.instructions:
-        return count_instructions(args, cfg)
     try:
         counts = [int(c) for c in args.counts.split(",")]
     except ValueError:

@@ -57,7 +57,7 @@ def fit(args):
                   "outliers": int((~kept).sum()), "degree": args.degree, "source": args.samples}
     try:
         with open(args.out, "w") as f:
-            f.write(calibration_toml(cal, measured[kept], actual[kept], provenance))
+            f.write(calibration_toml(cal, int(kept.sum()), before, after, provenance))
     except OSError as e:
         raise LeggedMclError(f"{args.out}: cannot write: {e.strerror}") from None
     print(f"actual = {' + '.join(f'{c:.5g} X^{k}' for k, c in enumerate(cal.coefficients))}  "

@@ -13,8 +13,8 @@ import numpy as np
 
 from hal.scenarios import figure8_waypoints, load_points
 from hal.simulator import Simulator
-from onboard.angles import wrap_angle
-from onboard.behaviour import HeadScanner, go_to_point
+from onboard.angles import circular_mean, wrap_angle
+from onboard.behaviour import HeadScanner, WaypointFollower, go_to_point
 from onboard.config import apply_condition
 from onboard.localizer import Localizer
 
@@ -127,7 +127,7 @@ def run_stability(setup, condition, seed, point, settle=10.0, record=20.0):
         est.append(loop.est_pose)
     est = np.array(est)
     mx, my = est[:, 0].mean(), est[:, 1].mean()
-    mt = math.atan2(np.sin(est[:, 2]).mean(), np.cos(est[:, 2]).mean())
+    mt = circular_mean(est[:, 2])
     return {
         "position": float(np.hypot(est[:, 0] - mx, est[:, 1] - my).mean()),
         "angle": float(np.abs(wrap_angle(est[:, 2] - mt)).mean()),
@@ -163,9 +163,10 @@ def run_recovery(setup, condition, disturbance, seed, seconds, every=30.0, hold=
     waypoints = figure8_waypoints(setup.field)
     start = (0.0, 0.0, math.atan2(waypoints[1][1], waypoints[1][0]))
     loop = ClosedLoop(setup, condition, seed, start, prior="known")
+    follower = WaypointFollower(waypoints, loop.behaviour, reached=WAYPOINT_REACHED)
     rate = setup.sim_cfg.rate
     sample_every = int(round(RECOVERY_SAMPLE_S * rate))
-    k, last_disturbance, next_disturbance = 1, -1.0, every
+    last_disturbance, next_disturbance = -1.0, every
     out = {"position": [], "angle": [], "since": []}
     for frame in range(int(round(seconds * rate))):
         if disturbance != "undisturbed" and loop.t >= next_disturbance:
@@ -175,13 +176,7 @@ def run_recovery(setup, condition, disturbance, seed, seconds, every=30.0, hold=
                 loop.sim.collide(hold)
             else:
                 loop.sim.kidnap()
-        wx, wy = waypoints[k % len(waypoints)]
-        ex, ey, _ = loop.est_pose
-        if math.hypot(wx - ex, wy - ey) < WAYPOINT_REACHED:
-            k += 1
-            wx, wy = waypoints[k % len(waypoints)]
-        nx, ny = waypoints[(k + 1) % len(waypoints)]
-        command, _ = go_to_point(loop.est_pose, (wx, wy, math.atan2(ny - wy, nx - wx)), loop.behaviour)
+        command = follower.command(loop.est_pose)
         loop.step(command)
         if frame % sample_every == 0:
             e_pos, e_ang = loop.estimate_error()
