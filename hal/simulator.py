@@ -12,9 +12,13 @@ Noise model (all in `SimConfig`, every number configurable):
   another landmark of the same kind.
 - odometry: the walk engine reports the commanded displacement; the body truly
   moves a noisy, systematically shorter (slip) and slightly curving version of
-  the velocity it has actually reached, which follows the command with a first-
-  order lag (a legged walk needs a few steps to speed up or stop), so odometry
-  is worst when the command changes abruptly (the paper's motion-model problem).
+  what the legs do. The legs walk in whole steps: the command is read when a
+  step begins (every `step_period` s) and that step is carried out to the end
+  even if the command changes meanwhile, so a short burst of walking moves the
+  body by a whole step or not at all; the body's velocity then follows the
+  steps with a first-order lag (it has mass). Odometry is therefore worst
+  when the command changes abruptly and at full speed near a target, the
+  paper's motion-model problem that its extended motion model addresses.
 Disturbances: collision (body held, odometry runs on) and kidnap (teleport).
 Seeded and deterministic: one numpy Generator drives everything.
 """
@@ -55,14 +59,16 @@ class SimConfig:
     odometry_sigma_rotation: float = 0.05  # relative, per step
     max_speed: float = 0.3  # m/s forward (ERS-7 walk)
     max_turn_rate: float = 1.5  # rad/s
-    walk_time_constant: float = 0.25  # s: the body's velocity follows the command with this lag
+    step_period: float = 0.25  # s: the walk reads the command once per step (0: continuously)
+    walk_time_constant: float = 0.1  # s: the body's velocity follows the legs' with this lag
 
     def validate(self):
         for name in ("rate", "fov", "max_range", "bias_range", "confidence_pixels", "max_speed", "max_turn_rate"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0")
-        if self.walk_time_constant < 0:
-            raise ValueError("walk_time_constant must be >= 0")
+        for name in ("step_period", "walk_time_constant"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0")
         for name in ("detect_near", "detect_far", "distance_dropout", "misread_rate", "bias_far"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be in [0, 1]")
@@ -96,6 +102,8 @@ class Simulator:
         self.pan_dir = 1.0
         self.held_until = -1.0  # collision: body held while t < held_until
         self.velocity = np.zeros(3)  # the body's actual walk velocity (robot frame)
+        self.step_velocity = np.zeros(3)  # the legs' velocity: the command read at the step's start
+        self.next_step_t = 0.0  # when the current step ends and the command is read again
         self.kinds = [lm.kind for lm in field.landmarks]
 
     @property
@@ -114,8 +122,12 @@ class Simulator:
         odo = (vx * dt, vy * dt, vtheta * dt)
         self.t += dt
         self._move_head(pan)
+        standing = not self.step_velocity.any()
+        if standing or self.t >= self.next_step_t - 1e-9:  # a step begins (at once from standing)
+            self.step_velocity = np.array([vx, vy, vtheta])
+            self.next_step_t = self.t + c.step_period if c.step_period > 0 else self.t
         lag = 1.0 - math.exp(-dt / c.walk_time_constant) if c.walk_time_constant > 0 else 1.0
-        self.velocity += lag * (np.array([vx, vy, vtheta]) - self.velocity)
+        self.velocity += lag * (self.step_velocity - self.velocity)
         if self.t < self.held_until:
             return odo  # collision: legs move, body does not
         e = rng.standard_normal(3)
@@ -191,3 +203,4 @@ class Simulator:
         """Pick the robot up and put it down at `pose` (x, y, theta), standing still."""
         self.pose = np.array(pose, dtype=float)
         self.velocity[:] = 0.0
+        self.step_velocity[:] = 0.0

@@ -67,7 +67,7 @@ class SensorModel:
     `max_distance` m is implausible and treated as unknown."""
 
     bearing_sharpness: float = 50.0
-    distance_sigma: float = 0.15
+    distance_sigma: float = 0.10  # twice the paper's largest corrected error (5 %)
     out_of_range_confidence: float = 0.5
     max_distance: float = 15.0
 
@@ -110,7 +110,10 @@ class ReseedConfig:
     the particles, smoothed over frames with weight `smoothing`. When it falls
     below `fit_threshold`, a fraction max_fraction * (1 - fit / fit_threshold)
     of the particles (the least probable) is replaced by poses triangulated
-    from the landmarks seen, jittered by the measurement noise below.
+    from the landmarks seen, jittered by the measurement noise below; and in
+    every frame at least `min_fraction` is (the paper's "a few particles with
+    low probability are replaced" each frame: it keeps fresh hypotheses from
+    the observations in the set even when a wrong cluster explains them well).
     `single_landmark`: with only one ranged landmark to go on, seed a circle of
     candidates around it (our addition: the paper's reseeding needs two or
     three landmarks)."""
@@ -118,6 +121,7 @@ class ReseedConfig:
     enabled: bool = True
     single_landmark: bool = True
     fit_threshold: float = 0.8
+    min_fraction: float = 0.01
     max_fraction: float = 0.25
     smoothing: float = 0.3
     bearing_sigma: float = math.radians(4.0)
@@ -125,7 +129,7 @@ class ReseedConfig:
 
     def validate(self):
         _nonneg(self, "fit_threshold", "bearing_sigma", "distance_sigma")
-        for n in ("max_fraction", "smoothing"):
+        for n in ("min_fraction", "max_fraction", "smoothing"):
             if not 0 <= getattr(self, n) <= 1:
                 raise ValueError(f"{n} must be in [0, 1]")
 

@@ -114,9 +114,10 @@ def triangulate(landmark_xy, bearing, distance, n, rng, cfg):
 
 
 def reseed_count(fit, n_particles, cfg):
-    """How many particles to replace: none while the smoothed fit is at or above
-    cfg.fit_threshold, rising linearly to cfg.max_fraction of the set as it falls to 0."""
-    if not cfg.enabled or cfg.fit_threshold <= 0 or not np.isfinite(fit):
+    """How many particles to replace: cfg.min_fraction of the set while the smoothed
+    fit is at or above cfg.fit_threshold, rising linearly to cfg.max_fraction as it
+    falls to 0."""
+    if not cfg.enabled:
         return 0
-    deficit = max(0.0, 1.0 - fit / cfg.fit_threshold)
-    return int(round(cfg.max_fraction * deficit * n_particles))
+    deficit = max(0.0, 1.0 - fit / cfg.fit_threshold) if cfg.fit_threshold > 0 and np.isfinite(fit) else 0.0
+    return int(round(max(cfg.min_fraction, cfg.max_fraction * deficit) * n_particles))

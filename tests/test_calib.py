@@ -43,7 +43,7 @@ def test_from_log_fit_replay(tmp_path, capsys):
     far = [r for r in rows if 3.0 < r.measured <= correction.valid_range[1]]
     raw = np.mean([(r.measured - r.actual) / r.actual for r in far])
     fixed = np.mean([(correction.correct([r.measured])[0][0] - r.actual) / r.actual for r in far])
-    assert raw < -0.1 and abs(fixed) < 0.03
+    assert raw < -0.07 and abs(fixed) < 0.03  # the simulator underestimates 9-20 % beyond 3 m
     assert main(["replay", str(log), "--calibration", str(cal), "--out", str(tmp_path / "e.jsonl")]) == 0
 
 

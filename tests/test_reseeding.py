@@ -78,10 +78,16 @@ def test_triangulate_picks_methods_and_spreads_by_noise():
 
 
 def test_reseed_count_follows_the_fit():
-    cfg = ReseedConfig(fit_threshold=0.5, max_fraction=0.2)
+    cfg = ReseedConfig(fit_threshold=0.5, min_fraction=0.0, max_fraction=0.2)
     assert reseed_count(0.6, 1000, cfg) == 0
     assert reseed_count(0.5, 1000, cfg) == 0
     assert reseed_count(0.25, 1000, cfg) == 100
     assert reseed_count(0.0, 1000, cfg) == 200
     assert reseed_count(0.0, 1000, ReseedConfig(enabled=False)) == 0
     assert reseed_count(float("nan"), 1000, cfg) == 0
+    # a floor of a few per frame however good the fit, the fit's share above it
+    floor = ReseedConfig(fit_threshold=0.5, min_fraction=0.01, max_fraction=0.2)
+    assert reseed_count(0.9, 1000, floor) == 10
+    assert reseed_count(float("nan"), 1000, floor) == 10
+    assert reseed_count(0.25, 1000, floor) == 100
+    assert reseed_count(0.0, 1000, ReseedConfig(enabled=False, min_fraction=0.5)) == 0

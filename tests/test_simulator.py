@@ -76,6 +76,34 @@ def test_odometry_over_reports_the_true_motion(field):
     assert true < 0.95 * odo  # slip: the body walks less than the walk engine says
 
 
+
+def _burst(field, frames, speed, cfg):
+    """Walk `frames` frames at `speed` m/s, then stand until still; (odometry, true) m."""
+    sim = Simulator(field, cfg, seed=2, pose=(-1.0, 0.0, 0.0))
+    odo = sum(sim.step(speed, 0.0, 0.0)[0] for _ in range(frames))
+    for _ in range(60):
+        odo += sim.step(0.0, 0.0, 0.0)[0]
+    return odo, sim.pose[0] + 1.0
+
+
+def test_the_walk_moves_in_whole_steps(field):
+    cfg = SimConfig(slip_translation=0.0, odometry_sigma_translation=0.0, drift=0.0)
+    steps = round(cfg.step_period * cfg.rate)  # frames per step
+    # a burst shorter than a step still walks the whole step: a full-speed stop overshoots
+    odo, true = _burst(field, 2, 0.3, cfg)
+    assert math.isclose(odo, 0.02) and math.isclose(true, 0.3 * steps / cfg.rate, rel_tol=0.02)
+    # a whole number of steps walks what odometry says
+    odo, true = _burst(field, 2 * steps, 0.3, cfg)
+    assert math.isclose(true, odo, rel_tol=0.02)
+    # the overshoot scales with the speed: slow near a target, small error (the extended motion model)
+    fast = _burst(field, 2, 0.3, cfg)
+    slow = _burst(field, 2, 0.03, cfg)
+    assert math.isclose(slow[1] - slow[0], (fast[1] - fast[0]) / 10, rel_tol=0.05)
+    # with step_period 0 the legs follow the command at once: nothing beyond the lag
+    odo, true = _burst(field, 2, 0.3, SimConfig(step_period=0.0, slip_translation=0.0,
+                                                 odometry_sigma_translation=0.0, drift=0.0))
+    assert math.isclose(true, odo, rel_tol=0.02)
+
 def test_collision_holds_the_body_and_kidnap_teleports(field):
     recs = list(simulate(field, "figure-8", 40, seed=6, disturbance="mixed", every=12, hold=5))
     events = [r for r in recs if r["type"] == "disturbance"]

@@ -21,6 +21,7 @@ from onboard.localizer import Localizer
 SETTLE_S = 5.0  # s of scanning in place before a task starts
 REST_S = 1.0  # s standing after arrival before the true pose is measured (the body coasts to a stop)
 POINT_TIMEOUT_S = 40.0  # s allowed to reach one point
+KEEPER_HOLD_S = 5.0  # s the keeper keeps its base after first arriving, correcting as its estimate moves
 RECOVERY_SAMPLE_S = 0.5  # error sampled twice per second (the paper)
 WAYPOINT_REACHED = 0.25  # m: figure-8 waypoints are passed, not stopped at
 
@@ -77,6 +78,13 @@ class ClosedLoop:
                 return self.t - t0, True
             self.step(command)
         return self.t - t0, False
+
+    def hold(self, target, seconds):
+        """Keep to `target` for `seconds`: walk again whenever the estimate says the
+        robot has left it (a keeper guarding its base)."""
+        for _ in range(int(round(seconds * self.sim.cfg.rate))):
+            command, _ = go_to_point(self.est_pose, target, self.behaviour)
+            self.step(command)
 
     def arrive(self, target, timeout):
         """go_to, then stand REST_S while the body comes to rest; the true error
@@ -137,8 +145,10 @@ def run_stability(setup, condition, seed, point, settle=10.0, record=20.0):
 def run_keeper(setup, extended, seed, trips=3):
     """Table IV: the keeper is put down at the field centre (random heading; the
     filter starts again from a uniform prior, as after a pick-up), scans for
-    SETTLE_S, walks back to its base (point 1) and stops where it believes it is.
-    Error of the true pose against the base, and time from put-down to arrival."""
+    SETTLE_S, walks back to its base (point 1), keeps it for KEEPER_HOLD_S
+    (walking again whenever its estimate says it has left), and then stops
+    where it believes it is. Error of the true pose against the base, and time
+    from put-down to the first arrival."""
     behaviour = dataclasses.replace(setup.behaviour, extended_motion_model=extended)
     base = load_points()[0]
     rng = np.random.default_rng(seed)
@@ -148,7 +158,9 @@ def run_keeper(setup, extended, seed, trips=3):
         loop.sim.place((0.0, 0.0, float(rng.uniform(-math.pi, math.pi))))
         loop.loc.reset()
         loop.stand(SETTLE_S)
-        took, _, e_pos, e_ang = loop.arrive(base, POINT_TIMEOUT_S)
+        took, _ = loop.go_to(base, POINT_TIMEOUT_S)
+        loop.hold(base, KEEPER_HOLD_S)
+        _, _, e_pos, e_ang = loop.arrive(base, POINT_TIMEOUT_S)
         out["position"].append(e_pos)
         out["angle"].append(e_ang)
         out["time"].append(SETTLE_S + took)
