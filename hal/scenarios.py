@@ -95,12 +95,36 @@ class Driver:
         return command
 
 
+class DisturbanceSchedule:
+    """Disturb a Simulator every `every` s: collide (body held `hold` s), kidnap,
+    or both in turn (`mixed`); `none` never does."""
+
+    def __init__(self, kind="none", every=30.0, hold=5.0):
+        if kind not in DISTURBANCES:
+            raise ConfigError(f"unknown disturbance '{kind}' (known: {', '.join(DISTURBANCES)})")
+        self.kind, self.every, self.hold = kind, every, hold
+        self.next_t = every
+        self.count = 0
+
+    def apply(self, sim):
+        """Disturb `sim` if one is due at its current time; returns the kind applied or None."""
+        if self.kind == "none" or sim.t < self.next_t:
+            return None
+        self.next_t += self.every
+        kind = self.kind if self.kind != "mixed" else ("collision", "kidnap")[self.count % 2]
+        self.count += 1
+        if kind == "collision":
+            sim.collide(self.hold)
+        else:
+            sim.kidnap()
+        return kind
+
+
 def simulate(field, scenario="figure-8", seconds=60.0, seed=0, sim_cfg=SimConfig(),
              disturbance="none", every=30.0, hold=5.0, inline_field=True):
     """Yield the log records of a simulated run: a header, then per frame
     odometry, truth and landmarks records (and a `disturbance` record when one happens)."""
-    if disturbance not in DISTURBANCES:
-        raise ConfigError(f"unknown disturbance '{disturbance}' (known: {', '.join(DISTURBANCES)})")
+    DisturbanceSchedule(disturbance)  # validates before anything is yielded
     rng = np.random.default_rng(seed)
     driver = Driver(scenario, field, sim_cfg, rng)
     sim = Simulator(field, sim_cfg, seed=int(rng.integers(2**63)), pose=driver.start_pose())
@@ -112,20 +136,13 @@ def simulate(field, scenario="figure-8", seconds=60.0, seed=0, sim_cfg=SimConfig
     }
     yield truth_record(sim)
     n_frames = int(round(seconds * sim_cfg.rate))
-    next_disturbance = every
-    count = 0
+    schedule = DisturbanceSchedule(disturbance, every, hold)
     for _ in range(n_frames):
         cmd = driver.command(sim.pose, sim.t)
         dx, dy, dth = sim.step(*cmd)
         t = round(sim.t, 6)
-        if disturbance != "none" and sim.t >= next_disturbance:
-            next_disturbance += every
-            kind = disturbance if disturbance != "mixed" else ("collision", "kidnap")[count % 2]
-            count += 1
-            if kind == "collision":
-                sim.collide(hold)
-            else:
-                sim.kidnap()
+        kind = schedule.apply(sim)
+        if kind:
             yield {"type": "disturbance", "t": t, "kind": kind}
         yield {"type": "odometry", "t": t, "dx": round(dx, 7), "dy": round(dy, 7), "dtheta": round(dth, 7)}
         yield truth_record(sim)

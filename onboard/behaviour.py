@@ -100,3 +100,39 @@ class HeadScanner:
         period = 4.0 * c.pan_limit / c.pan_speed
         phase = (t % period) / period  # 0..1: 0 -> +limit -> 0 -> -limit -> 0
         return c.pan_limit * (4.0 * phase if phase < 0.25 else 2.0 - 4.0 * phase if phase < 0.75 else 4.0 * phase - 4.0)
+
+
+class PointsTask:
+    """Visit target poses (x, y, theta) in turn, forever: the next becomes the
+    target when the robot believes it has arrived at the current one."""
+
+    def __init__(self, points, cfg: BehaviourConfig):
+        self.points, self.cfg = list(points), cfg
+        self.k = 0
+
+    def command(self, pose):
+        command, arrived = go_to_point(pose, self.points[self.k % len(self.points)], self.cfg)
+        if arrived:
+            self.k += 1
+        return command
+
+
+class ScanTask:
+    """Stand still (the head scanner does the looking)."""
+
+    def command(self, pose):
+        return (0.0, 0.0, 0.0)
+
+
+def make_task(name, field, cfg: BehaviourConfig):
+    """The runtime's task by name (onboard.config.TASKS): `scan` stands and scans,
+    `figure-8` walks the field's figure-8, `points` visits the paper's 14 points."""
+    from hal.scenarios import figure8_waypoints, load_points  # hal/ holds the field-walking data
+
+    if name == "scan":
+        return ScanTask()
+    if name == "figure-8":
+        return WaypointFollower(figure8_waypoints(field), cfg)
+    if name == "points":
+        return PointsTask(load_points(), cfg)
+    raise ValueError(f"unknown task '{name}'")

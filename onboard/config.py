@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 
 from onboard.errors import ConfigError
+from onboard.behaviour import BehaviourConfig
 from onboard.tomlconf import from_table, read_toml
 
 # condition name -> (history, distance_updates, distance_correction)
@@ -182,13 +183,55 @@ def apply_condition(cfg: FilterConfig, condition: str) -> FilterConfig:
     return dataclasses.replace(cfg, history=h, distance_updates=d, distance_correction=c)
 
 
-def load_config(path=None) -> FilterConfig:
-    """Load a robot config TOML; its [filter] table overrides the defaults.
-    None gives the defaults."""
+TASKS = ("scan", "figure-8", "points")  # what the runtime's behaviour does (onboard.behaviour.make_task)
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """The on-board loop ([runtime] table). URLs choose HAL backends (hal.registry);
+    an empty `telemetry` endpoint disables telemetry; `calibration` is a
+    calibration TOML path ("" for none); `field` a shipped field name or TOML."""
+
+    rate: float = 30.0  # Hz: the camera's frame rate
+    hal: str = "sim://"
+    telemetry: str = "tcp://*:5556"
+    field: str = "paper"
+    calibration: str = ""
+    task: str = "scan"
+    particles_rate: float = 5.0  # Hz of `particles` telemetry
+    particles_count: int = 100  # particles per `particles` message (evenly strided)
+    stats_rate: float = 1.0  # Hz of `stats` telemetry
+    static_every: float = 5.0  # s between re-publications of `static` (late joiners)
+    record_queue: int = 4096  # records the recorder may hold before it drops
+    realtime_priority: int = 0  # SCHED_FIFO priority 1..99; 0 leaves the scheduler alone
+    cpu_affinity: tuple[int, ...] = ()  # CPUs to pin the loop to; empty: any
+
+    def validate(self):
+        _pos(self, "rate", "particles_rate", "stats_rate", "static_every")
+        if self.task not in TASKS:
+            raise ValueError(f"task must be one of {', '.join(TASKS)}, got '{self.task}'")
+        if self.particles_count < 1 or self.record_queue < 1:
+            raise ValueError("particles_count and record_queue must be >= 1")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ValueError("realtime_priority must be in 0..99")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """One robot's TOML file: [filter], [runtime] and [behaviour] tables."""
+
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    behaviour: BehaviourConfig = field(default_factory=BehaviourConfig)
+
+
+def load_robot_config(path=None) -> RobotConfig:
+    """Load a robot config TOML (every table and key optional); None gives the defaults."""
     if path is None:
-        return FilterConfig()
-    data = read_toml(path)
-    for key in data:
-        if key not in ("filter",):
-            raise ConfigError(f"{path}: unknown table '{key}' (known: filter)")
-    return from_table(FilterConfig, data.get("filter", {}), f"{path}: [filter]")
+        return RobotConfig()
+    return from_table(RobotConfig, read_toml(path), str(path))
+
+
+def load_config(path=None) -> FilterConfig:
+    """The [filter] part of a robot config TOML (defaults when None)."""
+    return load_robot_config(path).filter

@@ -16,3 +16,7 @@ class ConfigError(LeggedMclError):
 
 class LogError(LeggedMclError):
     """A log record is malformed; the message names the record index and field."""
+
+
+class HalError(LeggedMclError):
+    """A HAL backend URL is unknown or malformed, or a device cannot be opened."""

@@ -7,7 +7,7 @@ import sys
 from onboard import __version__
 from onboard.errors import LeggedMclError
 
-from tools import bench, calib_cmd, demo, experiment_cmd, replay_cmd, sim_cmd
+from tools import bench, calib_cmd, demo, experiment_cmd, fake_controller, listen_cmd, replay_cmd, run_cmd, sim_cmd
 
 COMMANDS = {
     "demo": demo,
@@ -16,6 +16,9 @@ COMMANDS = {
     "bench": bench,
     "calib": calib_cmd,
     "experiment": experiment_cmd,
+    "run": run_cmd,
+    "listen": listen_cmd,
+    "fake-controller": fake_controller,
 }
 
 

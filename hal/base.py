@@ -1,0 +1,79 @@
+"""The HAL's one small interface: a backend delivers what the robot sensed as
+log-format records (docs/log-format.md) and takes the loop's commands.
+
+- `poll()`: the records that arrived since the last call, in time order, never
+  blocking: `odometry` (robot-frame increments), `joints` (head pan/tilt and
+  leg angles by name, rad), `landmarks` (one per camera frame), and `truth`
+  from simulators. An empty list means nothing new.
+- `walk(vx, vy, vtheta)` (m/s, m/s, rad/s, robot frame) and `head(pan, tilt)`
+  (rad): commands, latest wins.
+- `status()`: a flat map of counters (frames, errors, reconnects...) for telemetry.
+- `header`: the log header describing the source (field, seed, rate...).
+- `finished`: True once a finite source (a log) has nothing more to give;
+  `warning`: a one-line message the loop should print once (e.g. a truncated log).
+
+A backend that only has a camera or only joints implements the same interface
+and returns the records it has. Backends are chosen by URL (`hal.registry`).
+"""
+
+from urllib.parse import parse_qs, urlsplit
+
+from onboard.errors import HalError
+
+
+class Backend:
+    header: dict = {}
+    finished: bool = False
+    warning: str | None = None
+
+    def poll(self) -> list:
+        raise NotImplementedError
+
+    def walk(self, vx, vy, vtheta):
+        """Walk command; backends without legs ignore it."""
+
+    def head(self, pan, tilt=0.0):
+        """Head command; backends without a head ignore it."""
+
+    def status(self) -> dict:
+        return {}
+
+    def close(self):
+        """Release the device; safe to call twice."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class UrlParams:
+    """A backend URL's query parameters, read once each with one-line errors."""
+
+    def __init__(self, url):
+        self.url = url
+        parts = urlsplit(url)
+        self.scheme, self.netloc, self.path = parts.scheme, parts.netloc, parts.path
+        try:
+            query = parse_qs(parts.query, keep_blank_values=True, strict_parsing=bool(parts.query))
+        except ValueError:
+            raise HalError(f"{url}: malformed query '{parts.query}'") from None
+        self._query = {k: v[-1] for k, v in query.items()}
+        self._used = set()
+
+    def get(self, name, kind=str, default=None):
+        self._used.add(name)
+        if name not in self._query:
+            return default
+        raw = self._query[name]
+        try:
+            return kind(raw)
+        except ValueError:
+            raise HalError(f"{self.url}: parameter '{name}' must be {kind.__name__}, got '{raw}'") from None
+
+    def done(self):
+        """Reject parameters no one asked for (a typo should not pass silently)."""
+        unknown = sorted(set(self._query) - self._used)
+        if unknown:
+            raise HalError(f"{self.url}: unknown parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(self._used))})")

@@ -1,0 +1,78 @@
+"""`replay://path/to.log?speed=0`: a recorded log played back as a backend.
+
+Hardware-in-loop replay: the loop consumes the log's records in its own time
+base (the recorded `t`s). `speed=0` (default) delivers one camera frame per
+`poll()` (the records up to and including the next `landmarks` record), as
+fast as the loop runs; `speed=1` delivers the records whose recorded time has
+come on the wall clock (x speed). Commands are ignored: a log cannot be
+steered. A bad or truncated record ends the replay at that record; the
+records before it are delivered and `warning` says what happened, once.
+"""
+
+import time
+
+from hal.base import Backend
+from onboard.errors import HalError, LogError
+from onboard.logformat import read_log
+
+
+class ReplayBackend(Backend):
+    def __init__(self, path, speed=0.0, clock=time.monotonic):
+        self.path, self.speed, self.clock = path, speed, clock
+        self._records = read_log(path)
+        try:
+            self.header = next(self._records)  # the header is validated first: a bad file fails here
+        except StopIteration:
+            raise LogError(f"{path}: empty log (no header)") from None
+        self._pending = None  # a record read ahead but not yet due
+        self._start = None
+        self.delivered = 0
+
+    @classmethod
+    def from_url(cls, params, **_):
+        path = params.netloc + params.path
+        if not path:
+            raise HalError(f"{params.url}: no log path (replay://path/to.log)")
+        speed = params.get("speed", float, 0.0)
+        if speed < 0:
+            raise HalError(f"{params.url}: 'speed' must be >= 0")
+        params.done()
+        return cls(path, speed)
+
+    def _next(self):
+        if self._pending is not None:
+            rec, self._pending = self._pending, None
+            return rec
+        if self.finished:
+            return None
+        try:
+            return next(self._records)
+        except StopIteration:
+            self.finished = True
+        except LogError as e:
+            self.finished = True
+            self.warning = f"replay stopped: {e}"
+        return None
+
+    def poll(self):
+        out = []
+        if self.speed > 0:
+            now = self.clock()
+            if self._start is None:
+                self._start = now
+            due = (now - self._start) * self.speed
+            for rec in iter(self._next, None):
+                if rec["t"] > due:
+                    self._pending = rec
+                    break
+                out.append(rec)
+        else:
+            for rec in iter(self._next, None):
+                out.append(rec)
+                if rec["type"] == "landmarks":
+                    break
+        self.delivered += len(out)
+        return out
+
+    def status(self):
+        return {"replayed_records": self.delivered, "replay_finished": int(self.finished)}

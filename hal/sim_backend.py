@@ -1,0 +1,72 @@
+"""`sim://?seed=N&disturbance=kidnap&x=0&y=0&theta=0&config=sim.toml`: the
+simulator as a backend, driven by the loop's walk and head commands.
+
+Each `poll()` advances the simulated robot by one camera frame (1/rate s of
+simulated time) under the latest commands and returns that frame's odometry,
+joints (head pan), truth and landmarks records. The loop runs at the camera
+rate, so simulated time follows the loop's clock; a fast-running test loop
+simply simulates faster.
+
+Parameters: `seed` (int, 0), `x`, `y`, `theta` (start pose, field frame, m and
+rad; default the centre facing +x), `disturbance` (none, collision, kidnap or
+mixed; `every` s apart, default 30; collisions hold the body `hold` s, default
+5), `config` (a TOML file with a [sim] table of noise settings).
+"""
+
+from hal.base import Backend
+from hal.scenarios import DISTURBANCES, DisturbanceSchedule, truth_record
+from hal.simulator import Simulator, load_sim_config
+from onboard.errors import HalError
+
+
+class SimBackend(Backend):
+    def __init__(self, field, seed=0, pose=(0.0, 0.0, 0.0), sim_cfg=None, disturbance="none", every=30.0, hold=5.0):
+        self.sim = Simulator(field, sim_cfg or load_sim_config(None), seed=seed, pose=pose)
+        self.schedule = DisturbanceSchedule(disturbance, every, hold)
+        self.command = (0.0, 0.0, 0.0)
+        self.pan = None  # None: the simulated head scans by itself until commanded
+        self.header = {"type": "header", "t": 0.0, "version": 1, "source": "sim", "field": field.to_dict(),
+                       "seed": seed, "disturbance": disturbance, "rate": self.sim.cfg.rate}
+        self._started = False
+
+    @classmethod
+    def from_url(cls, params, field=None, **_):
+        if field is None:
+            raise HalError(f"{params.url}: the simulator needs a field")
+        seed = params.get("seed", int, 0)
+        pose = tuple(params.get(k, float, 0.0) for k in ("x", "y", "theta"))
+        disturbance = params.get("disturbance", str, "none")
+        if disturbance not in DISTURBANCES:
+            raise HalError(f"{params.url}: unknown disturbance '{disturbance}' (known: {', '.join(DISTURBANCES)})")
+        every, hold = params.get("every", float, 30.0), params.get("hold", float, 5.0)
+        if every <= 0 or hold < 0:
+            raise HalError(f"{params.url}: 'every' must be > 0 and 'hold' >= 0")
+        config = params.get("config")
+        params.done()
+        return cls(field, seed, pose, load_sim_config(config), disturbance, every, hold)
+
+    def walk(self, vx, vy, vtheta):
+        self.command = (float(vx), float(vy), float(vtheta))
+
+    def head(self, pan, tilt=0.0):
+        self.pan = float(pan)
+
+    def poll(self):
+        sim = self.sim
+        out = []
+        if not self._started:  # where the robot starts, for viewers and tests
+            self._started = True
+            out.append(truth_record(sim))
+        dx, dy, dth = sim.step(*self.command, pan=self.pan)
+        t = round(sim.t, 6)
+        kind = self.schedule.apply(sim)
+        if kind:
+            out.append({"type": "disturbance", "t": t, "kind": kind})
+        out.append({"type": "odometry", "t": t, "dx": round(dx, 7), "dy": round(dy, 7), "dtheta": round(dth, 7)})
+        out.append({"type": "joints", "t": t, "joints": {"head_pan": round(float(sim.pan), 6), "head_tilt": 0.0}})
+        out.append(truth_record(sim))
+        out.append({"type": "landmarks", "t": t, "observations": sim.observe()})
+        return out
+
+    def status(self):
+        return {"sim_time": round(self.sim.t, 3), "disturbances": self.schedule.count}

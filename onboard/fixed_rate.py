@@ -1,0 +1,46 @@
+"""Absolute-deadline pacing for the on-board loop.
+
+Deadlines are start + k * period on the monotonic clock, so timing errors do
+not accumulate (no drift). Overrun policy: when a cycle ends after the next
+deadline, the deadlines it missed are counted as overruns and skipped; the
+loop starts again at the first deadline still ahead. It never runs cycles
+back to back to catch up (a burst would starve the controller and feed the
+filter stale inputs). The clock and sleep are injectable for tests.
+"""
+
+import math
+import time
+
+
+class FixedRate:
+    def __init__(self, rate_hz, clock=time.monotonic, sleep=time.sleep):
+        if not rate_hz > 0:
+            raise ValueError("rate must be > 0")
+        self.period = 1.0 / rate_hz
+        self.clock, self.sleep = clock, sleep
+        self.start = clock()
+        self.k = 0  # index of the deadline the current cycle started at
+        self.overruns = 0  # deadlines skipped
+        self.late_cycles = 0  # cycles that ended after the next deadline
+
+    def deadline(self, k=None):
+        return self.start + (self.k if k is None else k) * self.period
+
+    def slack(self):
+        """Seconds left before the next deadline (negative when late)."""
+        return self.deadline(self.k + 1) - self.clock()
+
+    def wait(self):
+        """Sleep until the next deadline (skipping missed ones); returns its index."""
+        now = self.clock()
+        next_k = self.k + 1
+        if now > self.deadline(next_k):
+            missed = math.floor((now - self.start) / self.period) - self.k
+            self.late_cycles += 1
+            self.overruns += missed
+            next_k = self.k + missed + 1
+        self.k = next_k
+        delay = self.deadline() - now
+        if delay > 0:
+            self.sleep(delay)
+        return self.k

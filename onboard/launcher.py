@@ -1,0 +1,163 @@
+"""Start the on-board runtime: `python -m onboard` or `legged-mcl run`.
+
+Reads the robot TOML ([filter], [runtime], [behaviour]), opens the HAL
+backend its URL names, and runs the fixed-rate loop until Ctrl-C / SIGTERM,
+the end of a replayed log, or --cycles / --seconds. With --record, every HAL
+input goes to a log together with the seed, config and calibration, so
+`--hal replay://LOG` reproduces the run's estimates exactly (the replay takes
+seed, config and calibration from the log unless they are given).
+"""
+
+import dataclasses
+import math
+import sys
+
+from hal.registry import open_backend
+from onboard import __version__
+from onboard.config import TASKS, FilterConfig, load_robot_config
+from onboard.distance_correction import calibration_from_dict, load_calibration
+from onboard.errors import LeggedMclError, LogError
+from onboard.field import load_field
+from onboard.localizer import Localizer
+from onboard.log_replay import field_from_header
+from onboard.logformat import LOG_VERSION
+from onboard.tomlconf import from_table
+
+HELP = "run the on-board localization loop (HAL backend by URL, telemetry, recording)"
+
+
+def add_arguments(p):
+    p.add_argument("--config", metavar="ROBOT.toml", help="robot config: [filter], [runtime], [behaviour] tables")
+    p.add_argument("--hal", metavar="URL", help="backend: sim://?seed=N, replay://LOG, serial:///dev/ttyUSB0?baud=... "
+                                                "(default: [runtime].hal)")
+    p.add_argument("--telemetry", metavar="ENDPOINT", help="ZMQ PUB endpoint, e.g. tcp://*:5556; 'none' disables")
+    p.add_argument("--record", metavar="LOG", help="record every HAL input (and seed, config) to LOG")
+    p.add_argument("--seed", type=int, help="filter seed (default 0; a replay uses the recorded one)")
+    p.add_argument("--task", choices=TASKS, help="what the robot does (default: [runtime].task)")
+    p.add_argument("--calibration", metavar="CAL", help="distance-correction TOML (default: [runtime].calibration)")
+    p.add_argument("--cycles", type=int, help="stop after this many cycles")
+    p.add_argument("--seconds", type=float, help="stop after this many seconds of loop time")
+    p.add_argument("--quiet", action="store_true", help="no status line every second")
+
+
+def _runtime_config(robot, args):
+    rt = robot.runtime
+    changes = {k: v for k, v in (("hal", args.hal), ("task", args.task), ("calibration", args.calibration),
+                                 ("telemetry", args.telemetry)) if v is not None}
+    if changes.get("telemetry") == "none":
+        changes["telemetry"] = ""
+    return dataclasses.replace(rt, **changes)
+
+
+def _recorded(header, key, build):
+    """A setting recorded in a replayed log's header, or None."""
+    value = header.get(key)
+    if value is None:
+        return None
+    try:
+        return build(value)
+    except LeggedMclError as e:
+        raise LogError(f"log header: {key}: {e}") from None
+
+
+def build(args):
+    """Everything the loop needs, opened: (runtime, backend, telemetry, recorder, warnings)."""
+    from onboard.recorder import Recorder
+    from onboard.runtime import Runtime, apply_scheduling
+
+    robot = load_robot_config(args.config)
+    rt = _runtime_config(robot, args)
+    field = load_field(rt.field)
+    backend = open_backend(rt.hal, field=field)
+    header = backend.header
+    replaying = rt.hal.startswith("replay:")
+    cfg, cal, seed = robot.filter, load_calibration(rt.calibration or None), args.seed
+    if replaying:  # the recorded run's field, and its settings unless given here
+        field = field_from_header(header, where=f"{rt.hal}: header")
+        if args.config is None:
+            cfg = _recorded(header, "config", lambda v: from_table(FilterConfig, v, "config")) or cfg
+        if args.calibration is None and not rt.calibration:
+            cal = _recorded(header, "calibration", lambda v: calibration_from_dict({"calibration": v}, "calibration")) or cal
+        if seed is None and isinstance(header.get("localizer_seed"), int):
+            seed = header["localizer_seed"]
+    seed = seed or 0
+    localizer = Localizer(field, cfg, cal, seed=seed)
+    static = {"field": field.to_dict(), "config": dataclasses.asdict(cfg), "runtime": dataclasses.asdict(rt),
+              "calibration": None if cal.is_identity else dataclasses.asdict(cal), "seed": seed,
+              "version": __version__}
+    telemetry = recorder = None
+    try:
+        if rt.telemetry:
+            from onboard.telemetry import Telemetry
+
+            telemetry = Telemetry(rt.telemetry)
+        if args.record:
+            rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "field": field.to_dict(),
+                          "source": header.get("source", "robot"), "hal": rt.hal, "localizer_seed": seed,
+                          "config": dataclasses.asdict(cfg), "calibration": static["calibration"],
+                          **{k: v for k, v in header.items() if k in ("seed", "rate", "disturbance")}}
+            try:
+                recorder = Recorder(args.record, rec_header, max_queue=rt.record_queue)
+            except OSError as e:
+                raise LeggedMclError(f"{args.record}: cannot record: {e.strerror}") from None
+    except LeggedMclError:
+        backend.close()
+        if telemetry is not None:
+            telemetry.close()
+        raise
+    runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static)
+    return runtime, apply_scheduling(rt)
+
+
+def run(args):
+    if args.cycles is not None and args.cycles < 1 or args.seconds is not None and args.seconds <= 0:
+        raise LeggedMclError("--cycles must be >= 1 and --seconds > 0")
+    runtime, warnings = build(args)
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    runtime.install_signal_handlers()
+    cycles = args.cycles
+    if args.seconds is not None:
+        n = int(round(args.seconds * runtime.cfg.rate))
+        cycles = n if cycles is None else min(cycles, n)
+    report = None if args.quiet else (lambda st: print(summary_line(st, runtime), file=sys.stderr, flush=True))
+    try:
+        stats = runtime.run(cycles, report=report, report_every=max(1, int(round(runtime.cfg.rate))))
+    finally:
+        runtime.backend.close()
+        if runtime.recorder is not None:
+            runtime.recorder.close(t=runtime.sensor_t)
+        if runtime.telemetry is not None:
+            runtime.telemetry.close()
+    if runtime.backend.warning:
+        print(f"warning: {runtime.backend.warning}", file=sys.stderr)
+    if runtime.recorder is not None and runtime.recorder.error:
+        print(f"warning: {runtime.recorder.error}", file=sys.stderr)
+    print(summary_line(stats, runtime))
+    return 0
+
+
+def summary_line(stats, runtime):
+    e = runtime.estimate
+    line = (f"cycle {stats['cycles']}: pose {e.x:+.3f} {e.y:+.3f} m {e.theta:+.3f} rad (conf {e.confidence:.2f}); "
+            f"cycle {stats.get('total_ms_median', 0):.2f} ms median, {stats.get('total_ms_p99', 0):.2f} p99; "
+            f"overruns {stats.get('overruns', 0)}; bad records {stats['bad_records']}")
+    if runtime.truth is not None:
+        tx, ty, _ = runtime.truth
+        line += f"; error {100 * math.hypot(e.x - tx, e.y - ty):.1f} cm"
+    if runtime.recorder is not None:
+        line += f"; recorded {runtime.recorder.written} (dropped {runtime.recorder.dropped})"
+    return line
+
+
+def main(argv=None):
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m onboard", description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except LeggedMclError as e:
+        print(f"onboard: error: {e}", file=sys.stderr)
+        return 2

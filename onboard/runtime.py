@@ -1,0 +1,237 @@
+"""The on-board loop: read the HAL, localize, act, publish, record; at a fixed rate.
+
+One `cycle()`:
+  hal        backend.poll(): the records that arrived (odometry, joints, landmarks...)
+  filter     odometry -> Localizer.odometry, landmarks -> Localizer.landmarks
+  behaviour  the task's walk command and the head scanner's pan -> backend
+  telemetry  pose every cycle; particles, stats and static at their rates
+  recording  every HAL record into the recorder's queue (never blocks)
+`run()` paces cycles with `FixedRate` (absolute deadlines, overruns skipped),
+runs the garbage collector in the slack after a cycle instead of inside one,
+and stops on `stop()`, SIGINT/SIGTERM (see `install_signal_handlers`) or when
+a finite backend (a replay) is finished. Nothing a sensor sends can stop it:
+a record the filter cannot use is counted (`bad_records`) and skipped; an
+exception from the backend is counted (`hal_errors`) and the cycle goes on.
+"""
+
+import gc
+import math
+import os
+import resource
+import signal
+import time
+from collections import deque
+
+import numpy as np
+
+from onboard.behaviour import HeadScanner, make_task
+from onboard.fixed_rate import FixedRate
+from onboard.telemetry import observations_payload, particles_payload, pose_payload
+
+STAGES = ("hal", "filter", "behaviour", "telemetry", "recording")
+TIMING_WINDOW = 1024  # cycles of per-stage timings kept for percentiles
+GC_SLACK = 0.004  # s: collect the young generation after a cycle only with this much time left
+GC_FULL_EVERY = 900  # cycles between full collections (each also needs GC_FULL_SLACK)
+GC_FULL_SLACK = 0.015  # s
+
+
+class Runtime:
+    def __init__(self, backend, localizer, runtime_cfg, behaviour_cfg, telemetry=None, recorder=None,
+                 clock=time.monotonic, sleep=time.sleep, static=None):
+        self.backend, self.loc = backend, localizer
+        self.cfg, self.behaviour_cfg = runtime_cfg, behaviour_cfg
+        self.telemetry, self.recorder = telemetry, recorder
+        self.clock, self.sleep = clock, sleep
+        self.static = static or {}
+        self.task = make_task(runtime_cfg.task, localizer.field, behaviour_cfg)
+        self.head = HeadScanner(behaviour_cfg)
+        self.estimate = localizer.estimate()
+        self.estimates = None  # set to a list to collect (t, x, y, theta) per camera frame (tests, bench)
+        self.truth = None
+        self.cycles = 0
+        self.frames = 0
+        self.bad_records = 0
+        self.hal_errors = 0
+        self.last_error = None
+        self.timings = {s: deque(maxlen=TIMING_WINDOW) for s in STAGES + ("total", "gc")}
+        self.rate = None  # the FixedRate of `run`
+        self._stop = False
+        self._t0 = clock()
+        self._next_particles = self._next_stats = self._next_static = 0.0
+        self.sensor_t = 0.0
+
+    # -- one cycle ---------------------------------------------------------------
+    def cycle(self):
+        t_start = time.perf_counter()
+        marks = [t_start]
+        try:
+            records = self.backend.poll()
+        except Exception as e:  # a backend bug or device failure must not stop the robot
+            records = []
+            self.hal_errors += 1
+            self.last_error = f"{type(e).__name__}: {e}"
+        marks.append(time.perf_counter())
+
+        frame = None
+        for rec in records:
+            frame = self._feed(rec) or frame
+        marks.append(time.perf_counter())
+
+        now = self.clock() - self._t0
+        command = self.task.command((self.estimate.x, self.estimate.y, self.estimate.theta))
+        self.backend.walk(*command)
+        self.backend.head(self.head.pan(now))
+        marks.append(time.perf_counter())
+
+        if self.telemetry is not None:
+            self._publish(now, frame)
+        marks.append(time.perf_counter())
+
+        if self.recorder is not None:
+            for rec in records:
+                self.recorder.put(rec)
+        marks.append(time.perf_counter())
+
+        for stage, a, b in zip(STAGES, marks, marks[1:]):
+            self.timings[stage].append(b - a)
+        self.timings["total"].append(marks[-1] - t_start)
+        self.cycles += 1
+
+    def _feed(self, rec):
+        """Give one HAL record to the filter; returns the observations of a camera frame."""
+        kind = rec.get("type") if isinstance(rec, dict) else None
+        try:
+            t = float(rec["t"])
+            if not math.isfinite(t):
+                raise ValueError("non-finite time")
+            if kind == "odometry":
+                d = [float(rec[k]) for k in ("dx", "dy", "dtheta")]
+                if not all(map(math.isfinite, d)):
+                    raise ValueError("non-finite odometry")
+                self.loc.odometry(t, *d)
+            elif kind == "landmarks":
+                obs = rec["observations"]
+                if not isinstance(obs, list):
+                    raise ValueError("observations is not a list")
+                self.estimate = self.loc.landmarks(t, obs)
+                self.frames += 1
+                self.sensor_t = t
+                if self.estimates is not None:
+                    e = self.estimate
+                    self.estimates.append((t, e.x, e.y, e.theta))
+                return obs
+            elif kind == "truth":
+                self.truth = (float(rec["x"]), float(rec["y"]), float(rec["theta"]))
+        except (KeyError, TypeError, ValueError):
+            self.bad_records += 1
+        return None
+
+    def _publish(self, now, frame):
+        tel, cfg, t = self.telemetry, self.cfg, self.sensor_t
+        tel.publish("pose", pose_payload(self.estimate, self.cycles), t)
+        if frame is not None:
+            tel.publish("observations", observations_payload(frame, self.loc.field.index), t)
+        if now >= self._next_particles:
+            self._next_particles = now + 1.0 / cfg.particles_rate
+            tel.publish("particles", particles_payload(self.loc.pf.pose, self.loc.pf.p, cfg.particles_count), t)
+        if now >= self._next_stats:
+            self._next_stats = now + 1.0 / cfg.stats_rate
+            tel.publish("stats", self.stats(), t)
+        if now >= self._next_static:
+            self._next_static = now + cfg.static_every
+            tel.publish("static", self.static, t)
+
+    # -- the loop --------------------------------------------------------------------
+    def run(self, cycles=None, report=None, report_every=None):
+        """Cycle at the configured rate until stopped, finished, or `cycles` done
+        in total; `report(stats)` is called every `report_every` cycles."""
+        if self.rate is None:
+            self.rate = FixedRate(self.cfg.rate, self.clock, self.sleep)
+        gc_was_enabled = gc.isenabled()
+        gc.disable()  # collections happen in the slack below, not in the middle of a cycle
+        try:
+            while not self._stop and not self.backend.finished and (cycles is None or self.cycles < cycles):
+                self.cycle()
+                if report is not None and self.cycles % report_every == 0:
+                    report(self.stats())
+                self._collect_garbage()
+                self.rate.wait()
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+        return self.stats()
+
+    def _collect_garbage(self):
+        slack = self.rate.slack()
+        if slack < GC_SLACK:
+            return
+        t = time.perf_counter()
+        gc.collect(2 if self.cycles % GC_FULL_EVERY == 0 and slack > GC_FULL_SLACK else 0)
+        self.timings["gc"].append(time.perf_counter() - t)
+
+    def stop(self, *_):
+        """Ask the loop to finish the current cycle and return (signal-handler safe)."""
+        self._stop = True
+
+    def install_signal_handlers(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self.stop)
+
+    # -- reporting -------------------------------------------------------------------
+    def stats(self):
+        """A flat map of numbers: timing percentiles (ms), counters, memory (MB)."""
+        out = {"cycles": self.cycles, "frames": self.frames, "bad_records": self.bad_records,
+               "hal_errors": self.hal_errors}
+        if self.rate is not None:
+            out.update(overruns=self.rate.overruns, late_cycles=self.rate.late_cycles)
+        for stage, values in self.timings.items():
+            if values:
+                v = np.fromiter(values, float) * 1e3
+                out[f"{stage}_ms_median"] = round(float(np.median(v)), 4)
+                out[f"{stage}_ms_p99"] = round(float(np.percentile(v, 99)), 4)
+                out[f"{stage}_ms_max"] = round(float(v.max()), 4)
+        s = self.loc.stats
+        out.update(observations=s.observations, rejected_observations=s.rejected_observations, reseeded=s.reseeded)
+        if self.telemetry is not None:
+            out.update(telemetry_sent=self.telemetry.sent, telemetry_dropped=self.telemetry.dropped)
+        if self.recorder is not None:
+            out.update(recorded=self.recorder.written, record_dropped=self.recorder.dropped)
+        out.update(memory_mb=round(resident_mb(), 2), peak_memory_mb=round(peak_resident_mb(), 2))
+        for k, v in self.backend.status().items():
+            if isinstance(v, (int, float)):
+                out[k] = v
+        return out
+
+
+def resident_mb():
+    """Current resident memory of this process (MB), from /proc; 0 where unavailable."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def peak_resident_mb():
+    """Peak resident memory of this process (MB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
+
+
+def apply_scheduling(cfg):
+    """Real-time priority and CPU affinity as configured; returns the one-line
+    warnings for what the system did not permit (the loop runs on regardless)."""
+    warnings = []
+    if cfg.cpu_affinity:
+        try:
+            os.sched_setaffinity(0, cfg.cpu_affinity)
+        except (OSError, AttributeError, ValueError) as e:
+            warnings.append(f"cpu_affinity {list(cfg.cpu_affinity)} not applied: {e}")
+    if cfg.realtime_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.realtime_priority))
+        except PermissionError:
+            warnings.append(f"realtime_priority {cfg.realtime_priority} not permitted (needs root or CAP_SYS_NICE); "
+                            "running at normal priority")
+        except (OSError, AttributeError) as e:
+            warnings.append(f"realtime_priority {cfg.realtime_priority} not applied: {e}")
+    return warnings

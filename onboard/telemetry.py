@@ -1,0 +1,89 @@
+"""Telemetry over a ZMQ PUB socket (schema: docs/telemetry.md).
+
+Each message is three frames: [topic, msgpack payload, timestamp], the
+timestamp ASCII seconds ("12.345678"): the framing PlotJuggler's ZMQ
+subscriber reads, so payloads are maps of numbers and lists of numbers.
+Sending never waits: a small send high-water mark, non-blocking sends, and a
+message that cannot be queued is dropped and counted. No subscriber, a slow
+one or a vanished one therefore cannot delay the loop. Linger 0: closing
+never waits for unsent messages.
+"""
+
+import msgpack
+import numpy as np
+import zmq
+
+SCHEMA_VERSION = 1
+TOPICS = ("pose", "particles", "observations", "stats", "static")
+
+
+class Telemetry:
+    def __init__(self, endpoint, hwm=16, context=None):
+        self.endpoint = endpoint
+        self._ctx = context or zmq.Context.instance()
+        self.socket = self._ctx.socket(zmq.PUB)
+        self.socket.setsockopt(zmq.SNDHWM, hwm)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        try:
+            self.socket.bind(endpoint)
+        except zmq.ZMQError as e:
+            self.socket.close(0)
+            from onboard.errors import ConfigError
+
+            raise ConfigError(f"telemetry {endpoint}: cannot bind: {e}") from None
+        self.sent = 0
+        self.dropped = 0
+        self._packer = msgpack.Packer(use_bin_type=True)
+
+    def publish(self, topic, payload, t):
+        """Send one message; never blocks. Returns False when it was dropped."""
+        payload = dict(payload, schema=SCHEMA_VERSION)
+        try:
+            self.socket.send_multipart([topic.encode(), self._packer.pack(payload), f"{t:.6f}".encode()],
+                                       flags=zmq.NOBLOCK, copy=True)
+        except zmq.Again:
+            self.dropped += 1
+            return False
+        except zmq.ZMQError:
+            self.dropped += 1
+            return False
+        self.sent += 1
+        return True
+
+    def close(self):
+        if not self.socket.closed:
+            self.socket.close(0)
+
+
+# -- payloads: plain maps of numbers (see docs/telemetry.md) ---------------------
+
+def pose_payload(estimate, cycle):
+    e = estimate
+    return {"x": float(e.x), "y": float(e.y), "theta": float(e.theta), "confidence": float(e.confidence),
+            "sigma_x": float(np.sqrt(max(e.cov[0, 0], 0.0))), "sigma_y": float(np.sqrt(max(e.cov[1, 1], 0.0))),
+            "sigma_theta": float(np.sqrt(max(e.cov[2, 2], 0.0))), "cycle": cycle}
+
+
+def particles_payload(pose, p, count):
+    """An evenly strided subsample of `count` particles (x, y, theta, p lists)."""
+    n = pose.shape[1]
+    idx = np.linspace(0, n - 1, min(count, n)).astype(int)
+    return {"x": np.round(pose[0, idx], 4).tolist(), "y": np.round(pose[1, idx], 4).tolist(),
+            "theta": np.round(pose[2, idx], 4).tolist(), "p": np.round(p[idx], 4).tolist(), "n": n}
+
+
+def observations_payload(observations, field_index):
+    """One camera frame's observations; landmark ids become their field index
+    (numbers plot, strings do not), distance NaN when unknown."""
+    out = {"landmark": [], "bearing": [], "distance": [], "confidence": []}
+    for o in observations:
+        i = field_index.get(o.get("landmark")) if isinstance(o, dict) else None
+        if i is None:
+            continue
+        d = o.get("distance")
+        out["landmark"].append(i)
+        out["bearing"].append(float(o.get("bearing", float("nan"))))
+        out["distance"].append(float(d) if isinstance(d, (int, float)) else float("nan"))
+        out["confidence"].append(float(o.get("confidence", 1.0)))
+    out["count"] = len(out["landmark"])
+    return out

@@ -1,0 +1,227 @@
+"""The on-board loop: pacing, overruns, robustness, recording and hardware-in-loop replay."""
+
+import argparse
+import os
+import signal
+import threading
+
+import pytest
+
+from hal.base import Backend
+from hal.registry import open_backend
+from onboard.config import FilterConfig, RuntimeConfig
+from onboard.distance_correction import IDENTITY
+from onboard.behaviour import BehaviourConfig
+from onboard.errors import HalError
+from onboard.fixed_rate import FixedRate
+from onboard.launcher import add_arguments, build
+from onboard.localizer import Localizer
+from onboard.logformat import read_log
+from onboard.recorder import Recorder
+from onboard.runtime import Runtime
+
+
+class FakeClock:
+    """A monotonic clock that only moves when slept on or told to."""
+
+    def __init__(self, t=1000.0):
+        self.t = t
+        self.sleeps = 0
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, seconds):
+        assert seconds >= 0
+        self.sleeps += 1
+        self.t += seconds
+
+
+def test_fixed_rate_does_not_drift_over_10000_cycles():
+    clock = FakeClock()
+    rate = FixedRate(30.0, clock, clock.sleep)
+    for k in range(10_000):
+        clock.t += 0.004 + 0.02 * ((k * 7919) % 10) / 10  # uneven work, always shorter than a period
+        rate.wait()
+    assert clock.t - 1000.0 == pytest.approx(10_000 / 30.0, abs=1e-9)
+    assert rate.overruns == 0 and rate.late_cycles == 0
+
+
+def test_overruns_are_skipped_not_burst():
+    clock = FakeClock()
+    rate = FixedRate(10.0, clock, clock.sleep)
+    clock.t += 0.05
+    rate.wait()  # on time: deadline 1
+    clock.t += 0.35  # a cycle 3.5 periods long: deadlines 2, 3 and 4 have passed
+    rate.wait()
+    assert rate.overruns == 3 and rate.late_cycles == 1
+    assert rate.k == 5 and clock.t == pytest.approx(1000.5)  # the first deadline still ahead
+    clock.t += 0.01
+    rate.wait()  # back on the grid: one period later, not a burst of catch-up cycles
+    assert clock.t == pytest.approx(1000.6) and rate.overruns == 3
+
+
+def _runtime(field, backend, clock=None, recorder=None, telemetry=None, seed=3, task="figure-8", cfg=FilterConfig(),
+             calibration=IDENTITY):
+    clock = clock or FakeClock()
+    rt = RuntimeConfig(task=task, telemetry="")
+    return Runtime(backend, Localizer(field, cfg, calibration, seed=seed), rt, BehaviourConfig(), telemetry=telemetry,
+                   recorder=recorder, clock=clock, sleep=clock.sleep)
+
+
+def test_sim_backend_is_driven_by_the_loop(field, calibration):
+    backend = open_backend("sim://?seed=5&x=-1&y=0.5&theta=0.3", field=field)
+    runtime = _runtime(field, backend, task="figure-8", calibration=calibration)
+    stats = runtime.run(cycles=450)  # 15 s to localize from a uniform prior
+    errors = []
+    for _ in range(150):  # then 5 s walking the figure-8 by the estimate
+        runtime.run(cycles=runtime.cycles + 1)
+        tx, ty, _ = runtime.truth
+        errors.append(((runtime.estimate.x - tx) ** 2 + (runtime.estimate.y - ty) ** 2) ** 0.5)
+    stats = runtime.stats()
+    assert stats["cycles"] == 600 and stats["frames"] == 600 and stats["bad_records"] == 0
+    assert stats["overruns"] == 0  # the fake clock never runs late
+    x, y, _ = backend.sim.pose
+    assert (x, y) != pytest.approx((-1.0, 0.5), abs=0.3)  # the loop's walk commands moved it
+    assert sum(errors) / len(errors) < 0.25
+    for stage in ("hal", "filter", "behaviour", "telemetry", "recording", "total"):
+        assert stats[f"{stage}_ms_median"] >= 0 and stats[f"{stage}_ms_max"] >= stats[f"{stage}_ms_median"]
+    assert stats["peak_memory_mb"] > 0
+
+
+class GarbageBackend(Backend):
+    """Sends what a broken driver might: wrong types, NaNs, missing fields, and exceptions."""
+
+    def __init__(self):
+        self.k = 0
+
+    def poll(self):
+        self.k += 1
+        if self.k % 5 == 0:
+            raise OSError("device hiccup")
+        t = self.k / 30.0
+        return [
+            {"type": "odometry", "t": t, "dx": float("nan"), "dy": 0.0, "dtheta": 0.0},
+            {"type": "odometry", "t": t, "dx": "fast"},
+            {"type": "landmarks", "t": t, "observations": "none"},
+            {"type": "landmarks", "t": t, "observations": [{"landmark": "nope", "bearing": 1.0},
+                                                           {"landmark": "goal-yellow", "bearing": "left"}]},
+            {"type": "odometry"},
+            "not a record",
+            {"type": "odometry", "t": t, "dx": 0.01, "dy": 0.0, "dtheta": 0.0},
+        ]
+
+
+def test_bad_sensor_data_is_counted_never_fatal(field):
+    runtime = _runtime(field, GarbageBackend(), task="scan")
+    stats = runtime.run(cycles=50)
+    assert stats["cycles"] == 50
+    assert stats["hal_errors"] == 10  # every fifth poll raised
+    assert stats["bad_records"] == 40 * 5  # 40 good polls x 5 unusable records each
+    assert stats["rejected_observations"] == 40 * 2
+    assert all(map(lambda v: v == v, (runtime.estimate.x, runtime.estimate.y)))  # no NaN got in
+
+
+def test_record_then_replay_gives_identical_estimates(field, tmp_path):
+    log = tmp_path / "run.log"
+    args = argparse.ArgumentParser()
+    add_arguments(args)
+    live, _ = build(args.parse_args(["--hal", "sim://?seed=11&disturbance=kidnap&every=5", "--task", "figure-8",
+                                     "--telemetry", "none", "--record", str(log), "--seed", "4"]))
+    live.clock = live.sleep = None  # pace with a fake clock: this test is about content, not time
+    clock = FakeClock()
+    live.clock, live.sleep = clock, clock.sleep
+    live.estimates = []
+    live.run(cycles=400)
+    live.backend.close()
+    live.recorder.close(t=live.sensor_t)
+    assert live.recorder.dropped == 0
+
+    replay, _ = build(args.parse_args(["--hal", f"replay://{log}", "--telemetry", "none"]))
+    clock = FakeClock()
+    replay.clock, replay.sleep = clock, clock.sleep
+    replay.estimates = []
+    replay.run()
+    assert replay.backend.finished and replay.backend.warning is None
+    assert len(replay.estimates) == len(live.estimates) == 400
+    assert replay.estimates == live.estimates  # bit for bit: same inputs, same seed, same config
+
+
+def test_truncated_log_replays_up_to_the_cut(field, tmp_path):
+    log = tmp_path / "run.log"
+    backend = open_backend("sim://?seed=2", field=field)
+    rec = Recorder(log, backend.header)
+    for _ in range(100):
+        for r in backend.poll():
+            rec.put(r)
+    rec.close(t=backend.sim.t)
+    data = log.read_bytes()
+    cut = tmp_path / "cut.log"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    complete = sum(1 for r in read_log(log) if r["type"] == "landmarks")
+    replay = _runtime(field, open_backend(f"replay://{cut}"), task="scan")
+    replay.run()
+    assert replay.backend.finished
+    assert "truncated" in replay.backend.warning and "\n" not in replay.backend.warning
+    assert 0.5 * complete < replay.frames < complete
+
+
+def test_recorder_drops_rather_than_blocks(tmp_path):
+    rec = Recorder(tmp_path / "r.log", {"type": "header", "t": 0.0, "version": 1, "field": "paper"}, max_queue=4)
+    disk = threading.Event()  # a stalled disk: the writer thread blocks on its first write
+    write = rec.writer.write
+    rec.writer.write = lambda r: (disk.wait(), write(r))
+    results = [rec.put({"type": "odometry", "t": 0.1 * i, "dx": 0.0, "dy": 0.0, "dtheta": 0.0}) for i in range(10)]
+    disk.set()
+    assert rec.dropped == sum(not r for r in results) >= 5  # at most 4 queued + 1 being written
+    rec.close(t=1.0)
+    recs = list(read_log(tmp_path / "r.log"))
+    assert recs[-1]["type"] == "recording" and recs[-1]["dropped"] == rec.dropped
+    assert len(recs) == 1 + (10 - rec.dropped) + 1
+
+
+def test_sigterm_stops_the_loop_and_flushes_the_recording(field, tmp_path):
+    log = tmp_path / "run.log"
+    args = argparse.ArgumentParser()
+    add_arguments(args)
+    runtime, _ = build(args.parse_args(["--hal", "sim://?seed=1", "--telemetry", "none", "--record", str(log)]))
+    clock = FakeClock()
+    runtime.clock, runtime.sleep = clock, clock.sleep
+    runtime.install_signal_handlers()
+    try:
+        calls = {"n": 0}
+
+        def poll_then_signal(poll=runtime.backend.poll):
+            calls["n"] += 1
+            if calls["n"] == 50:
+                os.kill(os.getpid(), signal.SIGTERM)
+            return poll()
+
+        runtime.backend.poll = poll_then_signal
+        runtime.run()
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    assert 50 <= runtime.cycles <= 51
+    runtime.recorder.close(t=runtime.sensor_t)
+    recs = list(read_log(log))
+    assert recs[-1]["type"] == "recording"
+    assert sum(r["type"] == "landmarks" for r in recs) == runtime.frames
+
+
+@pytest.mark.parametrize("url, message", [
+    ("bogus://x", "unknown backend scheme 'bogus'"),
+    ("sim://?seed=abc", "parameter 'seed' must be int"),
+    ("sim://?sede=1", "unknown parameter(s) sede"),
+    ("sim://?disturbance=meteor", "unknown disturbance 'meteor'"),
+    ("replay://", "no log path"),
+    ("replay:///nonexistent/run.log", "cannot open"),
+    ("serial://", "no device"),
+    ("serial:///dev/does-not-exist?baud=115200", "cannot open"),
+    ("serial:///dev/null?baud=fast", "parameter 'baud' must be int"),
+])
+def test_bad_urls_get_one_line_errors(field, url, message):
+    with pytest.raises(Exception) as e:
+        open_backend(url, field=field)
+    assert message in str(e.value) and "\n" not in str(e.value)
+    assert isinstance(e.value, (HalError,)) or type(e.value).__name__ == "LogError"

@@ -1,0 +1,88 @@
+"""Subscribe to a robot's telemetry (docs/telemetry.md) and print a live
+summary once a second: the pose, the loop's timing and counters, and how many
+messages of each topic arrived."""
+
+import math
+import sys
+import time
+
+import msgpack
+import zmq
+
+from onboard.errors import LeggedMclError
+
+HELP = "print a live summary of a robot's telemetry"
+
+
+def add_arguments(p):
+    p.add_argument("endpoint", metavar="URL", help="the robot's PUB endpoint, e.g. tcp://robot:5556")
+    p.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
+    p.add_argument("--every", type=float, default=1.0, help="seconds between summary lines")
+
+
+def decode(frames):
+    """(topic, payload, t) of one message; raises ValueError when it does not follow the schema."""
+    if len(frames) != 3:
+        raise ValueError(f"expected 3 frames, got {len(frames)}")
+    topic = frames[0].decode("ascii", "replace")
+    try:
+        payload = msgpack.unpackb(frames[1], raw=False, strict_map_key=False)
+        t = float(frames[2].decode("ascii"))
+    except Exception as e:  # any undecodable message is one bad message, counted by the caller
+        raise ValueError(f"undecodable {topic} message: {type(e).__name__}") from None
+    if not isinstance(payload, dict):
+        raise ValueError(f"{topic} payload is not a map")
+    return topic, payload, t
+
+
+def summary(counts, last, bad):
+    parts = []
+    pose = last.get("pose")
+    if pose:
+        parts.append(f"pose {pose.get('x', math.nan):+.3f} {pose.get('y', math.nan):+.3f} m "
+                     f"{pose.get('theta', math.nan):+.3f} rad conf {pose.get('confidence', math.nan):.2f}")
+    st = last.get("stats")
+    if st:
+        parts.append(f"cycle {st.get('total_ms_median', math.nan):.2f} ms median {st.get('total_ms_p99', math.nan):.2f} p99, "
+                     f"overruns {st.get('overruns', 0)}, mem {st.get('memory_mb', math.nan):.1f} MB")
+    parts.append("msgs " + " ".join(f"{k}={v}" for k, v in sorted(counts.items())))
+    if bad:
+        parts.append(f"bad {bad}")
+    return "; ".join(parts)
+
+
+def run(args):
+    if args.every <= 0 or (args.seconds is not None and args.seconds <= 0):
+        raise LeggedMclError("--every and --seconds must be > 0")
+    ctx = zmq.Context.instance()
+    sock = ctx.socket(zmq.SUB)
+    sock.setsockopt(zmq.LINGER, 0)
+    try:
+        sock.connect(args.endpoint)
+    except zmq.ZMQError as e:
+        sock.close(0)
+        raise LeggedMclError(f"{args.endpoint}: cannot connect: {e}") from None
+    sock.setsockopt(zmq.SUBSCRIBE, b"")
+    counts, last, bad = {}, {}, 0
+    start = next_line = time.monotonic()
+    try:
+        while args.seconds is None or time.monotonic() - start < args.seconds:
+            if sock.poll(100):
+                try:
+                    topic, payload, _ = decode(sock.recv_multipart())
+                    counts[topic] = counts.get(topic, 0) + 1
+                    last[topic] = payload
+                except ValueError:
+                    bad += 1
+            if time.monotonic() >= next_line:
+                next_line += args.every
+                print(summary(counts, last, bad), flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sock.close(0)
+    print(summary(counts, last, bad))
+    if not counts:
+        print(f"no telemetry received from {args.endpoint}", file=sys.stderr)
+        return 1
+    return 0
