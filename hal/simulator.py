@@ -7,7 +7,9 @@ Noise model (all in `SimConfig`, every number configurable):
   (56.9 deg, ERS-7) of the panning head are detected with a probability falling
   with range; bearing gets Gaussian noise; the raw distance is biased short,
   more so with range (bias(d) = bias_far * (d / bias_range)^bias_exponent,
-  20 % at 5 m by default), times Gaussian relative noise; the confidence follows
+  20 % at 5 m by default), times Gaussian relative noise; walking shakes the
+  camera, so detections are lost (30 % at full speed) and bearings err more
+  (3 deg more at full speed) in proportion to speed; the confidence follows
   the landmark's apparent size in pixels; a few detections are misread as
   another landmark of the same kind.
 - odometry: the walk engine reports the commanded displacement; the body truly
@@ -44,6 +46,11 @@ class SimConfig:
     detect_near: float = 0.95  # detection probability at 0 m ...
     detect_far: float = 0.6  # ... falling linearly to this at max_range
     bearing_sigma: float = math.radians(2.5)  # rad
+    # Walking shakes the camera (the body rolls and pitches with each step, which
+    # the head's kinematic chain does not see): blur loses detections and the
+    # bearing errs more. Both grow linearly with walking speed, these at full speed.
+    walk_detection_loss: float = 0.3  # fraction of the detection probability lost
+    walk_bearing_sigma: float = math.radians(3.0)  # rad of extra bearing noise (added in quadrature)
     distance_sigma: float = 0.06  # relative
     bias_far: float = 0.20  # fraction underestimated at bias_range
     bias_range: float = 5.0  # m
@@ -166,12 +173,15 @@ class Simulator:
         bearing = wrap_angle(np.arctan2(dy, dx) - th)
         in_view = (np.abs(wrap_angle(bearing - self.pan)) < c.fov / 2) & (dist > c.min_range) & (dist < c.max_range)
         p_detect = c.detect_near + (c.detect_far - c.detect_near) * np.clip(dist / c.max_range, 0, 1)
+        walking = min(1.0, math.hypot(self.velocity[0], self.velocity[1]) / c.max_speed)  # 0 standing .. 1 full speed
+        p_detect = p_detect * (1.0 - c.walk_detection_loss * walking)
+        bearing_sigma = math.hypot(c.bearing_sigma, c.walk_bearing_sigma * walking)
         u = rng.random((4, len(dist)))
         seen = np.flatnonzero(in_view & (u[0] < p_detect))
         out = []
         for i in seen:
             d_true = dist[i]
-            b = float(wrap_angle(bearing[i] + c.bearing_sigma * rng.standard_normal()))
+            b = float(wrap_angle(bearing[i] + bearing_sigma * rng.standard_normal()))
             d_raw = d_true * (1.0 - distance_bias(d_true, c)) * (1.0 + c.distance_sigma * rng.standard_normal())
             pixels = c.focal_pixels() * f.landmarks[i].height / d_true
             conf = float(min(1.0, pixels / c.confidence_pixels))

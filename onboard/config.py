@@ -229,7 +229,12 @@ def load_robot_config(path=None) -> RobotConfig:
     """Load a robot config TOML (every table and key optional); None gives the defaults."""
     if path is None:
         return RobotConfig()
-    return from_table(RobotConfig, read_toml(path), str(path))
+    data = read_toml(path)
+    known = [f.name for f in dataclasses.fields(RobotConfig)]
+    for key in data:
+        if key not in known or not isinstance(data[key], dict):
+            raise ConfigError(f"{path}: unknown table '{key}' (known: {', '.join(known)})")
+    return from_table(RobotConfig, data, str(path))
 
 
 def load_config(path=None) -> FilterConfig:

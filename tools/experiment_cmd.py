@@ -28,7 +28,7 @@ NAMES = ("accuracy", "stability", "keeper", "recovery", "all")
 OURS = "ours"
 RECOVERY_CONDITIONS = ("none", "hst", "dst+fa", "all", OURS)  # the paper's Table V rows, plus ours
 DISTURBANCES = ("undisturbed", "collision", "kidnap")
-PAPER_RESEED_MAX_FRACTION = 0.05  # "a few of the particles with low probability are replaced"
+PAPER_RESEED_FRACTION = 0.05  # "a few of the particles with low probability are replaced", every frame
 
 
 def add_arguments(p):
@@ -49,9 +49,9 @@ def make_setups(args):
     sim_cfg = load_sim_config(args.sim_config)
     cfg = load_config(args.config)
     cal = simulated_calibration(field, sim_cfg)
-    # the paper's reseeding: two or three landmarks needed, and only "a few" particles replaced
-    paper_cfg = dataclasses.replace(cfg, reseed=dataclasses.replace(cfg.reseed, single_landmark=False,
-                                                                    max_fraction=PAPER_RESEED_MAX_FRACTION))
+    # the paper's reseeding: two or three landmarks needed, and "a few" particles replaced in every frame
+    paper_cfg = dataclasses.replace(cfg, reseed=dataclasses.replace(
+        cfg.reseed, single_landmark=False, min_fraction=PAPER_RESEED_FRACTION, max_fraction=PAPER_RESEED_FRACTION))
     behaviour = BehaviourConfig()
     return {
         "paper": ex.Setup(field, paper_cfg, cal, sim_cfg, behaviour),
