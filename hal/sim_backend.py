@@ -63,7 +63,7 @@ class SimBackend(Backend):
         if kind:
             out.append({"type": "disturbance", "t": t, "kind": kind})
         out.append({"type": "odometry", "t": t, "dx": round(dx, 7), "dy": round(dy, 7), "dtheta": round(dth, 7)})
-        out.append({"type": "joints", "t": t, "joints": {"head_pan": round(float(sim.pan), 6), "head_tilt": 0.0}})
+        out.append({"type": "joints", "t": t, "joints": {k: round(v, 6) for k, v in sim.joints().items()}})
         out.append(truth_record(sim))
         out.append({"type": "landmarks", "t": t, "observations": sim.observe()})
         return out

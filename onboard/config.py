@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 from onboard.errors import ConfigError
 from onboard.behaviour import BehaviourConfig
+from onboard.leg_odometry import LegGeometry
 from onboard.tomlconf import from_table, read_toml
 
 # condition name -> (history, distance_updates, distance_correction)
@@ -183,7 +184,8 @@ def apply_condition(cfg: FilterConfig, condition: str) -> FilterConfig:
     return dataclasses.replace(cfg, history=h, distance_updates=d, distance_correction=c)
 
 
-TASKS = ("scan", "figure-8", "points")  # what the runtime's behaviour does (onboard.behaviour.make_task)
+TASKS = ("scan", "figure-8", "points")
+ODOMETRY_SOURCES = ("walk-engine", "legs")  # odometry records from the HAL, or computed from joint angles  # what the runtime's behaviour does (onboard.behaviour.make_task)
 
 
 @dataclass(frozen=True)
@@ -205,6 +207,7 @@ class RuntimeConfig:
     record_queue: int = 4096  # records the recorder may hold before it drops
     realtime_priority: int = 0  # SCHED_FIFO priority 1..99; 0 leaves the scheduler alone
     cpu_affinity: tuple[int, ...] = ()  # CPUs to pin the loop to; empty: any
+    odometry: str = "walk-engine"  # or "legs": computed from leg joint angles ([legs] geometry)
 
     def validate(self):
         _pos(self, "rate", "particles_rate", "stats_rate", "static_every")
@@ -214,15 +217,18 @@ class RuntimeConfig:
             raise ValueError("particles_count and record_queue must be >= 1")
         if not 0 <= self.realtime_priority <= 99:
             raise ValueError("realtime_priority must be in 0..99")
+        if self.odometry not in ODOMETRY_SOURCES:
+            raise ValueError(f"odometry must be one of {', '.join(ODOMETRY_SOURCES)}, got '{self.odometry}'")
 
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """One robot's TOML file: [filter], [runtime] and [behaviour] tables."""
+    """One robot's TOML file: [filter], [runtime], [behaviour] and [legs] tables."""
 
     filter: FilterConfig = field(default_factory=FilterConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     behaviour: BehaviourConfig = field(default_factory=BehaviourConfig)
+    legs: LegGeometry = field(default_factory=LegGeometry)
 
 
 def load_robot_config(path=None) -> RobotConfig:

@@ -44,3 +44,19 @@ class FixedRate:
         if delay > 0:
             self.sleep(delay)
         return self.k
+
+
+class VirtualClock:
+    """Real time spent working plus virtual time slept. A loop paced by it runs
+    as fast as the machine allows, while its deadlines and overruns are those it
+    would have at the real rate (`--fast` replays, `bench --loop`)."""
+
+    def __init__(self):
+        self._start = time.perf_counter()
+        self._slept = 0.0
+
+    def __call__(self):
+        return time.perf_counter() - self._start + self._slept
+
+    def sleep(self, seconds):
+        self._slept += max(seconds, 0.0)

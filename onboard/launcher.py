@@ -9,15 +9,17 @@ seed, config and calibration from the log unless they are given).
 """
 
 import dataclasses
+import json
 import math
 import sys
 
 from hal.registry import open_backend
 from onboard import __version__
-from onboard.config import TASKS, FilterConfig, load_robot_config
+from onboard.config import ODOMETRY_SOURCES, TASKS, FilterConfig, load_robot_config
 from onboard.distance_correction import calibration_from_dict, load_calibration
 from onboard.errors import LeggedMclError, LogError
 from onboard.field import load_field
+from onboard.leg_odometry import LegGeometry
 from onboard.localizer import Localizer
 from onboard.log_replay import field_from_header
 from onboard.logformat import LOG_VERSION
@@ -38,6 +40,9 @@ def add_arguments(p):
     p.add_argument("--cycles", type=int, help="stop after this many cycles")
     p.add_argument("--seconds", type=float, help="stop after this many seconds of loop time")
     p.add_argument("--quiet", action="store_true", help="no status line every second")
+    p.add_argument("--fast", action="store_true", help="do not wait for deadlines: run sim or replay as fast as "
+                                                        "the CPU allows (timing and overruns as at the real rate)")
+    p.add_argument("--stats-json", metavar="PATH", help="write the final stats (timing, counters, memory) as JSON")
 
 
 def _runtime_config(robot, args):
@@ -62,6 +67,7 @@ def _recorded(header, key, build):
 
 def build(args):
     """Everything the loop needs, opened: (runtime, backend, telemetry, recorder, warnings)."""
+    from onboard.fixed_rate import VirtualClock
     from onboard.recorder import Recorder
     from onboard.runtime import Runtime, apply_scheduling
 
@@ -71,7 +77,7 @@ def build(args):
     backend = open_backend(rt.hal, field=field)
     header = backend.header
     replaying = rt.hal.startswith("replay:")
-    cfg, cal, seed = robot.filter, load_calibration(rt.calibration or None), args.seed
+    cfg, cal, seed, legs = robot.filter, load_calibration(rt.calibration or None), args.seed, robot.legs
     if replaying:  # the recorded run's field, and its settings unless given here
         field = field_from_header(header, where=f"{rt.hal}: header")
         if args.config is None:
@@ -80,6 +86,9 @@ def build(args):
             cal = _recorded(header, "calibration", lambda v: calibration_from_dict({"calibration": v}, "calibration")) or cal
         if seed is None and isinstance(header.get("localizer_seed"), int):
             seed = header["localizer_seed"]
+        if args.config is None and header.get("odometry") in ODOMETRY_SOURCES:  # as the recorded run did
+            rt = dataclasses.replace(rt, odometry=header["odometry"])
+            legs = _recorded(header, "legs", lambda v: from_table(LegGeometry, v, "legs")) or legs
     seed = seed or 0
     localizer = Localizer(field, cfg, cal, seed=seed)
     static = {"field": field.to_dict(), "config": dataclasses.asdict(cfg), "runtime": dataclasses.asdict(rt),
@@ -95,6 +104,7 @@ def build(args):
             rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "field": field.to_dict(),
                           "source": header.get("source", "robot"), "hal": rt.hal, "localizer_seed": seed,
                           "config": dataclasses.asdict(cfg), "calibration": static["calibration"],
+                          "odometry": rt.odometry, "legs": dataclasses.asdict(legs),
                           **{k: v for k, v in header.items() if k in ("seed", "rate", "disturbance")}}
             try:
                 recorder = Recorder(args.record, rec_header, max_queue=rt.record_queue)
@@ -105,8 +115,17 @@ def build(args):
         if telemetry is not None:
             telemetry.close()
         raise
-    runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static)
-    return runtime, apply_scheduling(rt)
+    clock = {}
+    if getattr(args, "fast", False):
+        virtual = VirtualClock()
+        clock = {"clock": virtual, "sleep": virtual.sleep}
+    runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static, legs=legs,
+                      **clock)
+    warnings = apply_scheduling(rt)
+    if cfg.distance_updates and cfg.distance_correction and cal.is_identity:
+        warnings.append("no distance calibration: distances are used uncorrected, which the paper found worse "
+                        "than bearings alone; fit one with `legged-mcl calib` and set [runtime] calibration")
+    return runtime, warnings
 
 
 def run(args):
@@ -133,6 +152,12 @@ def run(args):
         print(f"warning: {runtime.backend.warning}", file=sys.stderr)
     if runtime.recorder is not None and runtime.recorder.error:
         print(f"warning: {runtime.recorder.error}", file=sys.stderr)
+    if args.stats_json:
+        try:
+            with open(args.stats_json, "w") as f:
+                json.dump(runtime.stats(), f, indent=1, sort_keys=True)
+        except OSError as e:
+            raise LeggedMclError(f"{args.stats_json}: cannot write: {e.strerror}") from None
     print(summary_line(stats, runtime))
     return 0
 

@@ -109,6 +109,12 @@ def validate_record(rec, index):
             raise LogError(f"{where}: field 'field' must be a field name or an inline field table")
     elif kind == "landmarks":
         _check_observations(rec, where)
+    elif kind == "joints":
+        joints = rec.get("joints")
+        if not isinstance(joints, dict):
+            raise LogError(f"{where}: field 'joints' must be a map of joint name to angle")
+        for name in joints:
+            _num(joints, name, f"{where}: joints")
     for key in _REQUIRED.get(kind, ()):
         _num(rec, key, where)
     return rec

@@ -26,6 +26,7 @@ import numpy as np
 
 from onboard.behaviour import HeadScanner, make_task
 from onboard.fixed_rate import FixedRate
+from onboard.leg_odometry import LegGeometry, LegOdometry
 from onboard.telemetry import observations_payload, particles_payload, pose_payload
 
 STAGES = ("hal", "filter", "behaviour", "telemetry", "recording")
@@ -37,7 +38,7 @@ GC_FULL_SLACK = 0.015  # s
 
 class Runtime:
     def __init__(self, backend, localizer, runtime_cfg, behaviour_cfg, telemetry=None, recorder=None,
-                 clock=time.monotonic, sleep=time.sleep, static=None):
+                 clock=time.monotonic, sleep=time.sleep, static=None, legs=None):
         self.backend, self.loc = backend, localizer
         self.cfg, self.behaviour_cfg = runtime_cfg, behaviour_cfg
         self.telemetry, self.recorder = telemetry, recorder
@@ -45,6 +46,8 @@ class Runtime:
         self.static = static or {}
         self.task = make_task(runtime_cfg.task, localizer.field, behaviour_cfg)
         self.head = HeadScanner(behaviour_cfg)
+        # odometry from leg joints instead of the walk engine's records (legs: a LegGeometry)
+        self.leg_odometry = LegOdometry(legs or LegGeometry()) if runtime_cfg.odometry == "legs" else None
         self.estimate = localizer.estimate()
         self.estimates = None  # set to a list to collect (t, x, y, theta) per camera frame (tests, bench)
         self.truth = None
@@ -74,7 +77,8 @@ class Runtime:
 
         frame = None
         for rec in records:
-            frame = self._feed(rec) or frame
+            obs = self._feed(rec)
+            frame = obs if obs is not None else frame
         marks.append(time.perf_counter())
 
         now = self.clock() - self._t0
@@ -104,7 +108,7 @@ class Runtime:
             t = float(rec["t"])
             if not math.isfinite(t):
                 raise ValueError("non-finite time")
-            if kind == "odometry":
+            if kind == "odometry" and self.leg_odometry is None:
                 d = [float(rec[k]) for k in ("dx", "dy", "dtheta")]
                 if not all(map(math.isfinite, d)):
                     raise ValueError("non-finite odometry")
@@ -120,6 +124,10 @@ class Runtime:
                     e = self.estimate
                     self.estimates.append((t, e.x, e.y, e.theta))
                 return obs
+            elif kind == "joints" and self.leg_odometry is not None:
+                d = self.leg_odometry.update(rec["joints"])
+                if d is not None:
+                    self.loc.odometry(t, *d)
             elif kind == "truth":
                 self.truth = (float(rec["x"]), float(rec["y"]), float(rec["theta"]))
         except (KeyError, TypeError, ValueError):
@@ -182,6 +190,8 @@ class Runtime:
         """A flat map of numbers: timing percentiles (ms), counters, memory (MB)."""
         out = {"cycles": self.cycles, "frames": self.frames, "bad_records": self.bad_records,
                "hal_errors": self.hal_errors}
+        if self.leg_odometry is not None:
+            out["leg_odometry_unusable"] = self.leg_odometry.unusable
         if self.rate is not None:
             out.update(overruns=self.rate.overruns, late_cycles=self.rate.late_cycles)
         for stage, values in self.timings.items():

@@ -13,6 +13,8 @@ import msgpack
 import numpy as np
 import zmq
 
+from onboard.errors import ConfigError
+
 SCHEMA_VERSION = 1
 TOPICS = ("pose", "particles", "observations", "stats", "static")
 
@@ -28,9 +30,8 @@ class Telemetry:
             self.socket.bind(endpoint)
         except zmq.ZMQError as e:
             self.socket.close(0)
-            from onboard.errors import ConfigError
-
             raise ConfigError(f"telemetry {endpoint}: cannot bind: {e}") from None
+        self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)  # the real port when bound to '*'
         self.sent = 0
         self.dropped = 0
         self._packer = msgpack.Packer(use_bin_type=True)

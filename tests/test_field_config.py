@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from onboard.config import CONDITIONS, FilterConfig, apply_condition, load_config
+from onboard.config import CONDITIONS, FilterConfig, RobotConfig, apply_condition, load_config, load_robot_config
 from onboard.distance_correction import IDENTITY, DistanceCorrection, load_calibration
 from onboard.errors import ConfigError
 from onboard.field import field_from_dict, load_field
@@ -94,6 +94,7 @@ def test_markers_are_not_unique_by_default():
 def test_shipped_config_is_the_defaults():
     assert load_config(ROOT / "configs" / "ers7.toml") == FilterConfig()
     assert load_config(None) == FilterConfig()
+    assert load_robot_config(ROOT / "configs" / "ers7.toml") == RobotConfig()
 
 
 def test_conditions_are_three_switches():
@@ -116,13 +117,20 @@ def test_conditions_are_three_switches():
         ("[filter.capped_step]\nup = 'big'\n", "expected a number"),
         ("[filter]\nhistory = 1\n", "expected true or false"),
         ("[camera]\nfov = 1.0\n", "unknown table 'camera'"),
+        ("[runtime]\ntask = 'dance'\n", "task must be one of scan, figure-8, points"),
+        ("[runtime]\nrate = 0\n", "rate must be > 0"),
+        ("[runtime]\ncpu_affinity = ['a']\n", "cpu_affinity[0]: expected an integer"),
+        ("[runtime]\nodometry = 'gps'\n", "odometry must be one of walk-engine, legs"),
+        ("[runtime]\nhal = 5\n", "runtime.hal: expected a string"),
+        ("[behaviour]\nmax_speed = -1\n", "max_speed must be > 0"),
+        ("[legs]\nupper = 0\n", "upper must be > 0"),
     ],
 )
 def test_config_validation_errors(tmp_path, text, message):
     p = tmp_path / "robot.toml"
     p.write_text(text)
     with pytest.raises(ConfigError) as e:
-        load_config(p)
+        load_robot_config(p)
     assert message in str(e.value) and str(p) in str(e.value)
 
 

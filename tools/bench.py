@@ -3,9 +3,16 @@ history + reseeding + resampling + estimate) on a fixed, seeded simulated input.
 
 `--cycles N` runs exactly N cycles at one particle count (count instructions
 with callgrind as the difference between N and 2N, so start-up cancels);
-`--instructions` does that count itself under valgrind."""
+`--instructions` does that count itself under valgrind.
+
+`--loop` measures the whole on-board cycle instead (`python -m onboard`: HAL
+read, filter, behaviour, telemetry, recording) on the simulator and on a
+replay of what that run recorded: per-stage median / p99 / max, overruns at
+30 Hz and the process's peak resident memory; with `--instructions`, the
+instructions per whole cycle on the replay."""
 
 import dataclasses
+import json
 import os
 import re
 import shutil
@@ -35,6 +42,9 @@ def add_arguments(p):
     p.add_argument("--cycles", type=int, help="run exactly N cycles at --particles (default count) and exit")
     p.add_argument("--repeat", type=int, default=1500, help="cycles timed per particle count")
     p.add_argument("--instructions", action="store_true", help="count x86-64 instructions per cycle with callgrind")
+    p.add_argument("--loop", action="store_true", help="the whole on-board cycle (python -m onboard) instead of the filter")
+    p.add_argument("--loop-cycles", type=int, default=1800, help="cycles per --loop run (default 1800: 60 s at 30 Hz)")
+    p.add_argument("--legs", action="store_true", help="drift per metre of odometry from leg joint angles (simulator)")
     add_filter_options(p, seed_help="seed of the filter")
 
 
@@ -65,6 +75,10 @@ def run_cycles(loc, cycles, n, timer=None):
 
 def run(args):
     cfg = filter_config(args)
+    if args.loop:
+        return bench_loop(args, cfg)
+    if args.legs:
+        return bench_legs(args)
     if args.instructions and args.cycles is None:
         return count_instructions(args, cfg)  # the counted child processes build their own input
     field, cycles = bench_input()
@@ -94,28 +108,120 @@ def run(args):
     return 0
 
 
-def count_instructions(args, cfg, n=150):
-    """Instructions per cycle: callgrind totals of `bench --cycles 2n` minus `--cycles n`, over n."""
+def _callgrind_total(cmd):
+    """Instructions callgrind counts for a whole command (one-line error if it fails)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        full = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg.out"] + cmd
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        res = subprocess.run(full, capture_output=True, text=True, env=env)
+        m = re.search(r"Collected\s*:\s*(\d+)", res.stderr)
+        if res.returncode != 0 or not m:
+            raise LeggedMclError(f"callgrind run failed: {res.stderr.strip().splitlines()[-1:]}")
+        return int(m.group(1))
+
+
+def _differenced(make_cmd, n):
+    """(I(2n) - I(n)) / n for a command taking a cycle count: start-up cancels."""
     if shutil.which("valgrind") is None:
         raise LeggedMclError("valgrind not found (apt-get install valgrind)")
     totals = []
     for cycles in (n, 2 * n):
-        with tempfile.TemporaryDirectory() as tmp:
-            cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg.out",
-                   sys.executable, "-m", "tools.cli", "bench", "--cycles", str(cycles),
-                   "--particles", str(cfg.particles), "--seed", str(args.seed)]
-            if args.condition:
-                cmd += ["--condition", args.condition]
-            if args.config:
-                cmd += ["--config", args.config]
-            env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-            res = subprocess.run(cmd, capture_output=True, text=True, env=env)
-            m = re.search(r"Collected\s*:\s*(\d+)", res.stderr)
-            if res.returncode != 0 or not m:
-                raise LeggedMclError(f"callgrind run failed: {res.stderr.strip().splitlines()[-1:]}")
-            totals.append(int(m.group(1)))
-            print(f"  {cycles} cycles: {totals[-1]:,} instructions", flush=True)
-    per_cycle = (totals[1] - totals[0]) / n
+        totals.append(_callgrind_total(make_cmd(cycles)))
+        print(f"  {cycles} cycles: {totals[-1]:,} instructions", flush=True)
+    return (totals[1] - totals[0]) / n
+
+
+def count_instructions(args, cfg, n=150):
+    """Instructions per filter cycle: callgrind totals of `bench --cycles 2n` minus `--cycles n`, over n."""
+    def cmd(cycles):
+        c = [sys.executable, "-m", "tools.cli", "bench", "--cycles", str(cycles),
+             "--particles", str(cfg.particles), "--seed", str(args.seed)]
+        c += ["--condition", args.condition] if args.condition else []
+        c += ["--config", args.config] if args.config else []
+        return c
+
+    per_cycle = _differenced(cmd, n)
     print(f"{per_cycle / 1e6:.2f} M instructions per cycle at {cfg.particles} particles "
           f"(condition {cfg.condition}; budget 2.40 M)")
+    return 0
+
+
+LOOP_SIM_URL = f"sim://?seed={INPUT_SEED}&disturbance=kidnap&every=15"
+LOOP_BUDGET = 4.8e6  # instructions per whole cycle without vision
+MEMORY_BUDGET_MB = 64.0  # the ERS-7's RAM
+
+
+def _onboard(hal, cycles, tmp, name, extra=()):
+    """Run `python -m onboard` fast on `hal`; returns its final stats."""
+    stats = os.path.join(tmp, f"{name}.json")
+    cmd = [sys.executable, "-m", "onboard", "--hal", hal, "--fast", "--quiet", "--telemetry", "tcp://127.0.0.1:*",
+           "--record", os.path.join(tmp, f"{name}.log"), "--stats-json", stats, *extra]
+    if cycles is not None:
+        cmd += ["--cycles", str(cycles)]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise LeggedMclError(f"python -m onboard failed: {res.stderr.strip().splitlines()[-1:]}")
+    with open(stats) as f:
+        return json.load(f)
+
+
+def bench_loop(args, cfg):
+    if args.loop_cycles < 10:
+        raise LeggedMclError(f"--loop-cycles must be >= 10, got {args.loop_cycles}")
+    field = load_field()
+    with tempfile.TemporaryDirectory() as tmp:
+        cal = os.path.join(tmp, "cal.toml")
+        with open(cal, "w") as f:
+            f.write(simulated_calibration(field).to_toml())
+        robot = os.path.join(tmp, "robot.toml")
+        with open(robot, "w") as f:
+            f.write(f"[filter]\nparticles = {cfg.particles}\n")
+        extra = ("--calibration", cal, "--config", robot, "--task", "figure-8")
+        sim = _onboard(LOOP_SIM_URL, args.loop_cycles, tmp, "sim", extra)
+        replay = _onboard(f"replay://{os.path.join(tmp, 'sim.log')}", None, tmp, "replay", ("--config", robot))
+        print(f"whole on-board cycle at {cfg.particles} particles, {args.loop_cycles} cycles "
+              f"(python -m onboard --fast; telemetry to a socket with no subscriber; recording on)")
+        print(f"{'stage':>10} | {'sim median':>10} {'p99':>7} {'max':>7} | {'replay median':>13} {'p99':>7} {'max':>7}  (ms)")
+        for stage in ("hal", "filter", "behaviour", "telemetry", "recording", "total", "gc"):
+            row = [f"{st.get(f'{stage}_ms_{q}', float('nan')):.3f}" for st in (sim, replay) for q in ("median", "p99", "max")]
+            print(f"{stage:>10} | {row[0]:>10} {row[1]:>7} {row[2]:>7} | {row[3]:>13} {row[4]:>7} {row[5]:>7}")
+        for name, st in (("sim", sim), ("replay", replay)):
+            print(f"{name}: {st['cycles']} cycles, overruns at 30 Hz {st['overruns']}, "
+                  f"peak resident memory {st['peak_memory_mb']:.1f} MB (budget {MEMORY_BUDGET_MB:.0f} MB)")
+        if args.instructions:
+            log = os.path.join(tmp, "sim.log")
+            n = min(300, args.loop_cycles // 2)
+
+            def cmd(cycles):
+                return [sys.executable, "-m", "onboard", "--hal", f"replay://{log}", "--fast", "--quiet",
+                        "--telemetry", "tcp://127.0.0.1:*", "--record", os.path.join(tmp, "cg.log"),
+                        "--config", robot, "--cycles", str(cycles)]
+
+            per_cycle = _differenced(cmd, n)
+            print(f"{per_cycle / 1e6:.2f} M instructions per whole cycle (replay, telemetry and recording on; "
+                  f"budget {LOOP_BUDGET / 1e6:.1f} M)")
+    return 0
+
+
+def bench_legs(args, seconds=120.0):
+    """Dead-reckoning drift of joint-angle odometry on the simulator's trot."""
+    from tools.odometry_drift import COURSE, LEG_SECONDS, dead_reckon
+
+    field = load_field()
+    print(f"odometry drift per metre walked: {seconds:g} s of the simulated trot, repeating "
+          f"{len(COURSE)} legs of {LEG_SECONDS:g} s (forward, turning, sideways, standing); seed {args.seed}")
+    print(f"{'source':>30} | {'vs the legs':>18} | {'vs truth':>18}")
+    for contacts in (True, False):
+        r = dead_reckon(field, seconds=seconds, seed=args.seed, use_contacts=contacts)
+        rows = [("joints", "joints + paw contacts" if contacts else "joints, stance from heights")]
+        if contacts:
+            rows.append(("walk_engine", "walk engine (commands)"))
+        for source, name in rows:
+            cells = []
+            for ref in ("legs", "truth"):
+                pos, head = r.per_metre(source, ref)
+                cells.append(f"{100 * pos:5.1f} cm {np.degrees(head):5.2f} deg")
+            print(f"{name:>30} | {cells[0]:>18} | {cells[1]:>18}")
+        if contacts:
+            print(f"{'':>30}   ({r.walked:.1f} m walked; unusable joint samples {r.unusable})")
     return 0

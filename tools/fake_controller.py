@@ -101,7 +101,7 @@ class FakeController:
             dx, dy, dth = sim.step(*self.command, pan=self.pan)
             t = round(sim.t, 6)
             self._send(sp.ODOMETRY, {"t": t, "dx": dx, "dy": dy, "dtheta": dth})
-            self._send(sp.JOINT_STATE, {"t": t, "joints": {"head_pan": float(sim.pan), "head_tilt": 0.0}})
+            self._send(sp.JOINT_STATE, {"t": t, "joints": sim.joints()})
             self._send(sp.OBSERVATIONS, {"t": t, "observations": sim.observe()})
             if self.send_truth:
                 truth = truth_record(sim)

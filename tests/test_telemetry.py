@@ -1,0 +1,89 @@
+"""Telemetry over ZMQ: every topic arrives and decodes; no subscriber, or one
+that never reads, cannot slow the loop."""
+
+import time
+
+import numpy as np
+import zmq
+
+from hal.registry import open_backend
+from onboard.behaviour import BehaviourConfig
+from onboard.config import FilterConfig, RuntimeConfig
+from onboard.localizer import Localizer
+from onboard.runtime import Runtime
+from onboard.telemetry import SCHEMA_VERSION, TOPICS, Telemetry
+from tools.listen_cmd import decode
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, s):
+        self.t += s
+
+
+def _runtime(field, telemetry):
+    clock = FakeClock()
+    rt = RuntimeConfig(telemetry="", particles_rate=5.0, stats_rate=2.0, static_every=1.0)
+    return Runtime(open_backend("sim://?seed=2", field=field), Localizer(field, FilterConfig(), seed=1), rt,
+                   BehaviourConfig(), telemetry=telemetry, clock=clock, sleep=clock.sleep,
+                   static={"field": field.to_dict()})
+
+
+def test_a_subscriber_receives_and_decodes_every_topic(field):
+    tel = Telemetry("tcp://127.0.0.1:*", hwm=1000)
+    sub = zmq.Context.instance().socket(zmq.SUB)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.setsockopt(zmq.RCVHWM, 10000)
+    sub.connect(tel.endpoint)
+    sub.setsockopt(zmq.SUBSCRIBE, b"")
+    time.sleep(0.3)  # the slow-joiner handshake
+    runtime = _runtime(field, tel)
+    runtime.run(cycles=90)  # 3 s of loop time
+    got = {}
+    while sub.poll(200):
+        topic, payload, t = decode(sub.recv_multipart())
+        got.setdefault(topic, []).append((payload, t))
+    sub.close(0)
+    tel.close()
+    assert set(got) == set(TOPICS)
+    assert len(got["pose"]) == len(got["observations"]) == 90
+    assert 14 <= len(got["particles"]) <= 16 and 5 <= len(got["stats"]) <= 7 and 3 <= len(got["static"]) <= 4
+    pose, t = got["pose"][-1]
+    assert pose["schema"] == SCHEMA_VERSION and {"x", "y", "theta", "confidence"} <= set(pose)
+    assert t == runtime.sensor_t
+    particles, _ = got["particles"][-1]
+    assert len(particles["x"]) == 100 and particles["n"] == 400
+    assert all(isinstance(v, (int, float)) for v in got["stats"][-1][0].values())  # plottable as it is
+    assert got["static"][0][0]["field"]["name"] == "paper"
+
+
+def _telemetry_stage_ms(field, telemetry, cycles=300):
+    runtime = _runtime(field, telemetry)
+    runtime.run(cycles=cycles)
+    return np.median(np.array(runtime.timings["telemetry"])) * 1e3, runtime
+
+
+def test_no_subscriber_or_a_stalled_one_cannot_slow_the_loop(field):
+    alone = Telemetry("tcp://127.0.0.1:*", hwm=16)
+    base_ms, _ = _telemetry_stage_ms(field, alone)
+    alone.close()
+
+    stalled_pub = Telemetry("tcp://127.0.0.1:*", hwm=16)
+    stalled = zmq.Context.instance().socket(zmq.SUB)
+    stalled.setsockopt(zmq.RCVHWM, 1)
+    stalled.setsockopt(zmq.RCVBUF, 4096)
+    stalled.setsockopt(zmq.LINGER, 0)
+    stalled.connect(stalled_pub.endpoint)
+    stalled.setsockopt(zmq.SUBSCRIBE, b"")  # ... and never reads
+    time.sleep(0.3)
+    stalled_ms, runtime = _telemetry_stage_ms(field, stalled_pub, cycles=600)
+    stalled.close(0)
+    stalled_pub.close()
+    assert runtime.cycles == 600
+    # the publisher's queue fills and further messages are dropped without waiting
+    assert stalled_ms < 3 * base_ms + 0.5
