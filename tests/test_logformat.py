@@ -29,7 +29,8 @@ def good_records():
             {"landmark": "goal-blue", "bearing": 0.1, "distance": 2.0, "confidence": 0.9},
             {"landmark": "goal-yellow", "bearing": -3.0, "distance": None},
         ]},
-        {"type": "joints", "t": 0.04, "angles": {"pan": 0.1}},  # a later issue's type: passed through
+        {"type": "joints", "t": 0.04, "joints": {"head_pan": 0.1, "lf_1": -0.2}},
+        {"type": "scan", "t": 0.04, "ranges": [1.0, 2.0]},  # a later issue's type: passed through
     ]
 
 
@@ -52,6 +53,8 @@ def test_round_trip(tmp_path):
         ({"t": 1.0}, "record 1: missing or non-string 'type'"),
         ([1, 2], "record 1: not a map"),
         (HEADER, "a header may only come first"),
+        ({"type": "joints", "t": 1.0, "joints": [0.1]}, "field 'joints' must be a map"),
+        ({"type": "joints", "t": 1.0, "joints": {"lf_1": "up"}}, "joints: field 'lf_1' must be a number"),
     ],
 )
 def test_bad_records_name_record_and_field(tmp_path, bad, message):
@@ -80,10 +83,11 @@ def test_truncated_log_yields_complete_records_then_errors(tmp_path):
     data = path.read_bytes()
     path.write_bytes(data[:-5])
     got = []
-    with pytest.raises(LogError, match="truncated: record 4 at byte"):
+    last = len(good_records()) - 1
+    with pytest.raises(LogError, match=f"truncated: record {last} at byte"):
         for r in read_log(path):
             got.append(r)
-    assert got == good_records()[:4]
+    assert got == good_records()[:last]
 
 
 @settings(max_examples=300, deadline=None)
