@@ -156,3 +156,64 @@ def test_replay_named_field_and_stdout(sim_log, tmp_path, capsys):
     assert len(lines) == 600 and all(json.loads(x)["t"] > 0 for x in lines)
     assert "600 frames" in captured.err  # the summary goes to stderr when estimates go to stdout
     assert main(["replay", str(path)]) == 0
+
+
+def test_python_m_onboard_runs_records_and_replays(tmp_path):
+    """The robot's entry point without pip: a fast sim run recorded, then replayed
+    from the recording with the same estimates at the end."""
+    log = tmp_path / "live.log"
+    live = subprocess.run([sys.executable, "-m", "onboard", "--hal", "sim://?seed=4", "--task", "points", "--fast",
+                           "--cycles", "150", "--telemetry", "none", "--record", str(log), "--quiet"],
+                          capture_output=True, text=True)
+    assert live.returncode == 0, live.stderr
+    assert "no distance calibration" in live.stderr  # the default robot file has none: said once
+    replay = subprocess.run([sys.executable, "-m", "onboard", "--hal", f"replay://{log}", "--fast", "--telemetry",
+                             "none", "--quiet"], capture_output=True, text=True)
+    assert replay.returncode == 0, replay.stderr
+    pose = lambda out: out.split("pose ")[1].split(" (conf")[0]  # noqa: E731
+    assert pose(live.stdout) == pose(replay.stdout)
+    assert sum(r["type"] == "landmarks" for r in read_log(log)) == 150
+
+
+def test_run_errors_are_one_line(tmp_path, capsys):
+    assert main(["run", "--hal", "warp://x", "--cycles", "1"]) == 2
+    assert main(["run", "--hal", "sim://?seed=x", "--cycles", "1"]) == 2
+    assert main(["run", "--hal", "sim://", "--cycles", "0"]) == 2
+    assert main(["run", "--hal", f"replay://{tmp_path / 'missing.log'}", "--cycles", "1"]) == 2
+    bad = tmp_path / "robot.toml"
+    bad.write_text("[runtime]\ntask = 'dance'\n")
+    assert main(["run", "--config", str(bad), "--cycles", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 5 and all(line.startswith("legged-mcl run: error: ") for line in err)
+    res = subprocess.run([sys.executable, "-m", "onboard", "--hal", "serial:///dev/nonexistent-tty"],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and res.stderr.startswith("onboard: error: ") and "Traceback" not in res.stderr
+
+
+def test_listen_prints_a_live_summary(tmp_path):
+    """`legged-mcl listen` against a running robot process."""
+    import socket
+
+    with socket.socket() as s:  # a free port for the robot's PUB socket
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    robot = subprocess.Popen([sys.executable, "-m", "onboard", "--hal", "sim://?seed=1", "--seconds", "6",
+                              "--telemetry", f"tcp://127.0.0.1:{port}", "--quiet"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        res = subprocess.run([sys.executable, "-m", "tools.cli", "listen", f"tcp://127.0.0.1:{port}",
+                              "--seconds", "3"], capture_output=True, text=True, timeout=30)
+    finally:
+        robot.terminate()
+        robot.wait(timeout=10)
+    assert res.returncode == 0, res.stderr
+    last = res.stdout.strip().splitlines()[-1]
+    assert "pose " in last and "cycle " in last and "pose=" in last and "stats=" in last and "bad" not in last
+
+
+def test_bench_loop_and_legs(capsys):
+    assert main(["bench", "--loop", "--loop-cycles", "60"]) == 0
+    assert main(["bench", "--legs"]) == 0
+    out = capsys.readouterr().out
+    assert "peak resident memory" in out and "overruns at 30 Hz" in out
+    assert "joints + paw contacts" in out and "walk engine (commands)" in out

@@ -225,3 +225,39 @@ def test_bad_urls_get_one_line_errors(field, url, message):
         open_backend(url, field=field)
     assert message in str(e.value) and "\n" not in str(e.value)
     assert isinstance(e.value, (HalError,)) or type(e.value).__name__ == "LogError"
+
+
+def test_scheduling_that_is_not_permitted_is_a_warning(monkeypatch):
+    from onboard.runtime import apply_scheduling
+
+    def refuse(*_):
+        raise PermissionError("not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    warnings = apply_scheduling(RuntimeConfig(realtime_priority=50, cpu_affinity=(4096,)))
+    assert len(warnings) == 2 and all("\n" not in w for w in warnings)
+    assert "cpu_affinity [4096] not applied" in warnings[0]
+    assert "realtime_priority 50 not permitted" in warnings[1]
+    assert apply_scheduling(RuntimeConfig()) == []
+
+
+def test_replay_at_recorded_speed_follows_the_clock(field, tmp_path):
+    from hal.replay_backend import ReplayBackend
+
+    log = tmp_path / "run.log"
+    backend = open_backend("sim://?seed=2", field=field)
+    rec = Recorder(log, backend.header)
+    for _ in range(90):  # 3 s
+        for r in backend.poll():
+            rec.put(r)
+    rec.close(t=backend.sim.t)
+    clock = FakeClock(t=50.0)
+    replay = ReplayBackend(str(log), speed=2.0, clock=clock)
+    first = replay.poll()  # t = 0: only what was recorded at time 0
+    assert all(r["t"] <= 0.0 for r in first)
+    clock.t += 0.5  # half a second at twice the speed: the first second of the log
+    got = replay.poll()
+    assert got and max(r["t"] for r in got) <= 1.0 and sum(r["type"] == "landmarks" for r in got) == 30
+    clock.t += 10.0
+    rest = replay.poll()
+    assert replay.poll() == [] and replay.finished and rest[-1]["type"] == "recording"
