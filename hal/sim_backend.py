@@ -1,5 +1,5 @@
-"""`sim://?seed=N&disturbance=kidnap&x=0&y=0&theta=0&config=sim.toml`: the
-simulator as a backend, driven by the loop's walk and head commands.
+"""`sim://?seed=N&scenario=figure-8&disturbance=kidnap&x=0&y=0&theta=0&config=sim.toml`:
+the simulator as a backend, driven by the loop's walk and head commands.
 
 Each `poll()` advances the simulated robot by one camera frame (1/rate s of
 simulated time) under the latest commands and returns that frame's odometry,
@@ -7,7 +7,9 @@ joints (head pan), truth and landmarks records. The loop runs at the camera
 rate, so simulated time follows the loop's clock; a fast-running test loop
 simply simulates faster.
 
-Parameters: `seed` (int, 0), `x`, `y`, `theta` (start pose, field frame, m and
+Parameters: `seed` (int, 0), `scenario` (what the robot is to do: one of the
+runtime's tasks, scan, figure-8 or points; the loop's behaviour does it by its
+estimate, and `--task` overrides it), `x`, `y`, `theta` (start pose, field frame, m and
 rad; default the centre facing +x), `disturbance` (none, collision, kidnap or
 mixed; `every` s apart, default 30; collisions hold the body `hold` s, default
 5), `config` (a TOML file with a [sim] table of noise settings).
@@ -16,17 +18,21 @@ mixed; `every` s apart, default 30; collisions hold the body `hold` s, default
 from hal.base import Backend
 from hal.scenarios import DISTURBANCES, DisturbanceSchedule, truth_record
 from hal.simulator import Simulator, load_sim_config
+from onboard.config import TASKS
 from onboard.errors import HalError
 
 
 class SimBackend(Backend):
-    def __init__(self, field, seed=0, pose=(0.0, 0.0, 0.0), sim_cfg=None, disturbance="none", every=30.0, hold=5.0):
+    def __init__(self, field, seed=0, pose=(0.0, 0.0, 0.0), sim_cfg=None, disturbance="none", every=30.0, hold=5.0,
+                 scenario=None):
         self.sim = Simulator(field, sim_cfg or load_sim_config(None), seed=seed, pose=pose)
         self.schedule = DisturbanceSchedule(disturbance, every, hold)
         self.command = (0.0, 0.0, 0.0)
         self.pan = None  # None: the simulated head scans by itself until commanded
         self.header = {"type": "header", "t": 0.0, "version": 1, "source": "sim", "field": field.to_dict(),
                        "seed": seed, "disturbance": disturbance, "rate": self.sim.cfg.rate}
+        if scenario is not None:
+            self.header["scenario"] = scenario
         self._started = False
 
     @classmethod
@@ -34,6 +40,9 @@ class SimBackend(Backend):
         if field is None:
             raise HalError(f"{params.url}: the simulator needs a field")
         seed = params.get("seed", int, 0)
+        scenario = params.get("scenario")
+        if scenario is not None and scenario not in TASKS:
+            raise HalError(f"{params.url}: unknown scenario '{scenario}' (known: {', '.join(TASKS)})")
         pose = tuple(params.get(k, float, 0.0) for k in ("x", "y", "theta"))
         disturbance = params.get("disturbance", str, "none")
         if disturbance not in DISTURBANCES:
@@ -43,7 +52,7 @@ class SimBackend(Backend):
             raise HalError(f"{params.url}: 'every' must be > 0 and 'hold' >= 0")
         config = params.get("config")
         params.done()
-        return cls(field, seed, pose, load_sim_config(config), disturbance, every, hold)
+        return cls(field, seed, pose, load_sim_config(config), disturbance, every, hold, scenario)
 
     def walk(self, vx, vy, vtheta):
         self.command = (float(vx), float(vy), float(vtheta))

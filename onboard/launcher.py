@@ -76,6 +76,8 @@ def build(args):
     field = load_field(rt.field)
     backend = open_backend(rt.hal, field=field)
     header = backend.header
+    if args.task is None and header.get("scenario") in TASKS:  # sim://?scenario=... says what to do
+        rt = dataclasses.replace(rt, task=header["scenario"])
     replaying = rt.hal.startswith("replay:")
     cfg, cal, seed, legs = robot.filter, load_calibration(rt.calibration or None), args.seed, robot.legs
     if replaying:  # the recorded run's field, and its settings unless given here

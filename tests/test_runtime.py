@@ -126,8 +126,9 @@ def test_record_then_replay_gives_identical_estimates(field, tmp_path):
     log = tmp_path / "run.log"
     args = argparse.ArgumentParser()
     add_arguments(args)
-    live, _ = build(args.parse_args(["--hal", "sim://?seed=11&disturbance=kidnap&every=5", "--task", "figure-8",
+    live, _ = build(args.parse_args(["--hal", "sim://?seed=11&scenario=figure-8&disturbance=kidnap&every=5",
                                      "--telemetry", "none", "--record", str(log), "--seed", "4"]))
+    assert live.cfg.task == "figure-8"  # from the URL's scenario
     live.clock = live.sleep = None  # pace with a fake clock: this test is about content, not time
     clock = FakeClock()
     live.clock, live.sleep = clock, clock.sleep
@@ -214,6 +215,7 @@ def test_sigterm_stops_the_loop_and_flushes_the_recording(field, tmp_path):
     ("sim://?seed=abc", "parameter 'seed' must be int"),
     ("sim://?sede=1", "unknown parameter(s) sede"),
     ("sim://?disturbance=meteor", "unknown disturbance 'meteor'"),
+    ("sim://?scenario=dance", "unknown scenario 'dance'"),
     ("replay://", "no log path"),
     ("replay:///nonexistent/run.log", "cannot open"),
     ("serial://", "no device"),
