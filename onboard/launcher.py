@@ -174,6 +174,10 @@ def summary_line(stats, runtime):
         line += f"; error {100 * math.hypot(e.x - tx, e.y - ty):.1f} cm"
     if runtime.recorder is not None:
         line += f"; recorded {runtime.recorder.written} (dropped {runtime.recorder.dropped})"
+    if "serial_link_alive" in stats:
+        state = "up" if stats["serial_link_alive"] else "DOWN"
+        line += (f"; serial link {state} (outages {stats['serial_outages']}, "
+                 f"{stats['serial_outage_seconds']:.1f} s down, bad frames {stats['serial_bad_crc'] + stats['serial_bad_cobs']})")
     return line
 
 

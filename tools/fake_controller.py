@@ -16,6 +16,7 @@ follows it, as udev's by-id links do for a re-plugged adapter).
 """
 
 import os
+import signal
 import threading
 import time
 import tty
@@ -202,10 +203,12 @@ def run(args):
     fake = FakeController(load_field(args.field), seed=args.seed, sim_cfg=load_sim_config(args.sim_config),
                           corrupt=args.corrupt, link=args.link)
     print(f"fake controller on {fake.device}: try  legged-mcl run --hal serial://{fake.device}", flush=True)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())  # a clean stop (the link removed) on SIGTERM too
     with fake:
         try:
-            while True:
-                time.sleep(1.0)
+            while not done.wait(0.5):
+                pass
         except KeyboardInterrupt:
             pass
     print(f"sent {fake.sent} frames, received {fake.commands} commands")

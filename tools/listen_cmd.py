@@ -45,6 +45,8 @@ def summary(counts, last, bad):
     if st:
         parts.append(f"cycle {st.get('total_ms_median', math.nan):.2f} ms median {st.get('total_ms_p99', math.nan):.2f} p99, "
                      f"overruns {st.get('overruns', 0)}, mem {st.get('memory_mb', math.nan):.1f} MB")
+        if "serial_link_alive" in st:
+            parts.append(f"serial link {'up' if st['serial_link_alive'] else 'DOWN'}, outages {st.get('serial_outages', 0)}")
     parts.append("msgs " + " ".join(f"{k}={v}" for k, v in sorted(counts.items())))
     if bad:
         parts.append(f"bad {bad}")
