@@ -34,14 +34,26 @@ class Sample:
 
 def samples_from_records(records, field):
     """One Sample per observation with a distance, paired with the true distance
-    from the latest truth pose to the landmark it names."""
+    from the latest truth pose to the landmark it names. Camera frames go
+    through vision (the simulator's colour table) first."""
     truth = None
     out = []
+    vision = None  # for logs of camera frames: what vision measures in them
     for rec in records:
         if rec["type"] == "truth":
             truth = (rec["x"], rec["y"])
-        elif rec["type"] == "landmarks" and truth is not None:
-            for o in rec["observations"]:
+        elif rec["type"] in ("landmarks", "frame") and truth is not None:
+            if rec["type"] == "frame":
+                from onboard.vision import FrameError, default_vision, observe_frame_record
+
+                vision = vision or default_vision(field)
+                try:
+                    observations = observe_frame_record(vision, rec)
+                except FrameError:
+                    continue
+            else:
+                observations = rec["observations"]
+            for o in observations:
                 i = field.index.get(o["landmark"])
                 if i is None or o.get("distance") is None:
                     continue

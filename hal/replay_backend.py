@@ -2,7 +2,8 @@
 
 Hardware-in-loop replay: the loop consumes the log's records in its own time
 base (the recorded `t`s). `speed=0` (default) delivers one camera frame per
-`poll()` (the records up to and including the next `landmarks` record), as
+`poll()` (the records up to and including the next `landmarks` or `frame`
+record), as
 fast as the loop runs; `speed=1` delivers the records whose recorded time has
 come on the wall clock (x speed). Commands are ignored: a log cannot be
 steered. A bad or truncated record ends the replay at that record; the
@@ -14,6 +15,9 @@ import time
 from hal.base import Backend
 from onboard.errors import HalError, LogError
 from onboard.logformat import read_log
+
+
+CAMERA_RECORDS = ("landmarks", "frame")  # one camera frame per poll: either kind ends a poll
 
 
 class ReplayBackend(Backend):
@@ -69,7 +73,7 @@ class ReplayBackend(Backend):
         else:
             for rec in iter(self._next, None):
                 out.append(rec)
-                if rec["type"] == "landmarks":
+                if rec["type"] in CAMERA_RECORDS:
                     break
         self.delivered += len(out)
         return out

@@ -17,6 +17,7 @@ from onboard.errors import ConfigError
 from onboard.tomlconf import check_number, read_toml
 
 SCENARIOS = ("figure-8", "random-walk", "waypoints", "stand")
+CAMERAS = ("landmarks", "frames")  # what the simulated camera delivers
 DISTURBANCES = ("none", "collision", "kidnap", "mixed")  # mixed: collision and kidnap in turn
 POINTS_FILE = Path(__file__).resolve().parent.parent / "fields" / "paper-points.toml"
 
@@ -121,10 +122,14 @@ class DisturbanceSchedule:
 
 
 def simulate(field, scenario="figure-8", seconds=60.0, seed=0, sim_cfg=SimConfig(),
-             disturbance="none", every=30.0, hold=5.0, inline_field=True):
+             disturbance="none", every=30.0, hold=5.0, inline_field=True, camera="landmarks"):
     """Yield the log records of a simulated run: a header, then per frame
-    odometry, truth and landmarks records (and a `disturbance` record when one happens)."""
+    odometry, truth and landmarks records (and a `disturbance` record when one happens).
+    camera="frames": a rendered `frame` record (hal.render) instead of the landmarks
+    record; the run is otherwise the same, bit for bit (same trajectory)."""
     DisturbanceSchedule(disturbance)  # validates before anything is yielded
+    if camera not in CAMERAS:
+        raise ConfigError(f"unknown camera '{camera}' (known: {', '.join(CAMERAS)})")
     rng = np.random.default_rng(seed)
     driver = Driver(scenario, field, sim_cfg, rng)
     sim = Simulator(field, sim_cfg, seed=int(rng.integers(2**63)), pose=driver.start_pose())
@@ -132,8 +137,9 @@ def simulate(field, scenario="figure-8", seconds=60.0, seed=0, sim_cfg=SimConfig
         "type": "header", "t": 0.0, "version": 1, "source": "sim",
         "field": field.to_dict() if inline_field else field.name,
         "seed": seed, "scenario": scenario, "disturbance": disturbance,
-        "rate": sim_cfg.rate,
+        "rate": sim_cfg.rate, "camera": camera,
     }
+    camera_view = FrameCamera(field, seed) if camera == "frames" else None
     yield truth_record(sim)
     n_frames = int(round(seconds * sim_cfg.rate))
     schedule = DisturbanceSchedule(disturbance, every, hold)
@@ -146,7 +152,27 @@ def simulate(field, scenario="figure-8", seconds=60.0, seed=0, sim_cfg=SimConfig
             yield {"type": "disturbance", "t": t, "kind": kind}
         yield {"type": "odometry", "t": t, "dx": round(dx, 7), "dy": round(dy, 7), "dtheta": round(dth, 7)}
         yield truth_record(sim)
-        yield {"type": "landmarks", "t": t, "observations": sim.observe()}
+        observations = sim.observe()  # drawn in both modes, so the random stream and the run stay the same
+        if camera_view is None:
+            yield {"type": "landmarks", "t": t, "observations": observations}
+        else:
+            yield camera_view.record(sim, t)
+
+
+class FrameCamera:
+    """The image-level camera for a Simulator: its frames rendered (hal.render) at the
+    simulator's pose and head pan, with their own noise generator."""
+
+    def __init__(self, field, seed):
+        from hal.render import Renderer
+
+        self.renderer = Renderer(field)
+        self.rng = np.random.default_rng([seed, 2])
+
+    def record(self, sim, t):
+        from onboard.vision import frame_record
+
+        return frame_record(t, self.renderer.frame(tuple(sim.pose), sim.pan, 0.0, self.rng), sim.pan, 0.0)
 
 
 def truth_record(sim):

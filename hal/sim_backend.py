@@ -12,11 +12,13 @@ runtime's tasks, scan, figure-8 or points; the loop's behaviour does it by its
 estimate, and `--task` overrides it), `x`, `y`, `theta` (start pose, field frame, m and
 rad; default the centre facing +x), `disturbance` (none, collision, kidnap or
 mixed; `every` s apart, default 30; collisions hold the body `hold` s, default
-5), `config` (a TOML file with a [sim] table of noise settings).
+5), `config` (a TOML file with a [sim] table of noise settings), `camera`
+(`landmarks`: landmark observations, the default; `frames`: rendered 208x160
+YCbCr frames, hal.render, which the loop's vision turns into observations).
 """
 
 from hal.base import Backend
-from hal.scenarios import DISTURBANCES, DisturbanceSchedule, truth_record
+from hal.scenarios import CAMERAS, DISTURBANCES, DisturbanceSchedule, FrameCamera, truth_record
 from hal.simulator import Simulator, load_sim_config
 from onboard.config import TASKS
 from onboard.errors import HalError
@@ -24,7 +26,7 @@ from onboard.errors import HalError
 
 class SimBackend(Backend):
     def __init__(self, field, seed=0, pose=(0.0, 0.0, 0.0), sim_cfg=None, disturbance="none", every=30.0, hold=5.0,
-                 scenario=None):
+                 scenario=None, camera="landmarks"):
         self.sim = Simulator(field, sim_cfg or load_sim_config(None), seed=seed, pose=pose)
         self.schedule = DisturbanceSchedule(disturbance, every, hold)
         self.command = (0.0, 0.0, 0.0)
@@ -33,6 +35,8 @@ class SimBackend(Backend):
                        "seed": seed, "disturbance": disturbance, "rate": self.sim.cfg.rate}
         if scenario is not None:
             self.header["scenario"] = scenario
+        self.header["camera"] = camera
+        self.frames = FrameCamera(field, seed) if camera == "frames" else None
         self._started = False
 
     @classmethod
@@ -51,8 +55,11 @@ class SimBackend(Backend):
         if every <= 0 or hold < 0:
             raise HalError(f"{params.url}: 'every' must be > 0 and 'hold' >= 0")
         config = params.get("config")
+        camera = params.get("camera", str, "landmarks")
+        if camera not in CAMERAS:
+            raise HalError(f"{params.url}: unknown camera '{camera}' (known: {', '.join(CAMERAS)})")
         params.done()
-        return cls(field, seed, pose, load_sim_config(config), disturbance, every, hold, scenario)
+        return cls(field, seed, pose, load_sim_config(config), disturbance, every, hold, scenario, camera)
 
     def walk(self, vx, vy, vtheta):
         self.command = (float(vx), float(vy), float(vtheta))
@@ -74,7 +81,8 @@ class SimBackend(Backend):
         out.append({"type": "odometry", "t": t, "dx": round(dx, 7), "dy": round(dy, 7), "dtheta": round(dth, 7)})
         out.append({"type": "joints", "t": t, "joints": {k: round(v, 6) for k, v in sim.joints().items()}})
         out.append(truth_record(sim))
-        out.append({"type": "landmarks", "t": t, "observations": sim.observe()})
+        observations = sim.observe()
+        out.append(self.frames.record(sim, t) if self.frames else {"type": "landmarks", "t": t, "observations": observations})
         return out
 
     def status(self):

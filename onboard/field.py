@@ -32,6 +32,10 @@ class Landmark:
     y: float
     height: float
     unique: bool = True
+    # Appearance, for vision: colour classes top to bottom (a beacon's two bands,
+    # a goal's one colour) and the physical width (m). Empty / 0: not seen by vision.
+    colors: tuple = ()
+    width: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -76,7 +80,8 @@ class Field:
             "width": self.width,
             "border": self.border,
             "landmarks": [
-                {"id": lm.id, "kind": lm.kind, "x": lm.x, "y": lm.y, "height": lm.height, "unique": lm.unique}
+                {"id": lm.id, "kind": lm.kind, "x": lm.x, "y": lm.y, "height": lm.height, "unique": lm.unique,
+                 **({"colors": list(lm.colors), "width": lm.width} if lm.colors else {})}
                 for lm in self.landmarks
             ],
         }
@@ -116,7 +121,7 @@ def field_from_dict(data, where: str = "field") -> Field:
         if not isinstance(lm, dict):
             raise ConfigError(f"{lw}: expected a table")
         for key in lm:
-            if key not in {"id", "kind", "x", "y", "height", "unique"}:
+            if key not in {"id", "kind", "x", "y", "height", "unique", "colors", "width"}:
                 raise ConfigError(f"{lw}: unknown key '{key}'")
         lid = _require(lm, "id", lw)
         if not is_landmark_id(lid):
@@ -131,6 +136,12 @@ def field_from_dict(data, where: str = "field") -> Field:
         unique = lm.get("unique", kind != "marker")
         if not isinstance(unique, bool):
             raise ConfigError(f"{lw}: 'unique' must be true or false")
+        colors = lm.get("colors", [])
+        if not isinstance(colors, list) or not all(isinstance(c, str) and c for c in colors) or len(colors) > 2:
+            raise ConfigError(f"{lw}: 'colors' must be an array of one or two colour names")
+        lm_width = check_number(lm.get("width", 0.0), f"{lw}: width", nonnegative=True)
+        if colors and lm_width <= 0:
+            raise ConfigError(f"{lw}: a landmark with colours needs a 'width' > 0 (m)")
         landmarks.append(
             Landmark(
                 id=lid,
@@ -139,6 +150,8 @@ def field_from_dict(data, where: str = "field") -> Field:
                 y=check_number(_require(lm, "y", lw), f"{lw}: y"),
                 height=check_number(_require(lm, "height", lw), f"{lw}: height", positive=True),
                 unique=unique,
+                colors=tuple(colors),
+                width=lm_width,
             )
         )
     return Field(name=name, length=length, width=width, border=border, landmarks=tuple(landmarks))

@@ -33,9 +33,11 @@ class LogReplay:
     for each landmarks record, None for the others. The field is the header's
     unless one is given."""
 
-    def __init__(self, header, cfg, calibration, seed, field=None):
+    def __init__(self, header, cfg, calibration, seed, field=None, vision=None):
         self.field = field or field_from_header(header)
         self.localizer = Localizer(self.field, cfg, calibration, seed=seed)
+        self.vision = vision  # onboard.vision.Vision for logs of camera frames (made on first frame if None)
+        self.bad_frames = 0
         self.truth = None
 
     def feed(self, rec):
@@ -44,9 +46,20 @@ class LogReplay:
             self.localizer.odometry(rec["t"], rec["dx"], rec["dy"], rec["dtheta"])
         elif kind == "landmarks":
             return ReplayStep(rec["t"], self.localizer.landmarks(rec["t"], rec["observations"]), self.truth)
+        elif kind == "frame":
+            from onboard.vision import FrameError, default_vision, observe_frame_record
+
+            if self.vision is None:
+                self.vision = default_vision(self.field)
+            try:
+                observations = observe_frame_record(self.vision, rec)
+            except FrameError:
+                self.bad_frames += 1
+                observations = []
+            return ReplayStep(rec["t"], self.localizer.landmarks(rec["t"], observations), self.truth)
         elif kind == "truth":
             self.truth = (rec["x"], rec["y"], rec["theta"])
-        # other record types (frames, joints, scans, disturbances...) are skipped
+        # other record types (joints, scans, disturbances...) are skipped
         return None
 
 

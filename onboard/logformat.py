@@ -109,6 +109,16 @@ def validate_record(rec, index):
             raise LogError(f"{where}: field 'field' must be a field name or an inline field table")
     elif kind == "landmarks":
         _check_observations(rec, where)
+    elif kind == "frame":
+        for key in ("width", "height"):
+            v = _num(rec, key, where)
+            if not (isinstance(v, int) and v > 0):
+                raise LogError(f"{where}: field '{key}' must be a positive integer")
+        if not isinstance(rec.get("data"), (bytes, bytearray)):
+            raise LogError(f"{where}: field 'data' must be raw bytes (msgpack bin)")
+        if len(rec["data"]) != rec["width"] * rec["height"] * 3:
+            raise LogError(f"{where}: field 'data' has {len(rec['data'])} bytes, "
+                           f"{rec['width']}x{rec['height']} YCbCr needs {rec['width'] * rec['height'] * 3}")
     elif kind == "joints":
         joints = rec.get("joints")
         if not isinstance(joints, dict):

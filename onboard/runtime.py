@@ -1,7 +1,8 @@
 """The on-board loop: read the HAL, localize, act, publish, record; at a fixed rate.
 
 One `cycle()`:
-  hal        backend.poll(): the records that arrived (odometry, joints, landmarks...)
+  hal        backend.poll(): the records that arrived (odometry, joints, landmarks, frames...)
+  vision     camera frames -> landmark observations (onboard.vision), when the camera gives frames
   filter     odometry -> Localizer.odometry, landmarks -> Localizer.landmarks
   behaviour  the task's walk command and the head scanner's pan -> backend
   telemetry  pose every cycle; particles, stats and static at their rates
@@ -29,7 +30,7 @@ from onboard.fixed_rate import FixedRate
 from onboard.leg_odometry import LegGeometry, LegOdometry
 from onboard.telemetry import observations_payload, particles_payload, pose_payload
 
-STAGES = ("hal", "filter", "behaviour", "telemetry", "recording")
+STAGES = ("hal", "vision", "filter", "behaviour", "telemetry", "recording")
 TIMING_WINDOW = 1024  # cycles of per-stage timings kept for percentiles
 GC_SLACK = 0.004  # s: collect the young generation after a cycle only with this much time left
 GC_FULL_EVERY = 900  # cycles between full collections (each also needs GC_FULL_SLACK)
@@ -38,7 +39,7 @@ GC_FULL_SLACK = 0.015  # s
 
 class Runtime:
     def __init__(self, backend, localizer, runtime_cfg, behaviour_cfg, telemetry=None, recorder=None,
-                 clock=time.monotonic, sleep=time.sleep, static=None, legs=None):
+                 clock=time.monotonic, sleep=time.sleep, static=None, legs=None, vision=None):
         self.backend, self.loc = backend, localizer
         self.cfg, self.behaviour_cfg = runtime_cfg, behaviour_cfg
         self.telemetry, self.recorder = telemetry, recorder
@@ -46,6 +47,7 @@ class Runtime:
         self.static = static or {}
         self.task = make_task(runtime_cfg.task, localizer.field, behaviour_cfg)
         self.head = HeadScanner(behaviour_cfg)
+        self.vision = vision  # onboard.vision.Vision: camera frames -> observations (made on the first frame if None)
         # odometry from leg joints instead of the walk engine's records (legs: a LegGeometry)
         self.leg_odometry = LegOdometry(legs or LegGeometry()) if runtime_cfg.odometry == "legs" else None
         self.estimate = localizer.estimate()
@@ -75,8 +77,13 @@ class Runtime:
             self.last_error = f"{type(e).__name__}: {e}"
         marks.append(time.perf_counter())
 
+        inputs = [self._see(rec) if isinstance(rec, dict) and rec.get("type") == "frame" else rec for rec in records]
+        marks.append(time.perf_counter())
+
         frame = None
-        for rec in records:
+        for rec in inputs:
+            if rec is None:  # a camera frame vision could not read (counted)
+                continue
             obs = self._feed(rec)
             frame = obs if obs is not None else frame
         marks.append(time.perf_counter())
@@ -92,7 +99,7 @@ class Runtime:
         marks.append(time.perf_counter())
 
         if self.recorder is not None:
-            for rec in records:
+            for rec in records:  # what the HAL delivered, frames included
                 self.recorder.put(rec)
         marks.append(time.perf_counter())
 
@@ -100,6 +107,20 @@ class Runtime:
             self.timings[stage].append(b - a)
         self.timings["total"].append(marks[-1] - t_start)
         self.cycles += 1
+
+    def _see(self, rec):
+        """Vision on a camera `frame` record: a `landmarks` record for the filter, or None
+        for a malformed frame (counted as a bad record)."""
+        from onboard.vision import FrameError, default_vision, observe_frame_record
+
+        if self.vision is None:
+            self.vision = default_vision(self.loc.field)
+        try:
+            observations = observe_frame_record(self.vision, rec)
+        except FrameError:
+            self.bad_records += 1
+            return None
+        return {"type": "landmarks", "t": rec["t"], "observations": observations}
 
     def _feed(self, rec):
         """Give one HAL record to the filter; returns the observations of a camera frame."""

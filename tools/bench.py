@@ -45,6 +45,8 @@ def add_arguments(p):
     p.add_argument("--loop", action="store_true", help="the whole on-board cycle (python -m onboard) instead of the filter")
     p.add_argument("--loop-cycles", type=int, default=1800, help="cycles per --loop run (default 1800: 60 s at 30 Hz)")
     p.add_argument("--legs", action="store_true", help="drift per metre of odometry from leg joint angles (simulator)")
+    p.add_argument("--vision", action="store_true", help="vision on one 208x160 frame (fixed rendered input); "
+                                                         "with --cycles N exactly N frames, with --instructions counted")
     add_filter_options(p, seed_help="seed of the filter")
 
 
@@ -79,6 +81,8 @@ def run(args):
         return bench_loop(args, cfg)
     if args.legs:
         return bench_legs(args)
+    if args.vision:
+        return bench_vision(args)
     if args.instructions and args.cycles is None:
         return count_instructions(args, cfg)  # the counted child processes build their own input
     field, cycles = bench_input()
@@ -224,4 +228,50 @@ def bench_legs(args, seconds=120.0):
             print(f"{name:>30} | {cells[0]:>18} | {cells[1]:>18}")
         if contacts:
             print(f"{'':>30}   ({r.walked:.1f} m walked; unusable joint samples {r.unusable})")
+    return 0
+
+
+VISION_BUDGET = 4.8e6  # instructions per 208x160 frame
+VISION_FRAMES = 60  # the fixed input: frames rendered at seeded random poses
+
+
+def vision_input():
+    """(vision, [(frame, pan)]): a fixed, seeded set of rendered frames."""
+    from hal.render import Renderer
+    from onboard.vision import default_vision
+
+    field = load_field()
+    renderer, rng = Renderer(field), np.random.default_rng(INPUT_SEED)
+    frames = []
+    for _ in range(VISION_FRAMES):
+        pose = (rng.uniform(-2.0, 2.0), rng.uniform(-1.3, 1.3), rng.uniform(-np.pi, np.pi))
+        pan = float(rng.uniform(-1.3, 1.3))
+        frames.append((renderer.frame(pose, pan, 0.0, rng), pan))
+    return default_vision(field), frames
+
+
+def bench_vision(args):
+    if args.instructions:
+        def cmd(cycles):
+            return [sys.executable, "-m", "tools.cli", "bench", "--vision", "--cycles", str(cycles)]
+
+        per_frame = _differenced(cmd, 150)
+        print(f"{per_frame / 1e6:.2f} M instructions per 208x160 frame (budget {VISION_BUDGET / 1e6:.1f} M)")
+        return 0
+    vision, frames = vision_input()
+    n = args.cycles if args.cycles is not None else args.repeat
+    if n < 0:
+        raise LeggedMclError(f"--cycles must be >= 0, got {n}")
+    times = np.empty(n)
+    detections = 0
+    for k in range(n):
+        frame, pan = frames[k % len(frames)]
+        t0 = time.perf_counter()
+        detections += len(vision.observe(frame, pan, 0.0))
+        times[k] = time.perf_counter() - t0
+    if args.cycles is None:
+        t = times * 1e3
+        print(f"vision on a 208x160 frame ({len(frames)} rendered frames cycled over, {n} timed; "
+              f"{detections / max(n, 1):.2f} detections per frame)")
+        print(f"median {np.median(t):.3f} ms, p99 {np.percentile(t, 99):.3f} ms, max {t.max():.3f} ms")
     return 0

@@ -22,6 +22,8 @@ def add_arguments(p):
     p.add_argument("--every", type=float, default=30.0, help="seconds between disturbances")
     p.add_argument("--field", help="field name or TOML path (default: the paper's field)")
     p.add_argument("--progress", type=float, default=5.0, help="simulated seconds between progress lines")
+    p.add_argument("--vision", action="store_true", help="render camera frames and localize through vision "
+                                                         "(image-level simulator; about 10 ms per frame)")
     add_filter_options(p, seed_help="seed of the simulated run (the filter uses it too)")
 
 
@@ -32,14 +34,17 @@ def run(args):
         print("condition all (history, distance updates, distance correction); --condition to change")
     start = time.perf_counter()
     cal = calibration(args)
+    camera = "frames" if args.vision else "landmarks"
+    if args.vision:
+        print("camera frames rendered at 208x160 and segmented by vision (the simulator's colour table)")
     if cfg.distance_correction and not args.calibration:
-        cal = simulated_calibration(field)
+        cal = simulated_calibration(field, camera=camera, seconds=60.0 if args.vision else 120.0)
         lo, hi = cal.valid_range
         print(f"fitted the distance correction on a separate simulated calibration run: "
               f"actual = {' + '.join(f'{c:.4g} X^{k}' for k, c in enumerate(cal.coefficients))} "
               f"for measured {lo:.2f}..{hi:.2f} m")
     records = simulate(field, "figure-8", args.seconds, seed=args.seed, sim_cfg=SimConfig(), disturbance="mixed",
-                       every=args.every)
+                       every=args.every, camera=camera)
     replay = LogReplay(next(records), cfg, cal, args.seed, field)
     steps, next_print, event = [], 0.0, ""
     for rec in records:
