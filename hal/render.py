@@ -42,6 +42,7 @@ def rgb_to_ycbcr(rgb):
 
 
 PALETTE = {name: rgb_to_ycbcr(rgb) for name, rgb in PALETTE_RGB.items()}
+LABELS = tuple(PALETTE)  # label image values: indices into this
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,11 @@ class Renderer:
         self._u, self._v = uu.ravel() + 0.5, vv.ravel() + 0.5
 
     def frame(self, pose, pan=0.0, tilt=0.0, rng=None):
+        return self.frame_and_labels(pose, pan, tilt, rng)[0]
+
+    def frame_and_labels(self, pose, pan=0.0, tilt=0.0, rng=None):
+        """The frame and its ground-truth label image: (H, W) indices into LABELS
+        (what each pixel shows before the blur), for training colour tables."""
         cam, f = self.cam, self.field
         x, y, th = pose
         c, s = math.cos(th), math.sin(th)
@@ -69,11 +75,18 @@ class Renderer:
         n = dx.size
         depth = np.full(n, np.inf)
         colour = np.tile(PALETTE["hall"], (n, 1))
+        label = np.full(n, LABELS.index("hall"), np.uint8)
 
-        def paint(t, mask, rgb_name_or_array):
+        def paint(t, mask, name, names=None):
+            """Paint `name` where `mask` hits nearer than what is there; `names` (n,) per-pixel label indices."""
             hit = mask & (t > 1e-6) & (t < depth)
             depth[hit] = t[hit]
-            colour[hit] = rgb_name_or_array[hit] if isinstance(rgb_name_or_array, np.ndarray) else PALETTE[rgb_name_or_array]
+            if names is None:
+                colour[hit] = PALETTE[name]
+                label[hit] = LABELS.index(name)
+            else:
+                colour[hit] = np.array([PALETTE[k] for k in LABELS])[names[hit]]
+                label[hit] = names[hit]
 
         with np.errstate(divide="ignore", invalid="ignore"):
             # carpet and lines
@@ -85,8 +98,8 @@ class Renderer:
             line = ((np.abs(np.abs(gx) - hl) < w) & (np.abs(gy) <= hw + w)) | \
                    ((np.abs(np.abs(gy) - hw) < w) & (np.abs(gx) <= hl + w)) | \
                    ((np.abs(gx) < w) & (np.abs(gy) <= hw))
-            ground = np.where(line[:, None], PALETTE["white"], PALETTE["green"])
-            paint(t, on, ground)
+            ground = np.where(line, LABELS.index("white"), LABELS.index("green")).astype(np.uint8)
+            paint(t, on, None, ground)
             # walls at the carpet's edge
             for plane, d_axis, o_axis, lo, hi, other_o, other_d in (
                     (xmin, dx, ox, ymin, ymax, oy, dy), (xmax, dx, ox, ymin, ymax, oy, dy),
@@ -101,12 +114,13 @@ class Renderer:
                     self._beacon(lm, ox, oy, oz, dx, dy, dz, paint)
                 else:
                     self._goal(lm, ox, oy, oz, dx, dy, dz, paint)
+        labels = label.reshape(cam.height, cam.width)
         img = colour.reshape(cam.height, cam.width, 3)
         for _ in range(self.cfg.blur_passes):
             img = _blur3(img)
         if rng is not None and self.cfg.noise_sigma > 0:
             img = img + self.cfg.noise_sigma * rng.standard_normal(img.shape)
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        return np.clip(np.rint(img), 0, 255).astype(np.uint8), labels
 
     @staticmethod
     def _beacon(lm, ox, oy, oz, dx, dy, dz, paint):

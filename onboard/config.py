@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 from onboard.errors import ConfigError
 from onboard.behaviour import BehaviourConfig
+from onboard.camera import CameraModel
 from onboard.leg_odometry import LegGeometry
 from onboard.tomlconf import from_table, read_toml
 
@@ -208,9 +209,11 @@ class RuntimeConfig:
     realtime_priority: int = 0  # SCHED_FIFO priority 1..99; 0 leaves the scheduler alone
     cpu_affinity: tuple[int, ...] = ()  # CPUs to pin the loop to; empty: any
     odometry: str = "walk-engine"  # or "legs": computed from leg joint angles ([legs] geometry)
+    colour_table: str = ""  # vision's colour table file (calib colors); "": the simulator's, configs/colours-sim.msgpack
+    thumbnail_rate: float = 1.0  # Hz of `thumbnail` telemetry (segmented frame, downsampled) when vision runs
 
     def validate(self):
-        _pos(self, "rate", "particles_rate", "stats_rate", "static_every")
+        _pos(self, "rate", "particles_rate", "stats_rate", "static_every", "thumbnail_rate")
         if self.task not in TASKS:
             raise ValueError(f"task must be one of {', '.join(TASKS)}, got '{self.task}'")
         if self.particles_count < 1 or self.record_queue < 1:
@@ -223,12 +226,13 @@ class RuntimeConfig:
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """One robot's TOML file: [filter], [runtime], [behaviour] and [legs] tables."""
+    """One robot's TOML file: [filter], [runtime], [behaviour], [legs] and [camera] tables."""
 
     filter: FilterConfig = field(default_factory=FilterConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     behaviour: BehaviourConfig = field(default_factory=BehaviourConfig)
     legs: LegGeometry = field(default_factory=LegGeometry)
+    camera: CameraModel = field(default_factory=CameraModel)
 
 
 def load_robot_config(path=None) -> RobotConfig:

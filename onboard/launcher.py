@@ -121,8 +121,11 @@ def build(args):
     if getattr(args, "fast", False):
         virtual = VirtualClock()
         clock = {"clock": virtual, "sleep": virtual.sleep}
+    from onboard.vision import default_vision
+
+    vision = default_vision(field, rt.colour_table or None, robot.camera)  # used when the camera gives frames
     runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static, legs=legs,
-                      **clock)
+                      vision=vision, **clock)
     warnings = apply_scheduling(rt)
     if cfg.distance_updates and cfg.distance_correction and cal.is_identity:
         warnings.append("no distance calibration: distances are used uncorrected, which the paper found worse "

@@ -28,7 +28,7 @@ import numpy as np
 from onboard.behaviour import HeadScanner, make_task
 from onboard.fixed_rate import FixedRate
 from onboard.leg_odometry import LegGeometry, LegOdometry
-from onboard.telemetry import observations_payload, particles_payload, pose_payload
+from onboard.telemetry import observations_payload, particles_payload, pose_payload, thumbnail_payload
 
 STAGES = ("hal", "vision", "filter", "behaviour", "telemetry", "recording")
 TIMING_WINDOW = 1024  # cycles of per-stage timings kept for percentiles
@@ -48,6 +48,7 @@ class Runtime:
         self.task = make_task(runtime_cfg.task, localizer.field, behaviour_cfg)
         self.head = HeadScanner(behaviour_cfg)
         self.vision = vision  # onboard.vision.Vision: camera frames -> observations (made on the first frame if None)
+        self.last_frame = None  # the latest camera frame record vision read (for the thumbnail)
         # odometry from leg joints instead of the walk engine's records (legs: a LegGeometry)
         self.leg_odometry = LegOdometry(legs or LegGeometry()) if runtime_cfg.odometry == "legs" else None
         self.estimate = localizer.estimate()
@@ -62,7 +63,7 @@ class Runtime:
         self.rate = None  # the FixedRate of `run`
         self._stop = False
         self._t0 = clock()
-        self._next_particles = self._next_stats = self._next_static = 0.0
+        self._next_particles = self._next_stats = self._next_static = self._next_thumbnail = 0.0
         self.sensor_t = 0.0
 
     # -- one cycle ---------------------------------------------------------------
@@ -120,6 +121,7 @@ class Runtime:
         except FrameError:
             self.bad_records += 1
             return None
+        self.last_frame = rec
         return {"type": "landmarks", "t": rec["t"], "observations": observations}
 
     def _feed(self, rec):
@@ -166,6 +168,12 @@ class Runtime:
         if now >= self._next_stats:
             self._next_stats = now + 1.0 / cfg.stats_rate
             tel.publish("stats", self.stats(), t)
+        if self.last_frame is not None and now >= self._next_thumbnail:
+            self._next_thumbnail = now + 1.0 / cfg.thumbnail_rate
+            from onboard.vision import frame_from_record
+
+            frame, _, _ = frame_from_record(self.last_frame)
+            tel.publish("thumbnail", thumbnail_payload(self.vision.table.segment(frame), self.vision.table.classes), t)
         if now >= self._next_static:
             self._next_static = now + cfg.static_every
             tel.publish("static", self.static, t)

@@ -16,7 +16,7 @@ import zmq
 from onboard.errors import ConfigError
 
 SCHEMA_VERSION = 1
-TOPICS = ("pose", "particles", "observations", "stats", "static")
+TOPICS = ("pose", "particles", "observations", "stats", "static")  # and "thumbnail" when vision runs
 
 
 class Telemetry:
@@ -88,3 +88,11 @@ def observations_payload(observations, field_index):
         out["confidence"].append(float(o.get("confidence", 1.0)))
     out["count"] = len(out["landmark"])
     return out
+
+
+def thumbnail_payload(classes, names, step=4):
+    """A segmented frame, every `step`th pixel: `classes` a flat list of class
+    indices row by row, `width`, `height`, `names` the class names by index."""
+    small = classes[::step, ::step]
+    return {"width": int(small.shape[1]), "height": int(small.shape[0]), "classes": small.ravel().tolist(),
+            "names": list(names)}

@@ -87,3 +87,26 @@ def test_no_subscriber_or_a_stalled_one_cannot_slow_the_loop(field):
     assert runtime.cycles == 600
     # the publisher's queue fills and further messages are dropped without waiting
     assert stalled_ms < 3 * base_ms + 0.5
+
+
+def test_vision_publishes_a_thumbnail(field):
+    tel = Telemetry("tcp://127.0.0.1:*", hwm=1000)
+    sub = zmq.Context.instance().socket(zmq.SUB)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.connect(tel.endpoint)
+    sub.setsockopt(zmq.SUBSCRIBE, b"thumbnail")
+    time.sleep(0.3)
+    clock = FakeClock()
+    rt = RuntimeConfig(telemetry="", thumbnail_rate=2.0)
+    runtime = Runtime(open_backend("sim://?seed=2&camera=frames", field=field), Localizer(field, FilterConfig(), seed=1),
+                      rt, BehaviourConfig(), telemetry=tel, clock=clock, sleep=clock.sleep)
+    runtime.run(cycles=60)
+    got = []
+    while sub.poll(300):
+        got.append(decode(sub.recv_multipart()))
+    sub.close(0)
+    tel.close()
+    assert 3 <= len(got) <= 5
+    _, thumb, _ = got[-1]
+    assert (thumb["width"], thumb["height"]) == (52, 40) and len(thumb["classes"]) == 52 * 40
+    assert thumb["names"][0] == "unknown" and "green" in thumb["names"]

@@ -232,3 +232,36 @@ def test_a_bad_frame_in_the_loop_is_counted(field):
     rt = Runtime(Broken(), Localizer(field, FilterConfig()), RuntimeConfig(telemetry=""), BehaviourConfig())
     rt.cycle()
     assert rt.bad_records == 2 and rt.frames == 0
+
+
+def test_calib_colors_learns_a_table_that_finds_the_landmarks(field, rendered, tmp_path, capsys):
+    from tools.cli import main
+
+    out = tmp_path / "learned.msgpack"
+    assert main(["calib", "colors", "--from-sim", "20", "--seed", "3", "--out", str(out)]) == 0
+    report = capsys.readouterr().out
+    assert "confusion on 6 held-out frames" in report and "pink:" in report
+    vision = Vision(field, load_colour_table(out), CAM)
+    in_view = detected = 0
+    for pose, pan, frame in rendered[:120]:
+        got = {o["landmark"] for o in vision.observe(frame, pan, 0.0)}
+        for lm in field.landmarks:
+            bx, by, d, _ = _truth(field, lm, pose)
+            if _fully_in_view(lm, bx, by, d, pan) and d < 4.0:
+                in_view += 1
+                detected += lm.id in got
+    assert detected / in_view > 0.95
+
+
+def test_calib_colors_bad_input(tmp_path, capsys):
+    from tools.cli import main
+
+    np.savez(tmp_path / "bad.npz", frame=np.zeros((4, 4), np.uint8))
+    assert main(["calib", "colors", str(tmp_path / "bad.npz"), "--out", str(tmp_path / "t.msgpack")]) == 2
+    assert main(["calib", "colors", "--out", str(tmp_path / "t.msgpack")]) == 2
+    frame = np.zeros((8, 8, 3), np.uint8)
+    np.savez(tmp_path / "empty.npz", frame=frame, labels=np.zeros((8, 8), np.uint8), names=np.array(["hall"]))
+    assert main(["calib", "colors", str(tmp_path / "empty.npz"), str(tmp_path / "empty.npz"),
+                 "--out", str(tmp_path / "t.msgpack")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("legged-mcl calib: error: ") for line in err)
