@@ -15,6 +15,8 @@ BACKENDS = {
     "sim": "hal.sim_backend:SimBackend",
     "replay": "hal.replay_backend:ReplayBackend",
     "serial": "hal.serial_backend:SerialBackend",
+    "v4l2": "hal.v4l2_backend:V4L2Backend",
+    "zmq": "hal.zmq_camera_backend:ZmqCameraBackend",
 }
 
 

@@ -32,6 +32,8 @@ def add_arguments(p):
     p.add_argument("--config", metavar="ROBOT.toml", help="robot config: [filter], [runtime], [behaviour] tables")
     p.add_argument("--hal", metavar="URL", help="backend: sim://?seed=N, replay://LOG, serial:///dev/ttyUSB0?baud=... "
                                                 "(default: [runtime].hal)")
+    p.add_argument("--camera", metavar="URL", help="a separate camera backend, e.g. v4l2:///dev/video0 or "
+                                                   "zmq://host:5557 (default: the --hal backend's own camera)")
     p.add_argument("--telemetry", metavar="ENDPOINT", help="ZMQ PUB endpoint, e.g. tcp://*:5556; 'none' disables")
     p.add_argument("--record", metavar="LOG", help="record every HAL input (and seed, config) to LOG")
     p.add_argument("--seed", type=int, help="filter seed (default 0; a replay uses the recorded one)")
@@ -75,6 +77,14 @@ def build(args):
     rt = _runtime_config(robot, args)
     field = load_field(rt.field)
     backend = open_backend(rt.hal, field=field)
+    if getattr(args, "camera", None):
+        from hal.combined import CombinedBackend
+
+        try:
+            backend = CombinedBackend(backend, open_backend(args.camera, field=field))
+        except LeggedMclError:
+            backend.close()
+            raise
     header = backend.header
     if args.task is None and header.get("scenario") in TASKS:  # sim://?scenario=... says what to do
         rt = dataclasses.replace(rt, task=header["scenario"])

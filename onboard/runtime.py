@@ -49,6 +49,7 @@ class Runtime:
         self.head = HeadScanner(behaviour_cfg)
         self.vision = vision  # onboard.vision.Vision: camera frames -> observations (made on the first frame if None)
         self.last_frame = None  # the latest camera frame record vision read (for the thumbnail)
+        self.head_angles = (0.0, 0.0)  # the latest joints' head pan and tilt: for frames that carry none
         # odometry from leg joints instead of the walk engine's records (legs: a LegGeometry)
         self.leg_odometry = LegOdometry(legs or LegGeometry()) if runtime_cfg.odometry == "legs" else None
         self.estimate = localizer.estimate()
@@ -116,6 +117,8 @@ class Runtime:
 
         if self.vision is None:
             self.vision = default_vision(self.loc.field)
+        if "pan" not in rec:  # a camera-only backend: the head angles come from the joints
+            rec = dict(rec, pan=self.head_angles[0], tilt=self.head_angles[1])
         try:
             observations = observe_frame_record(self.vision, rec)
         except FrameError:
@@ -147,10 +150,14 @@ class Runtime:
                     e = self.estimate
                     self.estimates.append((t, e.x, e.y, e.theta))
                 return obs
-            elif kind == "joints" and self.leg_odometry is not None:
-                d = self.leg_odometry.update(rec["joints"])
-                if d is not None:
-                    self.loc.odometry(t, *d)
+            elif kind == "joints":
+                joints = rec["joints"]
+                self.head_angles = (float(joints.get("head_pan", self.head_angles[0])),
+                                    float(joints.get("head_tilt", self.head_angles[1])))
+                if self.leg_odometry is not None:
+                    d = self.leg_odometry.update(joints)
+                    if d is not None:
+                        self.loc.odometry(t, *d)
             elif kind == "truth":
                 self.truth = (float(rec["x"]), float(rec["y"]), float(rec["theta"]))
         except (KeyError, TypeError, ValueError):
