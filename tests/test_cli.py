@@ -217,3 +217,15 @@ def test_bench_loop_and_legs(capsys):
     out = capsys.readouterr().out
     assert "peak resident memory" in out and "overruns at 30 Hz" in out
     assert "joints + paw contacts" in out and "walk engine (commands)" in out
+
+
+def test_frames_logs_through_the_cli(tmp_path, capsys):
+    """sim --camera frames -> calib from-log (vision measures the distances) -> replay."""
+    log, csv, cal = tmp_path / "f.log", tmp_path / "f.csv", tmp_path / "f.toml"
+    assert main(["sim", "--scenario", "random-walk", "--seconds", "10", "--camera", "frames", "--record", str(log)]) == 0
+    assert sum(r["type"] == "frame" for r in read_log(log)) == 300
+    assert main(["calib", "from-log", str(log), "--out", str(csv)]) == 0
+    assert main(["calib", "fit", str(csv), "--out", str(cal)]) == 0
+    assert main(["replay", str(log), "--calibration", str(cal), "--out", str(tmp_path / "e.jsonl")]) == 0
+    assert len((tmp_path / "e.jsonl").read_text().splitlines()) == 300
+    assert "rendered camera images" in capsys.readouterr().out

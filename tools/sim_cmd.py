@@ -1,6 +1,6 @@
 """Simulate a run of the landmark-level simulator and record it as a log."""
 
-from hal.scenarios import DISTURBANCES, SCENARIOS, simulate
+from hal.scenarios import CAMERAS, DISTURBANCES, SCENARIOS, simulate
 from hal.simulator import load_sim_config
 from onboard.errors import LeggedMclError
 from onboard.field import load_field
@@ -19,6 +19,8 @@ def add_arguments(p):
     p.add_argument("--disturbance", choices=DISTURBANCES, default="none")
     p.add_argument("--every", type=float, default=30.0, help="seconds between disturbances")
     p.add_argument("--hold", type=float, default=5.0, help="seconds a collision holds the body")
+    p.add_argument("--camera", choices=CAMERAS, default="landmarks",
+                   help="landmark observations, or rendered 208x160 YCbCr frames (about 100 kB each)")
 
 
 def run(args):
@@ -34,11 +36,14 @@ def run(args):
     except OSError as e:
         raise LeggedMclError(f"{args.record}: cannot write: {e.strerror}") from None
     with writer:
-        for rec in simulate(field, args.scenario, args.seconds, args.seed, cfg, args.disturbance, args.every, args.hold):
+        for rec in simulate(field, args.scenario, args.seconds, args.seed, cfg, args.disturbance, args.every, args.hold,
+                            camera=args.camera):
             writer.write(rec)
-            if rec["type"] == "landmarks":
+            if rec["type"] in ("landmarks", "frame"):
                 frames += 1
-                observations += len(rec["observations"])
+                observations += len(rec.get("observations", ()))
+    seen = ("rendered camera images" if args.camera == "frames"
+            else f"{observations / max(frames, 1):.2f} observations per frame")
     print(f"wrote {args.record}: {writer.records} records, {frames} frames, "
-          f"{observations / max(frames, 1):.2f} observations per frame, {args.seconds:g} s of {args.scenario}"
+          f"{seen}, {args.seconds:g} s of {args.scenario}"
           + (f" with {args.disturbance} every {args.every:g} s" if args.disturbance != "none" else ""))
