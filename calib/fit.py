@@ -35,6 +35,64 @@ def fit_polynomial(measured, actual, degree=3, min_samples=10, reject_sigma=3.0)
     return cal, kept
 
 
+MIN_SPAN = 1.0  # m: a measured range narrower than this cannot pin a cubic
+MIN_RATIO = 2.0  # and its far end must be at least twice its near end
+
+
+def check_range(measured):
+    """Refuse samples whose measured range is too narrow to fit a correction over."""
+    lo, hi = float(np.min(measured)), float(np.max(measured))
+    if hi - lo < MIN_SPAN or hi < MIN_RATIO * lo:
+        raise CalibrationError(f"measured range {lo:.2f}..{hi:.2f} m is too narrow: take samples spanning at least "
+                               f"{MIN_SPAN:g} m and a factor {MIN_RATIO:g} (near to far)")
+
+
+def check_monotonic(cal, points=200):
+    """Refuse a correction that is not increasing over its valid range (it would map
+    two measured distances to one actual one)."""
+    lo, hi = cal.valid_range
+    x = np.linspace(lo, hi, points)
+    y, _ = cal.correct(x)
+    if np.any(np.diff(y) <= 0):
+        bad = float(x[1:][np.diff(y) <= 0][0])
+        raise CalibrationError(f"the fitted correction is not monotonic over {lo:.2f}..{hi:.2f} m (it turns near "
+                               f"{bad:.2f} m): take more samples there, or fit a lower degree")
+
+
+def choose_degree(measured, actual, degrees=(1, 2, 3), folds=5, seed=0):
+    """Degree by k-fold cross-validation: the lowest whose held-out error is within
+    2 % of the best (a simpler curve extrapolates more safely). The error is the
+    robust RMS (1.4826 x median absolute held-out residual), so that a few
+    misread samples do not hide a curvature the bulk of the samples shows."""
+    x, y = np.asarray(measured, float), np.asarray(actual, float)
+    order = np.random.default_rng(seed).permutation(x.size)
+    fold = np.arange(x.size) % folds
+    rms = {}
+    for d in degrees:
+        err = []
+        for k in range(folds):
+            test, train = order[fold == k], order[fold != k]
+            cal, _ = fit_polynomial(x[train], y[train], degree=d)
+            err.append(cal.correct(x[test])[0] - y[test])
+        rms[d] = float(1.4826 * np.median(np.abs(np.concatenate(err))))
+    best = min(rms.values())
+    return next(d for d in degrees if rms[d] <= 1.02 * best), rms
+
+
+def range_bins(measured, actual, cal=None, width=0.5):
+    """Per actual-distance bin of `width` m: (lo, hi, n, median relative error, max relative error),
+    of the raw distances, or of the corrected ones when `cal` is given."""
+    x, y = np.asarray(measured, float), np.asarray(actual, float)
+    est = cal.correct(x)[0] if cal is not None else x
+    rel = (est - y) / y
+    out = []
+    for lo in np.arange(np.floor(y.min() / width) * width, y.max(), width):
+        m = (y >= lo) & (y < lo + width)
+        if m.any():
+            out.append((float(lo), float(lo + width), int(m.sum()), float(np.median(rel[m])), float(np.max(np.abs(rel[m])))))
+    return out
+
+
 def error_statistics(predicted, actual):
     """RMS and maximum absolute error (m), maximum relative error (fraction)."""
     err = np.asarray(predicted, float) - np.asarray(actual, float)

@@ -1,0 +1,141 @@
+"""The calibration tool: refusals, robust and automatic fits, the file, check,
+collect on the simulator, and the paper's 5 % figure on averaged samples."""
+
+import io
+import math
+
+import numpy as np
+import pytest
+
+from calib.collect import measure
+from calib.fit import CalibrationError, check_monotonic, check_range, choose_degree, fit_polynomial
+from calib.samples import Sample, read_samples, write_samples
+from hal.sim_backend import SimBackend
+from hal.simulator import SimConfig, distance_bias
+from onboard.distance_correction import load_calibration
+from onboard.vision import default_vision
+from tools.cli import main
+
+
+def _write(path, measured, actual):
+    write_samples(path, [Sample("goal-yellow", float(m), float(a), 0.0) for m, a in zip(measured, actual)])
+    return path
+
+
+def _biased(d):
+    return d * (1 - distance_bias(d, SimConfig()))
+
+
+def test_refusals(tmp_path, capsys):
+    x = np.linspace(1.0, 4.0, 40)
+    assert main(["calib", "fit", str(_write(tmp_path / "few.csv", x[:6], x[:6])), "--out", str(tmp_path / "c.toml")]) == 2
+    narrow = np.linspace(2.0, 2.6, 40)
+    assert main(["calib", "fit", str(_write(tmp_path / "narrow.csv", narrow, narrow)), "--out", str(tmp_path / "c.toml")]) == 2
+    wavy = 3.0 - (x - 2.5) ** 2  # actual falls as measured grows past 2.5 m: no correction can be trusted
+    assert main(["calib", "fit", str(_write(tmp_path / "wavy.csv", x, wavy)), "--out", str(tmp_path / "c.toml")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3
+    assert "too few samples" in err[0] and "too narrow" in err[1] and "not monotonic" in err[2]
+    assert not (tmp_path / "c.toml").exists()  # nothing written when refused
+    with pytest.raises(CalibrationError):
+        check_range(np.array([3.0, 3.4]))
+    cal, _ = fit_polynomial(x, wavy, degree=2)
+    with pytest.raises(CalibrationError, match="not monotonic"):
+        check_monotonic(cal)
+
+
+def test_robust_fit_with_10_percent_outliers():
+    rng = np.random.default_rng(4)
+    actual = rng.uniform(0.5, 4.5, 400)
+    measured = _biased(actual) * (1 + 0.02 * rng.standard_normal(400))
+    bad = rng.random(400) < 0.10
+    actual_seen = np.where(bad, rng.uniform(0.3, 6.0, 400), actual)  # 10 % misread or mistyped
+    cal, kept = fit_polynomial(measured, actual_seen, degree=3)
+    assert (~kept[bad]).mean() > 0.7 and kept[~bad].mean() > 0.95
+    x = np.linspace(*cal.valid_range, 50)
+    truth = np.interp(x, _biased(np.linspace(0.3, 6, 500)), np.linspace(0.3, 6, 500))
+    assert np.max(np.abs(cal.correct(x)[0] / truth - 1)) < 0.02
+
+
+def test_auto_degree_prefers_the_simplest_good_curve():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0.5, 4.5, 300)
+    assert choose_degree(x, 0.1 + 1.1 * x + 0.002 * rng.standard_normal(300))[0] == 1  # a straight line is enough
+    assert choose_degree(x, x + 0.15 * x**2 + 0.002 * rng.standard_normal(300))[0] == 2
+
+
+def test_file_round_trip(tmp_path, capsys):
+    rng = np.random.default_rng(2)
+    actual = rng.uniform(0.5, 4.5, 200)
+    samples = _write(tmp_path / "s.csv", _biased(actual), actual)
+    out = tmp_path / "cal.toml"
+    assert main(["calib", "fit", str(samples), "--degree", "auto", "--out", str(out), "--robot", "ers7-3",
+                 "--plot", str(tmp_path / "fit.png")]) == 0
+    text = out.read_text()
+    assert "[statistics]" in text and 'robot = "ers7-3"' in text and "degree = " in text
+    cal = load_calibration(out)
+    assert cal.valid_range[0] == pytest.approx(_biased(actual).min(), abs=1e-6)
+    report = capsys.readouterr().out
+    assert "per actual-distance band" in report and (tmp_path / "fit.png").stat().st_size > 1000
+
+
+def _averaged_samples(field, bias_far=0.20, positions=40, seed=0):
+    """What `calib collect` gives: the robot placed at known distances from a goal, 30 frames averaged."""
+    cfg = SimConfig(bias_far=bias_far)
+    rng = np.random.default_rng(seed)
+    backend = SimBackend(field, seed=seed, sim_cfg=cfg)
+    vision = default_vision(field)
+    goal = field.landmarks[field.index["goal-yellow"]]
+    out = []
+    for d in np.linspace(0.5, 4.4, positions):
+        a = rng.uniform(-0.6, 0.6)
+        x, y = goal.x - d * math.cos(a), goal.y - d * math.sin(a)
+        backend.sim.place((x, y, a))
+        backend.head(0.0)  # look straight at it
+        m = measure(backend, "goal-yellow", vision, frames=30)
+        if m is not None:
+            out.append((m.distance, math.hypot(goal.x - x, goal.y - y)))
+    return np.array(out)
+
+
+def test_the_papers_figure_on_averaged_samples(field):
+    """Averaged samples from the simulator's default bias (about 20 % short at the far end):
+    at most 5 % error after correction over the sampled range (the paper's figure)."""
+    s = _averaged_samples(field)
+    raw = np.abs(s[:, 0] / s[:, 1] - 1)
+    assert len(s) >= 35 and raw.max() > 0.12
+    cal, kept = fit_polynomial(s[:, 0], s[:, 1], degree=3)
+    after = np.abs(cal.correct(s[kept, 0])[0] / s[kept, 1] - 1)
+    assert after.max() <= 0.05
+
+
+def test_check_holds_on_fresh_samples_and_flags_another_bias(field, tmp_path, capsys):
+    def csv(name, s):
+        return _write(tmp_path / name, s[:, 0], s[:, 1])
+
+    fit_on = csv("a.csv", _averaged_samples(field, seed=1))
+    assert main(["calib", "fit", str(fit_on), "--out", str(tmp_path / "cal.toml")]) == 0
+    fresh = csv("b.csv", _averaged_samples(field, seed=2))
+    other = csv("c.csv", _averaged_samples(field, bias_far=0.40, seed=3))
+    assert main(["calib", "check", str(tmp_path / "cal.toml"), str(fresh)]) == 0
+    assert main(["calib", "check", str(tmp_path / "cal.toml"), str(other)]) == 1
+    out = capsys.readouterr().out
+    assert "HOLDS" in out and "DOES NOT HOLD" in out
+
+
+def test_collect_on_the_simulator(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "collected.csv"
+    # a sample, an undo, a sample, a typo, a sample with the landmark behind the robot, quit
+    monkeypatch.setattr("sys.stdin", io.StringIO("3.0\nu\n3.0\nthree\n3.0\nq\n"))
+    assert main(["calib", "collect", "--robot", "sim://?x=-0.8&y=0&theta=0", "--landmark", "goal-yellow",
+                 "--out", str(out), "--frames", "20"]) == 0
+    text = capsys.readouterr().out
+    assert "undone" in text and "not a distance: 'three'" in text
+    rows = read_samples(out)
+    assert len(rows) == 2 and all(r.count == 20 and r.actual == 3.0 for r in rows)
+    assert all(0.8 < r.measured / r.actual < 0.97 for r in rows)  # the simulator's bias at 3 m
+    monkeypatch.setattr("sys.stdin", io.StringIO("2.0\n"))
+    assert main(["calib", "collect", "--robot", "sim://?x=-0.8&y=0&theta=3.1416", "--landmark", "goal-yellow",
+                 "--out", str(out)]) == 0
+    assert "not in view" in capsys.readouterr().out
+    assert len(read_samples(out)) == 2  # nothing lost, nothing added
