@@ -2,6 +2,7 @@
 least-squares polynomial fit written as a calibration file."""
 
 import datetime
+import time
 
 from calib.fit import (CalibrationError, calibration_toml, check_monotonic, check_range, choose_degree,
                        fit_polynomial, fit_statistics, range_bins)
@@ -214,7 +215,7 @@ def collect(args):
             if m is None:
                 print(f"{args.landmark} is not in view (seen in too few frames): turn the robot towards it")
                 continue
-            sample = Sample(str(args.landmark), m.distance, actual, m.bearing, m.count, m.spread)
+            sample = Sample(str(args.landmark), m.distance, actual, m.bearing, m.count, m.spread, time.time())
             write_samples(args.out, [sample], append=True)  # on disk before the next prompt
             taken.append(sample)
             print(f"measured {m.distance:.3f} m (spread {100 * m.spread:.1f} cm over {m.count} frames) for actual "
