@@ -16,6 +16,7 @@ BACKENDS = {
     "replay": "hal.replay_backend:ReplayBackend",
     "serial": "hal.serial_backend:SerialBackend",
     "v4l2": "hal.v4l2_backend:V4L2Backend",
+    "sicks300": "hal.sicks300_backend:SickS300Backend",
     "zmq": "hal.zmq_camera_backend:ZmqCameraBackend",
 }
 

@@ -105,12 +105,19 @@ class SerialBackend(Backend):
                 chunk = self.port.read(READ_CHUNK)
                 if not chunk:
                     break
-                for msg_type, _, payload in self.reader.feed(chunk):
-                    rec = self._record(msg_type, payload)
-                    if rec is not None:
-                        out.append(rec)
+                out += self._decode(chunk)
         except (serial.SerialException, OSError):
             self._lost()
+        return out
+
+    def _decode(self, chunk):
+        """Records from a chunk of the byte stream (the protocol's part; subclasses
+        for other devices replace it and `reader`)."""
+        out = []
+        for msg_type, _, payload in self.reader.feed(chunk):
+            rec = self._record(msg_type, payload)
+            if rec is not None:
+                out.append(rec)
         return out
 
     def _record(self, msg_type, payload):

@@ -229,3 +229,9 @@ def test_frames_logs_through_the_cli(tmp_path, capsys):
     assert main(["replay", str(log), "--calibration", str(cal), "--out", str(tmp_path / "e.jsonl")]) == 0
     assert len((tmp_path / "e.jsonl").read_text().splitlines()) == 300
     assert "rendered camera images" in capsys.readouterr().out
+
+
+def test_bench_scan(capsys):
+    assert main(["bench", "--scan"]) == 0
+    out = capsys.readouterr().out
+    assert "10000 x 60:" in out and "ns per particle-beam" in out

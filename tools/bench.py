@@ -20,6 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -45,6 +46,8 @@ def add_arguments(p):
     p.add_argument("--loop", action="store_true", help="the whole on-board cycle (python -m onboard) instead of the filter")
     p.add_argument("--loop-cycles", type=int, default=1800, help="cycles per --loop run (default 1800: 60 s at 30 Hz)")
     p.add_argument("--legs", action="store_true", help="drift per metre of odometry from leg joint angles (simulator)")
+    p.add_argument("--scan", action="store_true", help="one laser likelihood-field update (with markers) at "
+                                                      "10000 particles x 60 beams, and its scaling")
     p.add_argument("--vision", action="store_true", help="vision on one 208x160 frame (fixed rendered input); "
                                                          "with --cycles N exactly N frames, with --instructions counted")
     add_filter_options(p, seed_help="seed of the filter")
@@ -83,6 +86,8 @@ def run(args):
         return bench_legs(args)
     if args.vision:
         return bench_vision(args)
+    if args.scan:
+        return bench_scan(args)
     if args.instructions and args.cycles is None:
         return count_instructions(args, cfg)  # the counted child processes build their own input
     field, cycles = bench_input()
@@ -274,4 +279,37 @@ def bench_vision(args):
         print(f"vision on a 208x160 frame ({len(frames)} rendered frames cycled over, {n} timed; "
               f"{detections / max(n, 1):.2f} detections per frame)")
         print(f"median {np.median(t):.3f} ms, p99 {np.percentile(t, 99):.3f} ms, max {t.max():.3f} ms")
+    return 0
+
+
+SCAN_BUDGET_MS = 20.0  # one update at 10000 particles x 60 beams
+
+
+def bench_scan(args):
+    """Wall clock of scan_log_likelihood on the corridor map, particles x beams."""
+    from onboard.occupancy_map import load_map
+    from onboard.scan_model import ScanModelConfig, scan_log_likelihood
+
+    grid = load_map(Path(__file__).resolve().parents[1] / "maps" / "corridor.yaml")
+    rng = np.random.default_rng(INPUT_SEED)
+    angles = np.radians(np.arange(-135.0, 135.5, 0.5))  # the S300's 541 beams
+    ranges = rng.uniform(0.3, 6.0, angles.size)
+    reflector = rng.random(angles.size) < 0.05
+    print("laser likelihood field with the marker correction, corridor map (median of 15 updates)")
+    print(f"{'particles':>9} {'beams':>5} {'ms':>8} {'ns per particle-beam':>21}")
+    rows = []
+    for n, beams in ((1000, 60), (10000, 30), (10000, 60), (10000, 120), (20000, 60)):
+        poses = np.stack([rng.uniform(0.5, 11.5, n), rng.uniform(0.3, 1.7, n), rng.uniform(-np.pi, np.pi, n)])
+        cfg = ScanModelConfig(max_beams=beams)
+        scan_log_likelihood(poses, angles, ranges, reflector, grid, cfg)  # warm up
+        t = []
+        for _ in range(15):
+            t0 = time.perf_counter()
+            scan_log_likelihood(poses, angles, ranges, reflector, grid, cfg)
+            t.append(time.perf_counter() - t0)
+        ms = 1e3 * float(np.median(t))
+        rows.append((n, beams, ms))
+        print(f"{n:>9} {beams:>5} {ms:>8.2f} {1e6 * ms / (n * beams):>21.1f}")
+    at = next(ms for n, b, ms in rows if (n, b) == (10000, 60))
+    print(f"10000 x 60: {at:.2f} ms (budget {SCAN_BUDGET_MS:g} ms)")
     return 0
