@@ -62,6 +62,14 @@ class UrlParams:
         self._query = {k: v[-1] for k, v in query.items()}
         self._used = set()
 
+    def device(self, example):
+        """The URL's path part (netloc + path: `scheme:///dev/x` and `scheme://x` both
+        work); a one-line error showing `example` when it is empty."""
+        path = self.netloc + self.path
+        if not path:
+            raise HalError(f"{self.url}: no device or path ({example})")
+        return path
+
     def get(self, name, kind=str, default=None):
         self._used.add(name)
         if name not in self._query:

@@ -34,9 +34,7 @@ class ReplayBackend(Backend):
 
     @classmethod
     def from_url(cls, params, **_):
-        path = params.netloc + params.path
-        if not path:
-            raise HalError(f"{params.url}: no log path (replay://path/to.log)")
+        path = params.device("replay://path/to.log")
         speed = params.get("speed", float, 0.0)
         if speed < 0:
             raise HalError(f"{params.url}: 'speed' must be >= 0")

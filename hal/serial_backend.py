@@ -48,15 +48,19 @@ class SerialBackend(Backend):
 
     @classmethod
     def from_url(cls, params, field=None, **_):
-        port = params.netloc + params.path
-        if not port:
-            raise HalError(f"{params.url}: no device (serial:///dev/ttyUSB0)")
-        baud = params.get("baud", int, 115200)
+        port, baud, timeout = cls.port_parameters(params, 115200)
+        return cls(port, baud, timeout, field=field.name if field is not None else "paper")
+
+    @staticmethod
+    def port_parameters(params, default_baud):
+        """(device, baud, timeout) of a serial-device URL, checked (and params.done())."""
+        port = params.device(f"{params.scheme}:///dev/ttyUSB0")
+        baud = params.get("baud", int, default_baud)
         timeout = params.get("timeout", float, 1.0)
         if baud <= 0 or timeout <= 0:
             raise HalError(f"{params.url}: 'baud' and 'timeout' must be > 0")
         params.done()
-        return cls(port, baud, timeout, field=field.name if field is not None else "paper")
+        return port, baud, timeout
 
     # -- link management --------------------------------------------------------
     def _open(self, first=False):

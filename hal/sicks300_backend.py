@@ -12,7 +12,6 @@ import time
 
 from hal import sicks300
 from hal.serial_backend import SerialBackend
-from onboard.errors import HalError
 
 
 class S300Reader(sicks300.S300Reader):
@@ -28,15 +27,7 @@ class SickS300Backend(SerialBackend):
 
     @classmethod
     def from_url(cls, params, **_):
-        port = params.netloc + params.path
-        if not port:
-            raise HalError(f"{params.url}: no device (sicks300:///dev/ttyUSB0)")
-        baud = params.get("baud", int, 500000)
-        timeout = params.get("timeout", float, 1.0)
-        if baud <= 0 or timeout <= 0:
-            raise HalError(f"{params.url}: 'baud' and 'timeout' must be > 0")
-        params.done()
-        return cls(port, baud, timeout)
+        return cls(*cls.port_parameters(params, 500000))
 
     def _decode(self, chunk):
         out = []

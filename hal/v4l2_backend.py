@@ -95,9 +95,7 @@ class V4L2Backend(Backend):
 
     @classmethod
     def from_url(cls, params, **_):
-        device = params.netloc + params.path
-        if not device:
-            raise HalError(f"{params.url}: no device (v4l2:///dev/video0)")
+        device = params.device("v4l2:///dev/video0")
         width, height = params.get("width", int, 208), params.get("height", int, 160)
         buffers = params.get("buffers", int, 4)
         if width <= 0 or height <= 0 or width % 2 or not 1 <= buffers <= 32:

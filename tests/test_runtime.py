@@ -216,7 +216,7 @@ def test_sigterm_stops_the_loop_and_flushes_the_recording(field, tmp_path):
     ("sim://?sede=1", "unknown parameter(s) sede"),
     ("sim://?disturbance=meteor", "unknown disturbance 'meteor'"),
     ("sim://?scenario=dance", "unknown scenario 'dance'"),
-    ("replay://", "no log path"),
+    ("replay://", "no device or path (replay://path/to.log)"),
     ("replay:///nonexistent/run.log", "cannot open"),
     ("serial://", "no device"),
     ("serial:///dev/does-not-exist?baud=115200", "cannot open"),
