@@ -94,3 +94,23 @@ def test_likelihood_peaks_at_the_true_pose_and_markers_tell_where_along():
     # with them the best pose is within 10 cm of the truth along the corridor
     assert abs(xs[np.argmax(marked)] - 6.0) < 0.1
     assert marked.max() - np.median(marked) > 5.0
+
+
+def test_simulated_scanner_sees_walls_markers_and_people():
+    from hal.scanner_sim import ScannerConfig, SimScanner, beam_angles
+
+    m = load_map(CORRIDOR, cache=False)
+    scan = SimScanner(m, ScannerConfig(range_sigma=0.0), seed=1).scan((6.0, 1.0, 0.0), 0.0)
+    r, refl = np.array(scan["ranges"]), np.array(scan["reflector"], bool)
+    a = beam_angles(ScannerConfig())
+    left, right = np.argmin(np.abs(a - np.pi / 2)), np.argmin(np.abs(a + np.pi / 2))
+    assert r[left] == pytest.approx(1.0, abs=0.06) and r[right] == pytest.approx(1.0, abs=0.06)  # within a cell
+    assert refl[right] and not refl[left]  # the marker at (6, 0) is on the right-hand wall
+    assert r[np.argmin(np.abs(a))] == pytest.approx(6.0, abs=0.06)  # the corridor's far end
+    crowded = SimScanner(m, ScannerConfig(range_sigma=0.0, people=5), seed=2).scan((6.0, 1.0, 0.0), 0.0)
+    assert np.all(np.array(crowded["ranges"]) <= r + 1e-9)  # people only ever shorten beams
+    # the model agrees with the simulated scan: the true pose beats a shifted one
+    cfg = ScanModelConfig()
+    poses = np.array([[6.0, 6.4], [1.0, 1.0], [0.0, 0.0]])
+    ll = scan_log_likelihood(poses, a, r, refl, m, cfg)
+    assert ll[0] > ll[1]
