@@ -103,6 +103,28 @@ class ParticleFilter:
         self.pose = self.pose[:, idx]
         self.p = self.p[idx]
 
+    def weight(self, log_likelihood):
+        """Importance weighting (AMCL style, beside the capped step): p *= likelihood,
+        normalised to sum 1, computed in log space. Returns log of the mean likelihood."""
+        log_likelihood = np.where(np.isnan(log_likelihood), -np.inf, log_likelihood)
+        top = float(np.max(log_likelihood))
+        if not np.isfinite(top):  # no particle explains the scan at all: keep the weights
+            return -np.inf
+        w = self.p * np.exp(log_likelihood - top)
+        total = float(w.sum())
+        self.p = w / total if total > 0 else np.full(self.n, 1.0 / self.n)
+        return top + float(np.log(np.mean(np.exp(log_likelihood - top))))
+
+    def effective_size(self):
+        """1 / sum p_i^2 of the normalised probabilities."""
+        q = self.p / self.p.sum()
+        return float(1.0 / np.sum(q * q))
+
+    def resample_uniform(self):
+        """Resample in proportion to probability; copies start again at 1/n (AMCL)."""
+        self.resample()
+        self.p[:] = 1.0 / self.n
+
     def estimate(self, cfg):
         """Best-cluster pose estimate (see `onboard.estimate`)."""
         return best_cluster_estimate(self.pose, self.p, self.carpet, cfg)

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -169,3 +170,12 @@ def test_estimate_normalises_weights(w, scale):
     assert np.all(np.isfinite(m1)) and np.all(np.isfinite(c1))
     np.testing.assert_allclose(m1, m2, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(c1, c2, rtol=1e-9, atol=1e-12)
+
+
+@given(st.lists(st.one_of(st.floats(-1e6, 1e3), st.just(float("-inf")), st.just(float("nan"))), min_size=5, max_size=5))
+def test_importance_weights_stay_finite_and_normalised(logl):
+    pf = ParticleFilter(5, np.random.default_rng(0), (-1, 1, -1, 1), initial_probability=0.2)
+    pf.weight(np.array(logl))
+    assert np.all(np.isfinite(pf.p)) and pf.p.sum() == pytest.approx(1.0)
+    pf.resample_uniform()
+    assert np.allclose(pf.p, 0.2)

@@ -114,3 +114,34 @@ def test_simulated_scanner_sees_walls_markers_and_people():
     poses = np.array([[6.0, 6.4], [1.0, 1.0], [0.0, 0.0]])
     ll = scan_log_likelihood(poses, a, r, refl, m, cfg)
     assert ll[0] > ll[1]
+
+
+def _wrong_start_runs(m, use_markers, runs=10):
+    """Case 3 of the paper: the filter starts 2 m from the truth (its cloud does not
+    cover it); the robot drives 1.6 m along the corridor's middle, where its ends are
+    out of the scanner's 5 m range, past the marker at (6, 0). Converged runs."""
+    from hal.scanner_sim import ScannerConfig, SimScanner
+    from onboard.scan_localizer import ScanFilterConfig, ScanLocalizer
+
+    converged = 0
+    for seed in range(runs):
+        rng = np.random.default_rng(seed)
+        cfg = ScanFilterConfig(particles=2000, model=ScanModelConfig(max_range=5.0, use_markers=use_markers))
+        loc = ScanLocalizer(m, cfg, seed=seed)
+        scanner = SimScanner(m, ScannerConfig(max_range=5.0), seed=seed)
+        truth = np.array([5.2, 1.0, 0.0])
+        loc.reset_gaussian((3.2, 1.0, 0.0), 0.2, 0.05)
+        for k in range(32):  # 0.05 m per 10 Hz scan
+            truth[0] += 0.05 * (1 + 0.03 * rng.standard_normal())
+            loc.odometry(0.1 * (k + 1), 0.05, 0.0, 0.0)
+            e = loc.scan(scanner.scan(tuple(truth), 0.1 * (k + 1)))
+        converged += math.hypot(e.x - truth[0], e.y - truth[1]) < 0.3
+    return converged
+
+
+def test_a_marker_rescues_a_wrong_initial_estimate():
+    """With a marker seen the filter (augmented MCL) converges to the truth in at least
+    9 of 10 runs; without markers, in the featureless middle, in at most 1."""
+    m = load_map(CORRIDOR, cache=False)
+    assert _wrong_start_runs(m, True) >= 9
+    assert _wrong_start_runs(m, False) <= 1
