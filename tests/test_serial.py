@@ -3,7 +3,6 @@ path end to end over a pseudo-terminal with the fake controller."""
 
 import time
 
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
