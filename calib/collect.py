@@ -24,31 +24,21 @@ class Measurement:
     bearing: float  # rad, median
 
 
-def sightings(records, landmark, vision):
-    """(distance, bearing) of `landmark` in the camera records among `records`."""
-    from onboard.vision import FrameError, observe_frame_record
-
+def sightings(records, landmark, camera):
+    """(distance, bearing) of `landmark` in the camera records among `records`
+    (`camera` an onboard.vision.CameraReader)."""
     out = []
     for rec in records:
-        if rec.get("type") == "frame":
-            try:
-                obs = observe_frame_record(vision, rec)
-            except FrameError:
-                continue
-        elif rec.get("type") == "landmarks":
-            obs = rec.get("observations", [])
-        else:
-            continue
-        out += [(o["distance"], o["bearing"]) for o in obs
+        out += [(o["distance"], o["bearing"]) for o in camera.observations(rec) or ()
                 if o.get("landmark") == landmark and isinstance(o.get("distance"), (int, float))]
     return out
 
 
-def measure(backend, landmark, vision, frames=30, max_polls=300):
+def measure(backend, landmark, camera, frames=30, max_polls=300):
     """A Measurement of `landmark`, or None when it was seen fewer than frames / 3 times."""
     seen = []
     for _ in range(max_polls):
-        seen += sightings(backend.poll(), landmark, vision)
+        seen += sightings(backend.poll(), landmark, camera)
         if len(seen) >= frames:
             break
     if len(seen) < max(1, frames // 3):

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.errors import LeggedMclError
+from onboard.vision import CameraReader
 
 COLUMNS = ("landmark", "measured", "actual", "bearing", "count", "spread", "time")
 
@@ -38,21 +39,13 @@ def samples_from_records(records, field):
     through vision (the simulator's colour table) first."""
     truth = None
     out = []
-    vision = None  # for logs of camera frames: what vision measures in them
+    camera = CameraReader(field)  # for logs of camera frames: what vision measures in them
     for rec in records:
         if rec["type"] == "truth":
             truth = (rec["x"], rec["y"])
-        elif rec["type"] in ("landmarks", "frame") and truth is not None:
-            if rec["type"] == "frame":
-                from onboard.vision import FrameError, default_vision, observe_frame_record
-
-                vision = vision or default_vision(field)
-                try:
-                    observations = observe_frame_record(vision, rec)
-                except FrameError:
-                    continue
-            else:
-                observations = rec["observations"]
+            continue
+        observations = camera.observations(rec) if truth is not None else None
+        if observations:
             for o in observations:
                 i = field.index.get(o["landmark"])
                 if i is None or o.get("distance") is None:

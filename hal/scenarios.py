@@ -144,19 +144,28 @@ def simulate(field, scenario="figure-8", seconds=60.0, seed=0, sim_cfg=SimConfig
     n_frames = int(round(seconds * sim_cfg.rate))
     schedule = DisturbanceSchedule(disturbance, every, hold)
     for _ in range(n_frames):
-        cmd = driver.command(sim.pose, sim.t)
-        dx, dy, dth = sim.step(*cmd)
-        t = round(sim.t, 6)
-        kind = schedule.apply(sim)
-        if kind:
-            yield {"type": "disturbance", "t": t, "kind": kind}
-        yield {"type": "odometry", "t": t, "dx": round(dx, 7), "dy": round(dy, 7), "dtheta": round(dth, 7)}
-        yield truth_record(sim)
-        observations = sim.observe()  # drawn in both modes, so the random stream and the run stay the same
-        if camera_view is None:
-            yield {"type": "landmarks", "t": t, "observations": observations}
-        else:
-            yield camera_view.record(sim, t)
+        yield from frame_records(sim, driver.command(sim.pose, sim.t), schedule, camera_view)
+
+
+def frame_records(sim, command, schedule, camera_view=None, pan=None, joints=False):
+    """Step `sim` one camera frame under a walk `command` (and head `pan`, None: it
+    scans by itself) and return that frame's log records, in order: a disturbance
+    when `schedule` applies one, odometry, joints (if asked), truth, and the
+    camera's record: landmark observations, or a rendered frame from `camera_view`."""
+    dx, dy, dth = sim.step(*command, pan=pan)
+    t = round(sim.t, 6)
+    out = []
+    kind = schedule.apply(sim)
+    if kind:
+        out.append({"type": "disturbance", "t": t, "kind": kind})
+    out.append({"type": "odometry", "t": t, "dx": round(dx, 7), "dy": round(dy, 7), "dtheta": round(dth, 7)})
+    if joints:
+        out.append({"type": "joints", "t": t, "joints": {k: round(v, 6) for k, v in sim.joints().items()}})
+    out.append(truth_record(sim))
+    observations = sim.observe()  # drawn with either camera, so the random stream and the run stay the same
+    out.append(camera_view.record(sim, t) if camera_view is not None
+               else {"type": "landmarks", "t": t, "observations": observations})
+    return out
 
 
 class FrameCamera:

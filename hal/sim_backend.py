@@ -18,7 +18,7 @@ YCbCr frames, hal.render, which the loop's vision turns into observations).
 """
 
 from hal.base import Backend
-from hal.scenarios import CAMERAS, DISTURBANCES, DisturbanceSchedule, FrameCamera, truth_record
+from hal.scenarios import CAMERAS, DISTURBANCES, DisturbanceSchedule, FrameCamera, frame_records, truth_record
 from hal.simulator import Simulator, load_sim_config
 from onboard.config import TASKS
 from onboard.errors import HalError
@@ -68,22 +68,11 @@ class SimBackend(Backend):
         self.pan = float(pan)
 
     def poll(self):
-        sim = self.sim
         out = []
         if not self._started:  # where the robot starts, for viewers and tests
             self._started = True
-            out.append(truth_record(sim))
-        dx, dy, dth = sim.step(*self.command, pan=self.pan)
-        t = round(sim.t, 6)
-        kind = self.schedule.apply(sim)
-        if kind:
-            out.append({"type": "disturbance", "t": t, "kind": kind})
-        out.append({"type": "odometry", "t": t, "dx": round(dx, 7), "dy": round(dy, 7), "dtheta": round(dth, 7)})
-        out.append({"type": "joints", "t": t, "joints": {k: round(v, 6) for k, v in sim.joints().items()}})
-        out.append(truth_record(sim))
-        observations = sim.observe()
-        out.append(self.frames.record(sim, t) if self.frames else {"type": "landmarks", "t": t, "observations": observations})
-        return out
+            out.append(truth_record(self.sim))
+        return out + frame_records(self.sim, self.command, self.schedule, self.frames, pan=self.pan, joints=True)
 
     def status(self):
         return {"sim_time": round(self.sim.t, 3), "disturbances": self.schedule.count}

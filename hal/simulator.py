@@ -113,7 +113,8 @@ class Simulator:
         self.step_velocity = np.zeros(3)  # the legs' velocity: the command read at the step's start
         self.next_step_t = 0.0  # when the current step ends and the command is read again
         self.kinds = [lm.kind for lm in field.landmarks]
-        self.gait = TrotGait()  # leg joint angles consistent with the legs' motion (hal.gait)
+        self.gait = None  # leg joint angles (hal.gait): started by the first joints() call, so runs
+        # that never read joints (experiments, landmark logs) do not pay for the trot
         self._joint_rng = np.random.default_rng([seed, 1])  # encoder noise: apart from the main stream
 
     @property
@@ -136,11 +137,13 @@ class Simulator:
         if standing or self.t >= self.next_step_t - 1e-9:  # a step begins (at once from standing)
             self.step_velocity = np.array([vx, vy, vtheta])
             self.next_step_t = self.t + c.step_period if c.step_period > 0 else self.t
-            self.gait.new_step(self.step_velocity * max(c.step_period, dt), self.step_velocity.any())
+            if self.gait is not None:
+                self.gait.new_step(self.step_velocity * max(c.step_period, dt), self.step_velocity.any())
         lag = 1.0 - math.exp(-dt / c.walk_time_constant) if c.walk_time_constant > 0 else 1.0
         self.velocity += lag * (self.step_velocity - self.velocity)
         phase = 1.0 - (self.next_step_t - self.t) / c.step_period if c.step_period > 0 else 1.0
-        self.gait.advance(self.velocity * dt, phase)  # the legs move even when the body is held
+        if self.gait is not None:
+            self.gait.advance(self.velocity * dt, phase)  # the legs move even when the body is held
         if self.t < self.held_until:
             return odo  # collision: legs move, body does not
         e = rng.standard_normal(3)
@@ -160,6 +163,8 @@ class Simulator:
 
     def joints(self):
         """The joint readings now: head pan and tilt, and the legs' joints (hal.gait), rad."""
+        if self.gait is None:
+            self.gait = TrotGait()  # all four feet down at neutral: right for a robot about to read its legs
         joints = {"head_pan": float(self.pan), "head_tilt": 0.0}
         joints.update(self.gait.joints(self._joint_rng))
         return joints

@@ -185,8 +185,8 @@ def apply_condition(cfg: FilterConfig, condition: str) -> FilterConfig:
     return dataclasses.replace(cfg, history=h, distance_updates=d, distance_correction=c)
 
 
-TASKS = ("scan", "figure-8", "points")
-ODOMETRY_SOURCES = ("walk-engine", "legs")  # odometry records from the HAL, or computed from joint angles  # what the runtime's behaviour does (onboard.behaviour.make_task)
+TASKS = ("scan", "figure-8", "points")  # what the runtime's behaviour does (onboard.behaviour.make_task)
+ODOMETRY_SOURCES = ("walk-engine", "legs")  # odometry records from the HAL, or computed from joint angles
 
 
 @dataclass(frozen=True)

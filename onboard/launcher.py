@@ -68,7 +68,8 @@ def _recorded(header, key, build):
 
 
 def build(args):
-    """Everything the loop needs, opened: (runtime, backend, telemetry, recorder, warnings)."""
+    """The Runtime with its backend, telemetry and recorder opened, and the one-line
+    warnings to print: (runtime, warnings)."""
     from onboard.fixed_rate import VirtualClock
     from onboard.recorder import Recorder
     from onboard.runtime import Runtime, apply_scheduling

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from onboard.errors import ConfigError, LogError
 from onboard.field import field_from_dict, load_field
 from onboard.localizer import Localizer
+from onboard.vision import CameraReader
 
 
 @dataclass(frozen=True)
@@ -36,26 +37,15 @@ class LogReplay:
     def __init__(self, header, cfg, calibration, seed, field=None, vision=None):
         self.field = field or field_from_header(header)
         self.localizer = Localizer(self.field, cfg, calibration, seed=seed)
-        self.vision = vision  # onboard.vision.Vision for logs of camera frames (made on first frame if None)
-        self.bad_frames = 0
+        self.camera = CameraReader(self.field, vision)  # for logs of camera frames
         self.truth = None
 
     def feed(self, rec):
         kind = rec["type"]
         if kind == "odometry":
             self.localizer.odometry(rec["t"], rec["dx"], rec["dy"], rec["dtheta"])
-        elif kind == "landmarks":
-            return ReplayStep(rec["t"], self.localizer.landmarks(rec["t"], rec["observations"]), self.truth)
-        elif kind == "frame":
-            from onboard.vision import FrameError, default_vision, observe_frame_record
-
-            if self.vision is None:
-                self.vision = default_vision(self.field)
-            try:
-                observations = observe_frame_record(self.vision, rec)
-            except FrameError:
-                self.bad_frames += 1
-                observations = []
+        elif kind in ("landmarks", "frame"):
+            observations = self.camera.observations(rec) or []  # a malformed frame: a frame without sightings
             return ReplayStep(rec["t"], self.localizer.landmarks(rec["t"], observations), self.truth)
         elif kind == "truth":
             self.truth = (rec["x"], rec["y"], rec["theta"])

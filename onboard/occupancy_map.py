@@ -42,13 +42,25 @@ class OccupancyMap:
         inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
         return np.clip(row, 0, h - 1), np.clip(col, 0, w - 1), inside
 
-    def padded_index(self, x, y):
-        """Flat indices into `padded_field` of points (m); points off the map land
-        in the one-cell pad around it."""
+    def padded_cells(self, x, y):
+        """Points (m) in the padded grid's cell units (column, row; fractional)."""
+        return ((np.asarray(x) - self.origin[0]) / self.resolution + 1.0,
+                (np.asarray(y) - self.origin[1]) / self.resolution + 1.0)
+
+    def padded_index_of_cells(self, col, row):
+        """Flat indices into `padded_field` of points in padded cell units; points off
+        the map land in the one-cell pad around it. `col` and `row` are clipped in place."""
         h, w = self.obstacle.shape
-        col = np.clip((np.asarray(x) - self.origin[0]) / self.resolution + 1.0, 0.0, w + 1.0).astype(np.intp)
-        row = np.clip((np.asarray(y) - self.origin[1]) / self.resolution + 1.0, 0.0, h + 1.0).astype(np.intp)
-        return row * (w + 2) + col
+        col = np.clip(col, 0.0, w + 1.0, out=col).astype(np.intp)
+        row = np.clip(row, 0.0, h + 1.0, out=row).astype(np.intp)
+        row *= w + 2
+        row += col
+        return row
+
+    def padded_index(self, x, y):
+        """Flat indices into `padded_field` of points (m)."""
+        col, row = self.padded_cells(x, y)
+        return self.padded_index_of_cells(np.array(col, float), np.array(row, float))
 
     def padded_field(self, name, pad_value):
         """The obstacle or marker distance field, flattened, with a one-cell border of
@@ -62,6 +74,7 @@ class OccupancyMap:
 
     def compute_fields(self):
         self.__dict__.pop("_padded", None)
+        self.__dict__.pop("_log_fields", None)
         self.obstacle_distance = distance_transform(self.obstacle) * self.resolution
         if len(self.markers):
             grid = np.zeros(self.obstacle.shape, bool)

@@ -110,15 +110,11 @@ class ParticleFilter:
         top = float(np.max(log_likelihood))
         if not np.isfinite(top):  # no particle explains the scan at all: keep the weights
             return -np.inf
-        w = self.p * np.exp(log_likelihood - top)
+        scaled = np.exp(log_likelihood - top)  # in (0, 1], the best particle at 1
+        w = self.p * scaled
         total = float(w.sum())
         self.p = w / total if total > 0 else np.full(self.n, 1.0 / self.n)
-        return top + float(np.log(np.mean(np.exp(log_likelihood - top))))
-
-    def effective_size(self):
-        """1 / sum p_i^2 of the normalised probabilities."""
-        q = self.p / self.p.sum()
-        return float(1.0 / np.sum(q * q))
+        return top + float(np.log(scaled.mean()))
 
     def resample_uniform(self):
         """Resample in proportion to probability; copies start again at 1/n (AMCL)."""

@@ -29,12 +29,14 @@ from onboard.behaviour import HeadScanner, make_task
 from onboard.fixed_rate import FixedRate
 from onboard.leg_odometry import LegGeometry, LegOdometry
 from onboard.telemetry import observations_payload, particles_payload, pose_payload, thumbnail_payload
+from onboard.vision import CameraReader, frame_from_record
 
 STAGES = ("hal", "vision", "filter", "behaviour", "telemetry", "recording")
 TIMING_WINDOW = 1024  # cycles of per-stage timings kept for percentiles
 GC_SLACK = 0.004  # s: collect the young generation after a cycle only with this much time left
 GC_FULL_EVERY = 900  # cycles between full collections (each also needs GC_FULL_SLACK)
 GC_FULL_SLACK = 0.015  # s
+THUMBNAIL_STEP = 4  # the `thumbnail` telemetry keeps every 4th pixel each way (52 x 40)
 
 
 class Runtime:
@@ -47,7 +49,7 @@ class Runtime:
         self.static = static or {}
         self.task = make_task(runtime_cfg.task, localizer.field, behaviour_cfg)
         self.head = HeadScanner(behaviour_cfg)
-        self.vision = vision  # onboard.vision.Vision: camera frames -> observations (made on the first frame if None)
+        self.camera = CameraReader(localizer.field, vision)  # camera frames -> observations (vision)
         self.last_frame = None  # the latest camera frame record vision read (for the thumbnail)
         self.head_angles = (0.0, 0.0)  # the latest joints' head pan and tilt: for frames that carry none
         # odometry from leg joints instead of the walk engine's records (legs: a LegGeometry)
@@ -59,7 +61,6 @@ class Runtime:
         self.frames = 0
         self.bad_records = 0
         self.hal_errors = 0
-        self.last_error = None
         self.timings = {s: deque(maxlen=TIMING_WINDOW) for s in STAGES + ("total", "gc")}
         self.rate = None  # the FixedRate of `run`
         self._stop = False
@@ -73,10 +74,9 @@ class Runtime:
         marks = [t_start]
         try:
             records = self.backend.poll()
-        except Exception as e:  # a backend bug or device failure must not stop the robot
+        except Exception:  # a backend bug or device failure must not stop the robot: counted
             records = []
             self.hal_errors += 1
-            self.last_error = f"{type(e).__name__}: {e}"
         marks.append(time.perf_counter())
 
         inputs = [self._see(rec) if isinstance(rec, dict) and rec.get("type") == "frame" else rec for rec in records]
@@ -113,15 +113,10 @@ class Runtime:
     def _see(self, rec):
         """Vision on a camera `frame` record: a `landmarks` record for the filter, or None
         for a malformed frame (counted as a bad record)."""
-        from onboard.vision import FrameError, default_vision, observe_frame_record
-
-        if self.vision is None:
-            self.vision = default_vision(self.loc.field)
         if "pan" not in rec:  # a camera-only backend: the head angles come from the joints
             rec = dict(rec, pan=self.head_angles[0], tilt=self.head_angles[1])
-        try:
-            observations = observe_frame_record(self.vision, rec)
-        except FrameError:
+        observations = self.camera.observations(rec)
+        if observations is None:
             self.bad_records += 1
             return None
         self.last_frame = rec
@@ -177,10 +172,10 @@ class Runtime:
             tel.publish("stats", self.stats(), t)
         if self.last_frame is not None and now >= self._next_thumbnail:
             self._next_thumbnail = now + 1.0 / cfg.thumbnail_rate
-            from onboard.vision import frame_from_record
-
             frame, _, _ = frame_from_record(self.last_frame)
-            tel.publish("thumbnail", thumbnail_payload(self.vision.table.segment(frame), self.vision.table.classes), t)
+            table = self.camera.vision.table
+            small = table.segment(frame[::THUMBNAIL_STEP, ::THUMBNAIL_STEP])  # only the pixels sent
+            tel.publish("thumbnail", thumbnail_payload(small, table.classes), t)
         if now >= self._next_static:
             self._next_static = now + cfg.static_every
             tel.publish("static", self.static, t)

@@ -1,7 +1,7 @@
 """MCL on laser scans (the reflective-marker system) on the shared particle
 machinery: motion update (onboard.motion_model), likelihood field with the
-marker correction (onboard.scan_model), importance weights, resampling when
-the effective sample size falls below half, and augmented-MCL recovery:
+marker correction (onboard.scan_model), importance weights, resampling after
+every scan, and augmented-MCL recovery:
 smoothed averages of the per-beam likelihood, w_slow and w_fast, and random
 poses injected in free space with probability max(0, 1 - w_fast / w_slow)
 (Thrun, Burgard and Fox, Probabilistic Robotics, table 8.3)."""
@@ -13,7 +13,7 @@ import numpy as np
 from onboard.config import EstimateConfig, MotionNoise
 from onboard.estimate import best_cluster_estimate
 from onboard.particle_filter import ParticleFilter
-from onboard.scan_model import ScanModelConfig, scan_log_likelihood, subsample
+from onboard.scan_model import ScanModelConfig, scan_log_likelihood, used_beams
 
 
 @dataclass(frozen=True)
@@ -55,17 +55,18 @@ class ScanLocalizer:
         ranges = np.asarray(rec["ranges"], float)
         angles = rec["angle_min"] + rec["angle_increment"] * np.arange(ranges.size)
         reflector = np.asarray(rec["reflector"], bool)
+        beams = len(used_beams(ranges, c.model))
+        if beams == 0:  # nothing in range: no evidence, the particles stay as they are
+            return self.estimate()
         logl = scan_log_likelihood(self.pf.pose, angles, ranges, reflector, self.grid, c.model)
-        beams = max(1, int(np.sum((ranges[subsample(ranges.size, c.model.max_beams)] > 0))))
         w_avg = self.pf.weight(logl) / beams  # log of the mean likelihood, per beam
         if self.w_slow is None:
             self.w_slow = self.w_fast = w_avg
         self.w_slow += c.alpha_slow * (w_avg - self.w_slow)  # smoothed in log space (per-beam geometric mean)
         self.w_fast += c.alpha_fast * (w_avg - self.w_fast)
-        if self.pf.effective_size() < 0.5 * self.pf.n or c.recovery:
-            self.pf.resample_uniform()
-            if c.recovery:
-                self._inject(max(0.0, 1.0 - np.exp(beams * (self.w_fast - self.w_slow))))
+        self.pf.resample_uniform()
+        if c.recovery:
+            self._inject(max(0.0, 1.0 - np.exp(beams * (self.w_fast - self.w_slow))))
         return self.estimate()
 
     def _inject(self, probability):

@@ -21,7 +21,6 @@ TOPICS = ("pose", "particles", "observations", "stats", "static")  # and "thumbn
 
 class Telemetry:
     def __init__(self, endpoint, hwm=16, context=None):
-        self.endpoint = endpoint
         self._ctx = context or zmq.Context.instance()
         self.socket = self._ctx.socket(zmq.PUB)
         self.socket.setsockopt(zmq.SNDHWM, hwm)
@@ -42,10 +41,7 @@ class Telemetry:
         try:
             self.socket.send_multipart([topic.encode(), self._packer.pack(payload), f"{t:.6f}".encode()],
                                        flags=zmq.NOBLOCK, copy=True)
-        except zmq.Again:
-            self.dropped += 1
-            return False
-        except zmq.ZMQError:
+        except zmq.ZMQError:  # zmq.Again (the queue is full) among them
             self.dropped += 1
             return False
         self.sent += 1
@@ -90,9 +86,8 @@ def observations_payload(observations, field_index):
     return out
 
 
-def thumbnail_payload(classes, names, step=4):
-    """A segmented frame, every `step`th pixel: `classes` a flat list of class
-    indices row by row, `width`, `height`, `names` the class names by index."""
-    small = classes[::step, ::step]
-    return {"width": int(small.shape[1]), "height": int(small.shape[0]), "classes": small.ravel().tolist(),
+def thumbnail_payload(classes, names):
+    """A (downsampled) segmented frame: `classes` a flat list of class indices row
+    by row, `width`, `height`, `names` the class names by index."""
+    return {"width": int(classes.shape[1]), "height": int(classes.shape[0]), "classes": classes.ravel().tolist(),
             "names": list(names)}

@@ -79,9 +79,8 @@ class Vision:
         except FrameError:
             self.stats.bad_frames += 1
             raise
-        found = self._find_blobs(frame)  # [(blob, its ROI's class image, ROI offset)]
-        classes_of = {id(b): (roi, off) for b, roi, off in found}
-        found = [b for b, _, _ in found]
+        regions = self._find_blobs(frame)  # [(blob, its region's class image, the region's offset)]
+        found = [b for b, _, _ in regions]
         out, used = [], set()
         # beacons: a top blob directly above a bottom blob of the pair's colours
         for i, top in enumerate(found):
@@ -97,14 +96,11 @@ class Vision:
                         used.update((i, j))
         # goals: the largest blob of a goal colour not used by a beacon
         seen_goal = set()
-        for k, b in enumerate(found):
-            if k in used or b.cls not in self.goals or b.cls in seen_goal:
-                continue
-            if b.width < 3 or b.height < 3:
+        for k, (b, roi, (ou, ov)) in enumerate(regions):
+            if k in used or b.cls not in self.goals or b.cls in seen_goal or b.width < 3 or b.height < 3:
                 continue
             seen_goal.add(b.cls)
             # a goal seen at an angle is tallest at its near post: measure its height at its centre column
-            roi, (ou, ov) = classes_of[id(b)]
             col = roi[:, min(max(int(0.5 * (b.u0 + b.u1)) - ou, 0), roi.shape[1] - 1)] == b.cls
             rows = np.flatnonzero(col)
             v0, v1 = (ov + rows[0], ov + rows[-1] + 1) if rows.size else (b.v0, b.v1)
@@ -216,3 +212,34 @@ def observe_frame_record(vision, rec):
     """The observations vision finds in a log `frame` record (FrameError when it is malformed)."""
     frame, pan, tilt = frame_from_record(rec)
     return vision.observe(frame, pan, tilt)
+
+
+class CameraReader:
+    """Observations from camera records of either kind, for readers of logs and HAL
+    streams: a `landmarks` record's list as it is, or what vision finds in a
+    `frame` record (the Vision made on the first frame, the simulator's colour
+    table unless one is given)."""
+
+    def __init__(self, field, vision=None):
+        self.field, self._vision = field, vision
+        self.bad_frames = 0
+
+    @property
+    def vision(self):
+        if self._vision is None:
+            self._vision = default_vision(self.field)
+        return self._vision
+
+    def observations(self, rec):
+        """The observations of a camera record; None for other records and for a
+        malformed frame (counted in `bad_frames`)."""
+        kind = rec.get("type")
+        if kind == "landmarks":
+            return rec.get("observations", [])
+        if kind != "frame":
+            return None
+        try:
+            return observe_frame_record(self.vision, rec)
+        except FrameError:
+            self.bad_frames += 1
+            return None

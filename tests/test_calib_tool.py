@@ -13,7 +13,7 @@ from calib.samples import Sample, read_samples, write_samples
 from hal.sim_backend import SimBackend
 from hal.simulator import SimConfig, distance_bias
 from onboard.distance_correction import load_calibration
-from onboard.vision import default_vision
+from onboard.vision import CameraReader
 from tools.cli import main
 
 
@@ -84,7 +84,7 @@ def _averaged_samples(field, bias_far=0.20, positions=40, seed=0):
     cfg = SimConfig(bias_far=bias_far)
     rng = np.random.default_rng(seed)
     backend = SimBackend(field, seed=seed, sim_cfg=cfg)
-    vision = default_vision(field)
+    camera = CameraReader(field)
     goal = field.landmarks[field.index["goal-yellow"]]
     out = []
     for d in np.linspace(0.5, 4.4, positions):
@@ -92,7 +92,7 @@ def _averaged_samples(field, bias_far=0.20, positions=40, seed=0):
         x, y = goal.x - d * math.cos(a), goal.y - d * math.sin(a)
         backend.sim.place((x, y, a))
         backend.head(0.0)  # look straight at it
-        m = measure(backend, "goal-yellow", vision, frames=30)
+        m = measure(backend, "goal-yellow", camera, frames=30)
         if m is not None:
             out.append((m.distance, math.hypot(goal.x - x, goal.y - y)))
     return np.array(out)

@@ -191,7 +191,7 @@ def bench_loop(args, cfg):
         print(f"whole on-board cycle at {cfg.particles} particles, {args.loop_cycles} cycles "
               f"(python -m onboard --fast; telemetry to a socket with no subscriber; recording on)")
         print(f"{'stage':>10} | {'sim median':>10} {'p99':>7} {'max':>7} | {'replay median':>13} {'p99':>7} {'max':>7}  (ms)")
-        for stage in ("hal", "filter", "behaviour", "telemetry", "recording", "total", "gc"):
+        for stage in ("hal", "vision", "filter", "behaviour", "telemetry", "recording", "total", "gc"):
             row = [f"{st.get(f'{stage}_ms_{q}', float('nan')):.3f}" for st in (sim, replay) for q in ("median", "p99", "max")]
             print(f"{stage:>10} | {row[0]:>10} {row[1]:>7} {row[2]:>7} | {row[3]:>13} {row[4]:>7} {row[5]:>7}")
         for name, st in (("sim", sim), ("replay", replay)):
@@ -240,19 +240,38 @@ VISION_BUDGET = 4.8e6  # instructions per 208x160 frame
 VISION_FRAMES = 60  # the fixed input: frames rendered at seeded random poses
 
 
-def vision_input():
-    """(vision, [(frame, pan)]): a fixed, seeded set of rendered frames."""
+BIAS_FRAMES = 300  # rendered frames for the raw-distance bias report
+
+
+def vision_input(n=VISION_FRAMES, seed=INPUT_SEED):
+    """(field, vision, [(frame, pan, pose)]): a fixed, seeded set of rendered frames."""
     from hal.render import Renderer
     from onboard.vision import default_vision
 
     field = load_field()
-    renderer, rng = Renderer(field), np.random.default_rng(INPUT_SEED)
+    renderer, rng = Renderer(field), np.random.default_rng(seed)
     frames = []
-    for _ in range(VISION_FRAMES):
+    for _ in range(n):
         pose = (rng.uniform(-2.0, 2.0), rng.uniform(-1.3, 1.3), rng.uniform(-np.pi, np.pi))
         pan = float(rng.uniform(-1.3, 1.3))
-        frames.append((renderer.frame(pose, pan, 0.0, rng), pan))
-    return default_vision(field), frames
+        frames.append((renderer.frame(pose, pan, 0.0, rng), pan, pose))
+    return field, default_vision(field), frames
+
+
+def vision_bias(field, vision, frames):
+    """{(kind, band lo m): median relative raw-distance error} of vision's distances against truth."""
+    rows = []
+    for frame, pan, (x, y, _) in frames:
+        for o in vision.observe(frame, pan, 0.0):
+            if o["distance"] is not None:
+                lm = field.landmarks[field.index[o["landmark"]]]
+                actual = float(np.hypot(lm.x - x, lm.y - y))
+                rows.append((lm.kind, int(actual), o["distance"] / actual - 1))
+    out = {}
+    for kind, band in sorted({(k, b) for k, b, _ in rows}):
+        errs = [e for k, b, e in rows if (k, b) == (kind, band)]
+        out[(kind, band)] = (float(np.median(errs)), len(errs))
+    return out
 
 
 def bench_vision(args):
@@ -263,14 +282,14 @@ def bench_vision(args):
         per_frame = _differenced(cmd, 150)
         print(f"{per_frame / 1e6:.2f} M instructions per 208x160 frame (budget {VISION_BUDGET / 1e6:.1f} M)")
         return 0
-    vision, frames = vision_input()
     n = args.cycles if args.cycles is not None else args.repeat
     if n < 0:
         raise LeggedMclError(f"--cycles must be >= 0, got {n}")
+    field, vision, frames = vision_input()
     times = np.empty(n)
     detections = 0
     for k in range(n):
-        frame, pan = frames[k % len(frames)]
+        frame, pan, _ = frames[k % len(frames)]
         t0 = time.perf_counter()
         detections += len(vision.observe(frame, pan, 0.0))
         times[k] = time.perf_counter() - t0
@@ -279,6 +298,10 @@ def bench_vision(args):
         print(f"vision on a 208x160 frame ({len(frames)} rendered frames cycled over, {n} timed; "
               f"{detections / max(n, 1):.2f} detections per frame)")
         print(f"median {np.median(t):.3f} ms, p99 {np.percentile(t, 99):.3f} ms, max {t.max():.3f} ms")
+        bias = vision_bias(*vision_input(BIAS_FRAMES, seed=INPUT_SEED + 1))
+        print(f"raw distance (uncorrected) against truth, {BIAS_FRAMES} other rendered frames: median relative error")
+        for (kind, band), (err, count) in bias.items():
+            print(f"  {kind:>6} {band}-{band + 1} m: {100 * err:+6.1f} %  ({count} detections)")
     return 0
 
 

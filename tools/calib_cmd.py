@@ -175,7 +175,7 @@ def collect(args):
     from calib.collect import measure
     from calib.samples import Sample
     from hal.registry import open_backend
-    from onboard.vision import default_vision
+    from onboard.vision import CameraReader
 
     if args.frames < 3:
         raise LeggedMclError(f"--frames must be >= 3, got {args.frames}")
@@ -183,7 +183,7 @@ def collect(args):
     if args.landmark not in field.index:
         raise LeggedMclError(f"unknown landmark '{args.landmark}' (known: {', '.join(map(str, field.index))})")
     backend = open_backend(args.robot, field=field)
-    vision = default_vision(field)
+    camera = CameraReader(field)
     taken = []
     print(f"collecting {args.landmark}: place the robot, type the tape-measured distance in metres "
           f"(u: undo the last sample, q: quit)", flush=True)
@@ -211,7 +211,7 @@ def collect(args):
             except ValueError:
                 print(f"not a distance: {line!r} (metres, e.g. 1.5; u undo; q quit)")
                 continue
-            m = measure(backend, args.landmark, vision, frames=args.frames)
+            m = measure(backend, args.landmark, camera, frames=args.frames)
             if m is None:
                 print(f"{args.landmark} is not in view (seen in too few frames): turn the robot towards it")
                 continue
