@@ -62,6 +62,11 @@ class UrlParams:
         self._query = {k: v[-1] for k, v in query.items()}
         self._used = set()
 
+    @property
+    def query(self):
+        """The parameter names given (a backend may dispatch on them)."""
+        return frozenset(self._query)
+
     def device(self, example):
         """The URL's path part (netloc + path: `scheme:///dev/x` and `scheme://x` both
         work); a one-line error showing `example` when it is empty."""

@@ -17,7 +17,7 @@ from onboard.errors import HalError, LogError
 from onboard.logformat import read_log
 
 
-CAMERA_RECORDS = ("landmarks", "frame")  # one camera frame per poll: either kind ends a poll
+SENSOR_RECORDS = ("landmarks", "frame", "scan")  # one camera frame or scan per poll: any of them ends a poll
 
 
 class ReplayBackend(Backend):
@@ -71,7 +71,7 @@ class ReplayBackend(Backend):
         else:
             for rec in iter(self._next, None):
                 out.append(rec)
-                if rec["type"] in CAMERA_RECORDS:
+                if rec["type"] in SENSOR_RECORDS:
                     break
         self.delivered += len(out)
         return out

@@ -50,7 +50,7 @@ class SimScanner:
         self.rng = np.random.default_rng(seed)
         self.angles = beam_angles(cfg)
         h, w = grid.obstacle.shape
-        free = np.argwhere(~grid.obstacle)
+        free = grid.free_cells(cfg.person_radius)
         pick = free[self.rng.integers(len(free), size=cfg.people)] if cfg.people else np.zeros((0, 2), int)
         self.people = np.c_[grid.origin[0] + (pick[:, 1] + 0.5) * grid.resolution,
                             grid.origin[1] + (pick[:, 0] + 0.5) * grid.resolution]

@@ -15,6 +15,8 @@ mixed; `every` s apart, default 30; collisions hold the body `hold` s, default
 5), `config` (a TOML file with a [sim] table of noise settings), `camera`
 (`landmarks`: landmark observations, the default; `frames`: rendered 208x160
 YCbCr frames, hal.render, which the loop's vision turns into observations).
+With `map=YAML` it is instead a wheeled robot with a laser scanner in that
+occupancy map (hal.corridor_backend).
 """
 
 from hal.base import Backend
@@ -41,6 +43,10 @@ class SimBackend(Backend):
 
     @classmethod
     def from_url(cls, params, field=None, **_):
+        if "map" in params.query:  # a robot with a laser scanner in an occupancy map
+            from hal.corridor_backend import CorridorBackend
+
+            return CorridorBackend.from_url(params)
         if field is None:
             raise HalError(f"{params.url}: the simulator needs a field")
         seed = params.get("seed", int, 0)

@@ -124,13 +124,31 @@ class ScanTask:
         return (0.0, 0.0, 0.0)
 
 
-def make_task(name, field, cfg: BehaviourConfig):
+def patrol_waypoints(bounds, margin=1.0):
+    """Back and forth along the long axis of `bounds` (xmin, xmax, ymin, ymax), m,
+    turning `margin` m from its ends (less in a short area)."""
+    xmin, xmax, ymin, ymax = bounds
+    cx, cy = 0.5 * (xmin + xmax), 0.5 * (ymin + ymax)
+    if xmax - xmin >= ymax - ymin:
+        m = min(margin, 0.25 * (xmax - xmin))
+        return [(xmin + m, cy), (xmax - m, cy)]
+    m = min(margin, 0.25 * (ymax - ymin))
+    return [(cx, ymin + m), (cx, ymax - m)]
+
+
+def make_task(name, field, cfg: BehaviourConfig, bounds=None):
     """The runtime's task by name (onboard.config.TASKS): `scan` stands and scans,
-    `figure-8` walks the field's figure-8, `points` visits the paper's 14 points."""
+    `figure-8` walks the field's figure-8, `points` visits the paper's 14 points,
+    `patrol` walks back and forth along the long axis of `bounds` (default the
+    field's carpet). A map without a field (laser localization) offers scan and patrol."""
     from hal.scenarios import figure8_waypoints, load_points  # hal/ holds the field-walking data
 
     if name == "scan":
         return ScanTask()
+    if name == "patrol":
+        return WaypointFollower(patrol_waypoints(bounds or field.carpet), cfg)
+    if field is None:
+        raise ValueError(f"task '{name}' needs a field (a map offers scan and patrol)")
     if name == "figure-8":
         return WaypointFollower(figure8_waypoints(field), cfg)
     if name == "points":

@@ -14,6 +14,7 @@ from onboard.errors import ConfigError
 from onboard.behaviour import BehaviourConfig
 from onboard.camera import CameraModel
 from onboard.leg_odometry import LegGeometry
+from onboard.scan_model import ScanModelConfig
 from onboard.tomlconf import from_table, read_toml
 
 # condition name -> (history, distance_updates, distance_correction)
@@ -152,6 +153,27 @@ class EstimateConfig:
 
 
 @dataclass(frozen=True)
+class KldConfig:
+    """KLD-sampling (Fox 2003; AMCL's kld_err and kld_z): each resampling draws
+    as many particles as needed for the set to stay, with the confidence `z`
+    stands for, within `err` (KL divergence) of the distribution it resamples,
+    counting the occupied histogram bins of bin_xy m x bin_xy m x bin_theta rad;
+    between `min_particles` and the filter's `particles`. Off by default (the
+    paper's filter keeps a fixed count). `z` is the upper standard normal
+    quantile used directly in the bound, as AMCL uses kld_z."""
+
+    enabled: bool = False
+    min_particles: int = 100
+    err: float = 0.02  # coarser than AMCL's 0.01: ~40 % fewer particles while tracking (docs/performance.md)
+    z: float = 0.99  # AMCL's default kld_z
+    bin_xy: float = 0.5  # m, AMCL's histogram cell
+    bin_theta: float = math.radians(10.0)  # rad, AMCL's
+
+    def validate(self):
+        _pos(self, "min_particles", "err", "z", "bin_xy", "bin_theta")
+
+
+@dataclass(frozen=True)
 class FilterConfig:
     """Everything the localizer needs besides the field and the calibration."""
 
@@ -165,10 +187,13 @@ class FilterConfig:
     landmark_history: HistoryConfig = field(default_factory=HistoryConfig)
     reseed: ReseedConfig = field(default_factory=ReseedConfig)
     estimate: EstimateConfig = field(default_factory=EstimateConfig)
+    kld: KldConfig = field(default_factory=KldConfig)
 
     def validate(self):
         if not 1 <= self.particles <= 1_000_000:
             raise ValueError(f"particles must be in 1..1000000, got {self.particles}")
+        if self.kld.enabled and self.kld.min_particles > self.particles:
+            raise ValueError(f"kld.min_particles ({self.kld.min_particles}) must be <= particles ({self.particles})")
 
     @property
     def condition(self) -> str:
@@ -185,7 +210,57 @@ def apply_condition(cfg: FilterConfig, condition: str) -> FilterConfig:
     return dataclasses.replace(cfg, history=h, distance_updates=d, distance_correction=c)
 
 
-TASKS = ("scan", "figure-8", "points")  # what the runtime's behaviour does (onboard.behaviour.make_task)
+@dataclass(frozen=True)
+class ReflectionReseed:
+    """Sensor resetting from reflections: `fit` is `marker_fit` of the weighted set,
+    smoothed with weight `smoothing` over the scans that have reflections; while it
+    is below `fit_threshold`, a fraction max_fraction * (1 - fit / fit_threshold)
+    of the particles (at least min_fraction) is replaced by poses drawn from the
+    reflections (onboard.reseeding.reseed_count)."""
+
+    enabled: bool = True
+    fit_threshold: float = 0.3  # a tracking set scores ~0.6-0.9, a wrong one ~0 (docs/architecture.md)
+    min_fraction: float = 0.0
+    max_fraction: float = 0.25
+    smoothing: float = 0.5
+
+    def validate(self):
+        for name in ("fit_threshold", "min_fraction", "max_fraction", "smoothing"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"reseed.{name} must be in [0, 1]")
+
+
+@dataclass(frozen=True)
+class ScanFilterConfig:
+    """The laser localizer in a map (onboard.scan_localizer; [scan] table)."""
+
+    particles: int = 10000
+    motion: MotionNoise = field(default_factory=MotionNoise)
+    model: ScanModelConfig = field(default_factory=ScanModelConfig)
+    alpha_slow: float = 0.001  # smoothing of the long-term likelihood average
+    alpha_fast: float = 0.1  # and of the short-term one
+    recovery: bool = True  # augmented MCL's random injection
+    estimate: EstimateConfig = field(default_factory=lambda: EstimateConfig(cluster_cell=0.5))
+    # AMCL's kld_err and kld_z when enabled; `particles` is then the maximum
+    kld: KldConfig = field(default_factory=lambda: KldConfig(err=0.01))
+    update_min_d: float = 0.2  # m: AMCL's; a scan updates the filter only after this much travel
+    update_min_a: float = math.pi / 6  # rad: or this much turn (AMCL's)
+    reseed: ReflectionReseed = field(default_factory=ReflectionReseed)
+    clearance: float = 0.2  # m: the robot's radius; recovery poses go where it can stand
+
+    def validate(self):
+        if self.particles < 1:
+            raise ValueError("particles must be >= 1")
+        _nonneg(self, "clearance")
+        if not (0 <= self.alpha_slow <= 1 and 0 <= self.alpha_fast <= 1):
+            raise ValueError("alpha_slow and alpha_fast must be in [0, 1]")
+        self.reseed.validate()
+        if self.update_min_d < 0 or self.update_min_a < 0:
+            raise ValueError("update_min_d and update_min_a must be >= 0")
+        self.model.validate()
+
+
+TASKS = ("scan", "figure-8", "points", "patrol")  # what the runtime's behaviour does (onboard.behaviour.make_task)
 ODOMETRY_SOURCES = ("walk-engine", "legs")  # odometry records from the HAL, or computed from joint angles
 
 
@@ -226,13 +301,14 @@ class RuntimeConfig:
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """One robot's TOML file: [filter], [runtime], [behaviour], [legs] and [camera] tables."""
+    """One robot's TOML file: [filter], [runtime], [behaviour], [legs], [camera] and [scan] tables."""
 
     filter: FilterConfig = field(default_factory=FilterConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     behaviour: BehaviourConfig = field(default_factory=BehaviourConfig)
     legs: LegGeometry = field(default_factory=LegGeometry)
     camera: CameraModel = field(default_factory=CameraModel)
+    scan: ScanFilterConfig = field(default_factory=ScanFilterConfig)  # laser localization in a map
 
 
 def load_robot_config(path=None) -> RobotConfig:

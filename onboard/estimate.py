@@ -41,7 +41,7 @@ def weighted_estimate(pose, w):
     return np.array([mx, my, mt]), cov
 
 
-def best_cluster_estimate(pose, p, carpet, cfg):
+def best_cluster_estimate(pose, p, carpet, cfg, probabilities=True):
     """Estimate from the best cluster: bin particles on a grid of cfg.cluster_cell m,
     sum probability over every 3x3 block of cells, keep the particles of the best
     block, and take their weighted mean.
@@ -49,6 +49,8 @@ def best_cluster_estimate(pose, p, carpet, cfg):
     confidence = (mean probability in the cluster) * (share of probability in it)
                  * exp(-position spread / cfg.confidence_spread):
     high only when the particles explain the observations and agree on one pose.
+    With importance weights (`probabilities` False: p sums to 1 and says nothing
+    by itself of how well the particles explain the data) the first factor is 1.
     """
     xmin, xmax, ymin, ymax = carpet
     cell = cfg.cluster_cell
@@ -76,6 +78,6 @@ def best_cluster_estimate(pose, p, carpet, cfg):
     n_member = len(pm)
     weight = float(block[bi, bj]) / total if total > 0 else n_member / len(p)
     spread = float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))
-    mean_p = float(pm.sum()) / n_member if n_member else 0.0
+    mean_p = (float(pm.sum()) / n_member if n_member else 0.0) if probabilities else 1.0
     confidence = min(1.0, max(0.0, mean_p * weight * float(np.exp(-spread / cfg.confidence_spread))))
     return Estimate(float(mean[0]), float(mean[1]), float(mean[2]), cov, confidence, weight)

@@ -6,6 +6,11 @@ the end of a replayed log, or --cycles / --seconds. With --record, every HAL
 input goes to a log together with the seed, config and calibration, so
 `--hal replay://LOG` reproduces the run's estimates exactly (the replay takes
 seed, config and calibration from the log unless they are given).
+
+A backend whose header names a map (`sim://?map=maps/corridor.yaml`, or a log
+of one), or `--map YAML`, makes it a laser robot: the localizer is the scan
+localizer ([scan] table), the loop runs at the scan rate, and the tasks are
+scan and patrol.
 """
 
 import dataclasses
@@ -15,7 +20,7 @@ import sys
 
 from hal.registry import open_backend
 from onboard import __version__
-from onboard.config import ODOMETRY_SOURCES, TASKS, FilterConfig, load_robot_config
+from onboard.config import ODOMETRY_SOURCES, TASKS, FilterConfig, ScanFilterConfig, load_robot_config
 from onboard.distance_correction import calibration_from_dict, load_calibration
 from onboard.errors import LeggedMclError, LogError
 from onboard.field import load_field
@@ -25,6 +30,7 @@ from onboard.log_replay import field_from_header
 from onboard.logformat import LOG_VERSION
 from onboard.tomlconf import from_table
 
+MAP_TASKS = ("scan", "patrol")  # what a robot localizing in a map (no field) can do
 HELP = "run the on-board localization loop (HAL backend by URL, telemetry, recording)"
 
 
@@ -34,6 +40,9 @@ def add_arguments(p):
                                                 "(default: [runtime].hal)")
     p.add_argument("--camera", metavar="URL", help="a separate camera backend, e.g. v4l2:///dev/video0 or "
                                                    "zmq://host:5557 (default: the --hal backend's own camera)")
+    p.add_argument("--scanner", metavar="URL", help="a separate range scanner, e.g. sicks300:///dev/ttyUSB1?baud=500000")
+    p.add_argument("--map", metavar="YAML", help="localize by laser in this map_server map instead of on the field "
+                                                 "(default: the backend's map, e.g. sim://?map=...)")
     p.add_argument("--telemetry", metavar="ENDPOINT", help="ZMQ PUB endpoint, e.g. tcp://*:5556; 'none' disables")
     p.add_argument("--record", metavar="LOG", help="record every HAL input (and seed, config) to LOG")
     p.add_argument("--seed", type=int, help="filter seed (default 0; a replay uses the recorded one)")
@@ -70,23 +79,29 @@ def _recorded(header, key, build):
 def build(args):
     """The Runtime with its backend, telemetry and recorder opened, and the one-line
     warnings to print: (runtime, warnings)."""
-    from onboard.fixed_rate import VirtualClock
-    from onboard.recorder import Recorder
     from onboard.runtime import Runtime, apply_scheduling
 
     robot = load_robot_config(args.config)
     rt = _runtime_config(robot, args)
     field = load_field(rt.field)
     backend = open_backend(rt.hal, field=field)
-    if getattr(args, "camera", None):
-        from hal.combined import CombinedBackend
+    for extra in (getattr(args, "camera", None), getattr(args, "scanner", None)):
+        if extra:
+            from hal.combined import CombinedBackend
 
+            try:
+                backend = CombinedBackend(backend, open_backend(extra, field=field))
+            except LeggedMclError:
+                backend.close()
+                raise
+    header = backend.header
+    map_path = getattr(args, "map", None) or header.get("map")
+    if map_path:
         try:
-            backend = CombinedBackend(backend, open_backend(args.camera, field=field))
+            return _build_scan(args, robot, rt, backend, map_path)
         except LeggedMclError:
             backend.close()
             raise
-    header = backend.header
     if args.task is None and header.get("scenario") in TASKS:  # sim://?scenario=... says what to do
         rt = dataclasses.replace(rt, task=header["scenario"])
     replaying = rt.hal.startswith("replay:")
@@ -109,29 +124,20 @@ def build(args):
               "version": __version__}
     telemetry = recorder = None
     try:
-        if rt.telemetry:
-            from onboard.telemetry import Telemetry
-
-            telemetry = Telemetry(rt.telemetry)
+        telemetry = _open_telemetry(rt)
         if args.record:
             rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "field": field.to_dict(),
                           "source": header.get("source", "robot"), "hal": rt.hal, "localizer_seed": seed,
                           "config": dataclasses.asdict(cfg), "calibration": static["calibration"],
                           "odometry": rt.odometry, "legs": dataclasses.asdict(legs),
                           **{k: v for k, v in header.items() if k in ("seed", "rate", "disturbance")}}
-            try:
-                recorder = Recorder(args.record, rec_header, max_queue=rt.record_queue)
-            except OSError as e:
-                raise LeggedMclError(f"{args.record}: cannot record: {e.strerror}") from None
+            recorder = _open_recorder(args.record, rec_header, rt)
     except LeggedMclError:
         backend.close()
         if telemetry is not None:
             telemetry.close()
         raise
-    clock = {}
-    if getattr(args, "fast", False):
-        virtual = VirtualClock()
-        clock = {"clock": virtual, "sleep": virtual.sleep}
+    clock = _clock(args)
     from onboard.vision import default_vision
 
     vision = default_vision(field, rt.colour_table or None, robot.camera)  # used when the camera gives frames
@@ -142,6 +148,71 @@ def build(args):
         warnings.append("no distance calibration: distances are used uncorrected, which the paper found worse "
                         "than bearings alone; fit one with `legged-mcl calib` and set [runtime] calibration")
     return runtime, warnings
+
+
+def _build_scan(args, robot, rt, backend, map_path):
+    """The Runtime of a laser robot localizing in a map (onboard.scan_localizer)."""
+    from onboard.occupancy_map import load_map
+    from onboard.runtime import Runtime, apply_scheduling
+    from onboard.scan_localizer import ScanLocalizer
+
+    header = backend.header
+    cfg, seed = robot.scan, args.seed
+    if rt.hal.startswith("replay:"):  # the recorded run's settings unless given here
+        if args.config is None:
+            cfg = _recorded(header, "scan_config", lambda v: from_table(ScanFilterConfig, v, "scan_config")) or cfg
+        if seed is None and isinstance(header.get("localizer_seed"), int):
+            seed = header["localizer_seed"]
+    seed = seed or 0
+    if rt.task not in MAP_TASKS:
+        raise LeggedMclError(f"task '{rt.task}' needs a field; in a map the tasks are {', '.join(MAP_TASKS)}")
+    if isinstance(header.get("rate"), (int, float)) and header["rate"] > 0:  # the scan rate of the sim or log
+        rt = dataclasses.replace(rt, rate=float(header["rate"]))
+    localizer = ScanLocalizer(load_map(map_path), cfg, seed=seed)
+    static = {"map": str(map_path), "scan_config": dataclasses.asdict(cfg), "runtime": dataclasses.asdict(rt),
+              "seed": seed, "version": __version__}
+    telemetry = recorder = None
+    try:
+        telemetry = _open_telemetry(rt)
+        if args.record:
+            rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "map": str(map_path),
+                          "source": header.get("source", "robot"), "hal": rt.hal, "localizer_seed": seed,
+                          "scan_config": dataclasses.asdict(cfg),
+                          **{k: v for k, v in header.items() if k in ("seed", "rate", "scanner_max_range")}}
+            recorder = _open_recorder(args.record, rec_header, rt)
+    except LeggedMclError:
+        if telemetry is not None:
+            telemetry.close()
+        raise
+    runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static, **_clock(args))
+    return runtime, apply_scheduling(rt)
+
+
+def _open_telemetry(rt):
+    if not rt.telemetry:
+        return None
+    from onboard.telemetry import Telemetry
+
+    return Telemetry(rt.telemetry)
+
+
+def _open_recorder(path, rec_header, rt):
+    from onboard.recorder import Recorder
+
+    try:
+        return Recorder(path, rec_header, max_queue=rt.record_queue)
+    except OSError as e:
+        raise LeggedMclError(f"{path}: cannot record: {e.strerror}") from None
+
+
+def _clock(args):
+    """A virtual clock for --fast; the real one otherwise."""
+    if not getattr(args, "fast", False):
+        return {}
+    from onboard.fixed_rate import VirtualClock
+
+    virtual = VirtualClock()
+    return {"clock": virtual, "sleep": virtual.sleep}
 
 
 def run(args):

@@ -53,7 +53,7 @@ class Localizer:
         self.cfg = cfg
         self.calibration = calibration
         self.rng = np.random.default_rng(seed)
-        self.pf = ParticleFilter(cfg.particles, self.rng, field.carpet)
+        self.pf = ParticleFilter(cfg.particles, self.rng, field.carpet, kld=cfg.kld)
         self.history = LandmarkHistory(cfg.landmark_history, len(field.landmarks)) if cfg.history else None
         self.unique = np.array([lm.unique for lm in field.landmarks])
         self.look_alikes = [field.look_alikes(i) for i in range(len(field.landmarks))]
@@ -104,6 +104,17 @@ class Localizer:
 
     def estimate(self):
         return self.pf.estimate(self.cfg.estimate)
+
+    @property
+    def bounds(self):
+        """Where the robot can be (xmin, xmax, ymin, ymax), m: the carpet."""
+        return self.field.carpet
+
+    def counters(self):
+        """Counters for the runtime's stats."""
+        s = self.stats
+        return {"observations": s.observations, "rejected_observations": s.rejected_observations,
+                "reseeded": s.reseeded, "particles": self.pf.n}
 
     # -- internals ------------------------------------------------------------
     def _arrays(self, observations):

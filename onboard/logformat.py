@@ -105,8 +105,9 @@ def validate_record(rec, index):
             raise LogError(f"{where}: a header may only come first")
         if rec.get("version") != LOG_VERSION:
             raise LogError(f"{where}: unsupported log version {rec.get('version')!r} (this reader reads {LOG_VERSION})")
-        if not isinstance(rec.get("field"), (str, dict)):
-            raise LogError(f"{where}: field 'field' must be a field name or an inline field table")
+        if not isinstance(rec.get("field"), (str, dict)) and not isinstance(rec.get("map"), str):
+            raise LogError(f"{where}: field 'field' must be a field name or an inline field table "
+                           "(or 'map' a map YAML path, for a laser robot)")
     elif kind == "landmarks":
         _check_observations(rec, where)
     elif kind == "frame":
@@ -119,6 +120,17 @@ def validate_record(rec, index):
         if len(rec["data"]) != rec["width"] * rec["height"] * 3:
             raise LogError(f"{where}: field 'data' has {len(rec['data'])} bytes, "
                            f"{rec['width']}x{rec['height']} YCbCr needs {rec['width'] * rec['height'] * 3}")
+    elif kind == "scan":
+        for key in ("angle_min", "angle_increment"):
+            _num(rec, key, where)
+        ranges, reflector = rec.get("ranges"), rec.get("reflector")
+        if not isinstance(ranges, list) or not isinstance(reflector, list):
+            raise LogError(f"{where}: fields 'ranges' and 'reflector' must be lists")
+        if len(ranges) != len(reflector):
+            raise LogError(f"{where}: {len(ranges)} ranges but {len(reflector)} reflector flags")
+        for i, r in enumerate(ranges):
+            if isinstance(r, bool) or not isinstance(r, (int, float)) or not r >= 0:
+                raise LogError(f"{where}: ranges[{i}] must be a number >= 0 (m), got {r!r}")
     elif kind == "joints":
         joints = rec.get("joints")
         if not isinstance(joints, dict):

@@ -4,7 +4,9 @@ The YAML keys read are map_server's: `image` (path, relative to the YAML),
 `resolution` (m per cell), `origin` ([x, y, yaw] of the lower-left cell, m
 and rad; yaw must be 0 here), `negate` (0 or 1), `occupied_thresh` and
 `free_thresh` (probabilities). Cell occupancy p = (255 - value) / 255 (or
-value / 255 when negated); a cell is an obstacle when p > occupied_thresh.
+value / 255 when negated); a cell is an obstacle when p > occupied_thresh, known
+free when p < free_thresh, unknown otherwise: unknown cells are no obstacle to
+the likelihood field (as in AMCL) but no place to put the robot either.
 Our addition: `markers: [[x, y], ...]`, retro-reflective markers in the map
 frame (m). The YAML is the flat subset map_server writes (key: value, lists
 in brackets); no YAML library is needed on the robot.
@@ -33,6 +35,7 @@ class OccupancyMap:
     markers: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) m
     obstacle_distance: np.ndarray | None = None  # (H, W) m
     marker_distance: np.ndarray | None = None  # (H, W) m; inf without markers
+    known_free: np.ndarray | None = None  # (H, W) bool: p < free_thresh (None: every non-obstacle cell)
 
     def cells(self, x, y):
         """(row, col) integer indices of points, and whether they lie inside the map."""
@@ -71,6 +74,25 @@ class OccupancyMap:
             f = self.obstacle_distance if name == "obstacle" else self.marker_distance
             cache[key] = np.pad(f, 1, constant_values=pad_value).ravel()
         return cache[key]
+
+    def standable(self, clearance):
+        """(H, W) bool: known-free cells more than `clearance` m from any obstacle,
+        where a robot of that radius can stand (not unknown space)."""
+        free = ~self.obstacle if self.known_free is None else self.known_free
+        return free & (self.obstacle_distance > clearance)
+
+    def free_cells(self, clearance):
+        """(row, col) of the `standable` cells. (K, 2)."""
+        return np.argwhere(self.standable(clearance))
+
+    def free_bounds(self, clearance):
+        """(xmin, xmax, ymin, ymax), m: the extent of `free_cells(clearance)`."""
+        free = self.free_cells(clearance)
+        if len(free) == 0:
+            raise ConfigError(f"the map has no cell more than {clearance} m from an obstacle")
+        (r0, c0), (r1, c1) = free.min(axis=0), free.max(axis=0) + 1
+        x0, y0, res = self.origin[0], self.origin[1], self.resolution
+        return (x0 + c0 * res, x0 + c1 * res, y0 + r0 * res, y0 + r1 * res)
 
     def compute_fields(self):
         self.__dict__.pop("_padded", None)
@@ -161,13 +183,17 @@ def load_map(yaml_path, cache=True):
     if origin[2] != 0:
         raise ConfigError(f"{where}: a rotated origin (yaw {origin[2]}) is not supported; rotate the image instead")
     occ = float(meta.get("occupied_thresh", 0.65))
+    free_thresh = float(meta.get("free_thresh", 0.196))
     if not 0 < occ < 1:
         raise ConfigError(f"{where}: 'occupied_thresh' must be in (0, 1)")
+    if not 0 <= free_thresh <= occ:
+        raise ConfigError(f"{where}: 'free_thresh' must be in [0, occupied_thresh]")
     image_path = Path(yaml_path).parent / str(meta["image"])
     img = read_pgm(image_path)
     p = img / 255.0 if meta.get("negate", 0) else (255.0 - img) / 255.0
     markers = np.array(meta.get("markers", []), float).reshape(-1, 2)
-    m = OccupancyMap(float(res), (float(origin[0]), float(origin[1])), (p > occ)[::-1].copy(), markers)
+    m = OccupancyMap(float(res), (float(origin[0]), float(origin[1])), (p > occ)[::-1].copy(), markers,
+                     known_free=(p < free_thresh)[::-1].copy())
     cache_path = Path(str(yaml_path) + ".fields.npz")
     stamp = np.array([os.path.getmtime(yaml_path), os.path.getmtime(image_path)])
     if cache and cache_path.exists():

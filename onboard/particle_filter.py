@@ -19,24 +19,70 @@ def capped_step(p_old, p_sensor, up=0.1, down=0.05):
     return np.minimum(np.maximum(p_sensor, p_old - down), p_old + up)
 
 
-def low_variance_resample(weights, rng):
-    """Eq. 3: indices of the new set; particle i gets m * p_i / sum p copies in
-    expectation (within one), by one systematic pass with a single random draw.
-    Non-finite or all-zero weights keep the set as it is."""
+def low_variance_resample(weights, rng, m=None):
+    """Eq. 3: indices of a new set of m (default: as many as now); particle i gets
+    m * p_i / sum p copies in expectation (within one), by one systematic pass
+    with a single random draw. Non-finite or all-zero weights keep every
+    particle in equal share."""
     n = len(weights)
+    m = n if m is None else m
     c = np.cumsum(weights)
     total = c[-1]
     if not np.isfinite(total) or total <= 0:
-        return np.arange(n)
-    u = (rng.random() + np.arange(n)) * (total / n)
+        return np.arange(m) % n
+    u = (rng.random() + np.arange(m)) * (total / m)
     return np.minimum(np.searchsorted(c, u, side="right"), n - 1)
+
+
+def log_mean_exp(log_values):
+    """log(mean(exp(a))) without overflow; -inf when no value is finite."""
+    top = float(np.max(log_values))
+    if not np.isfinite(top):
+        return -np.inf
+    return top + float(np.log(np.exp(log_values - top).mean()))
+
+
+def kld_bound(k, err, z):
+    """Fox (2003), KLD-sampling's bound: the sample size for which the KL divergence between the
+    sample-based and the true distribution stays below `err` with the confidence
+    of the normal quantile `z`, when the samples occupy k bins (Wilson-Hilferty):
+    n = (k - 1) / (2 err) * (1 - 2 / (9 (k - 1)) + sqrt(2 / (9 (k - 1))) z)^3."""
+    km1 = np.maximum(np.asarray(k, float) - 1.0, 1.0)
+    a = 2.0 / (9.0 * km1)
+    return np.where(np.asarray(k) > 1, km1 / (2.0 * err) * (1.0 - a + np.sqrt(a) * z) ** 3, 1.0)
+
+
+def histogram_bins(pose, bin_xy, bin_theta):
+    """An integer key per pose (3, N): its (x, y, theta) histogram cell."""
+    ix = np.floor(pose[0] / bin_xy).astype(np.int64)
+    iy = np.floor(pose[1] / bin_xy).astype(np.int64)
+    it = np.floor((wrap_angle(pose[2]) + np.pi) / bin_theta).astype(np.int64)
+    ix -= ix.min(initial=0)
+    iy -= iy.min(initial=0)
+    return (it * (iy.max(initial=0) + 1) + iy) * (ix.max(initial=0) + 1) + ix
+
+
+def kld_resample(pose, weights, rng, cfg, n_max):
+    """Indices of a KLD-sampled set (Fox 2003, table 1), between cfg.min_particles
+    and n_max: a low-variance resample of n_max in random order, cut at the first
+    n whose k occupied bins need no more than n particles. The cut is the
+    sequential algorithm's stopping rule evaluated for every prefix at once."""
+    idx = rng.permutation(low_variance_resample(weights, rng, n_max))
+    key = histogram_bins(pose[:, idx], cfg.bin_xy, cfg.bin_theta)
+    first = np.zeros(n_max, bool)
+    first[np.unique(key, return_index=True)[1]] = True
+    n = np.arange(1, n_max + 1)
+    enough = (n >= kld_bound(np.cumsum(first), cfg.err, cfg.z)) & (n >= cfg.min_particles)
+    return idx[: int(np.argmax(enough)) + 1] if enough.any() else idx
 
 
 class ParticleFilter:
     """A particle set and the operations of one MCL cycle."""
 
-    def __init__(self, n, rng, carpet, initial_probability=0.5):
+    def __init__(self, n, rng, carpet, initial_probability=0.5, kld=None):
         self.rng = rng
+        self.max_particles = n  # the set's size, and KLD-sampling's maximum
+        self.kld = kld if kld is not None and kld.enabled else None  # a KldConfig: adaptive size
         self.carpet = carpet  # (xmin, xmax, ymin, ymax): particles are kept on it
         self._lo = np.array([[carpet[0]], [carpet[2]]])
         self._hi = np.array([[carpet[1]], [carpet[3]]])
@@ -48,8 +94,15 @@ class ParticleFilter:
     def n(self):
         return self.p.shape[0]
 
+    def _full_size(self):
+        """A reset starts from the full set (KLD-sampling may have shrunk it)."""
+        if self.n != self.max_particles:
+            self.pose = np.zeros((3, self.max_particles))
+            self.p = np.full(self.max_particles, self.initial_probability)
+
     def reset_uniform(self):
         """Uniform prior over the carpet, every heading."""
+        self._full_size()
         xmin, xmax, ymin, ymax = self.carpet
         u = self.rng.random((3, self.n))
         self.pose[0] = xmin + (xmax - xmin) * u[0]
@@ -59,6 +112,7 @@ class ParticleFilter:
 
     def reset_gaussian(self, x, y, theta, sigma_xy, sigma_theta):
         """A Gaussian cloud around a known pose."""
+        self._full_size()
         e = self.rng.standard_normal((3, self.n))
         self.pose[0] = x + sigma_xy * e[0]
         self.pose[1] = y + sigma_xy * e[1]
@@ -98,8 +152,12 @@ class ParticleFilter:
         self.p[idx] = capped_step(self.p[idx], likelihood[:k], step.up, step.down)
 
     def resample(self):
-        """Resample in proportion to probability (eq. 3); copies keep their probability."""
-        idx = low_variance_resample(self.p, self.rng)
+        """Resample in proportion to probability (eq. 3); copies keep their probability.
+        With KLD-sampling the new set's size adapts (`kld_resample`)."""
+        if self.kld is None:
+            idx = low_variance_resample(self.p, self.rng)
+        else:
+            idx = kld_resample(self.pose, self.p, self.rng, self.kld, self.max_particles)
         self.pose = self.pose[:, idx]
         self.p = self.p[idx]
 

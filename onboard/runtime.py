@@ -3,7 +3,8 @@
 One `cycle()`:
   hal        backend.poll(): the records that arrived (odometry, joints, landmarks, frames...)
   vision     camera frames -> landmark observations (onboard.vision), when the camera gives frames
-  filter     odometry -> Localizer.odometry, landmarks -> Localizer.landmarks
+  filter     odometry -> localizer.odometry, landmarks -> localizer.landmarks,
+             scans -> localizer.scan (a ScanLocalizer: laser localization in a map)
   behaviour  the task's walk command and the head scanner's pan -> backend
   telemetry  pose every cycle; particles, stats and static at their rates
   recording  every HAL record into the recorder's queue (never blocks)
@@ -47,9 +48,11 @@ class Runtime:
         self.telemetry, self.recorder = telemetry, recorder
         self.clock, self.sleep = clock, sleep
         self.static = static or {}
-        self.task = make_task(runtime_cfg.task, localizer.field, behaviour_cfg)
+        self.field = getattr(localizer, "field", None)  # None for laser localization in a map
+        self.task = make_task(runtime_cfg.task, self.field, behaviour_cfg, bounds=localizer.bounds)
         self.head = HeadScanner(behaviour_cfg)
-        self.camera = CameraReader(localizer.field, vision)  # camera frames -> observations (vision)
+        # camera frames -> observations (vision); only on a field
+        self.camera = CameraReader(self.field, vision) if self.field is not None else None
         self.last_frame = None  # the latest camera frame record vision read (for the thumbnail)
         self.head_angles = (0.0, 0.0)  # the latest joints' head pan and tilt: for frames that carry none
         # odometry from leg joints instead of the walk engine's records (legs: a LegGeometry)
@@ -113,6 +116,9 @@ class Runtime:
     def _see(self, rec):
         """Vision on a camera `frame` record: a `landmarks` record for the filter, or None
         for a malformed frame (counted as a bad record)."""
+        if self.camera is None:  # no field to see landmarks on
+            self.bad_records += 1
+            return None
         if "pan" not in rec:  # a camera-only backend: the head angles come from the joints
             rec = dict(rec, pan=self.head_angles[0], tilt=self.head_angles[1])
         observations = self.camera.observations(rec)
@@ -134,17 +140,14 @@ class Runtime:
                 if not all(map(math.isfinite, d)):
                     raise ValueError("non-finite odometry")
                 self.loc.odometry(t, *d)
-            elif kind == "landmarks":
+            elif kind == "landmarks" and self.field is not None:
                 obs = rec["observations"]
                 if not isinstance(obs, list):
                     raise ValueError("observations is not a list")
-                self.estimate = self.loc.landmarks(t, obs)
-                self.frames += 1
-                self.sensor_t = t
-                if self.estimates is not None:
-                    e = self.estimate
-                    self.estimates.append((t, e.x, e.y, e.theta))
+                self._estimated(t, self.loc.landmarks(t, obs))
                 return obs
+            elif kind == "scan" and hasattr(self.loc, "scan"):
+                self._estimated(t, self.loc.scan(rec))
             elif kind == "joints":
                 joints = rec["joints"]
                 self.head_angles = (float(joints.get("head_pan", self.head_angles[0])),
@@ -159,11 +162,19 @@ class Runtime:
             self.bad_records += 1
         return None
 
+    def _estimated(self, t, estimate):
+        """A sensor update's estimate at sensor time t."""
+        self.estimate = estimate
+        self.frames += 1
+        self.sensor_t = t
+        if self.estimates is not None:
+            self.estimates.append((t, estimate.x, estimate.y, estimate.theta))
+
     def _publish(self, now, frame):
         tel, cfg, t = self.telemetry, self.cfg, self.sensor_t
         tel.publish("pose", pose_payload(self.estimate, self.cycles), t)
         if frame is not None:
-            tel.publish("observations", observations_payload(frame, self.loc.field.index), t)
+            tel.publish("observations", observations_payload(frame, self.field.index), t)
         if now >= self._next_particles:
             self._next_particles = now + 1.0 / cfg.particles_rate
             tel.publish("particles", particles_payload(self.loc.pf.pose, self.loc.pf.p, cfg.particles_count), t)
@@ -231,8 +242,7 @@ class Runtime:
                 out[f"{stage}_ms_median"] = round(float(np.median(v)), 4)
                 out[f"{stage}_ms_p99"] = round(float(np.percentile(v, 99)), 4)
                 out[f"{stage}_ms_max"] = round(float(v.max()), 4)
-        s = self.loc.stats
-        out.update(observations=s.observations, rejected_observations=s.rejected_observations, reseeded=s.reseeded)
+        out.update(self.loc.counters())
         if self.telemetry is not None:
             out.update(telemetry_sent=self.telemetry.sent, telemetry_dropped=self.telemetry.dropped)
         if self.recorder is not None:

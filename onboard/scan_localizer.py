@@ -1,85 +1,187 @@
 """MCL on laser scans (the reflective-marker system) on the shared particle
 machinery: motion update (onboard.motion_model), likelihood field with the
 marker correction (onboard.scan_model), importance weights, resampling after
-every scan, and augmented-MCL recovery:
+every update (optionally KLD-sampled), and augmented-MCL recovery:
 smoothed averages of the per-beam likelihood, w_slow and w_fast, and random
 poses injected in free space with probability max(0, 1 - w_fast / w_slow)
-(Thrun, Burgard and Fox, Probabilistic Robotics, table 8.3)."""
+(Thrun, Burgard and Fox, Probabilistic Robotics, table 8.3). The averages are
+of the likelihood field's per-beam geometric mean, without the marker terms:
+a scan's number of reflector beams changes from scan to scan and would read
+as a change of fit.
 
-from dataclasses import dataclass
+Our addition, as the legged filter reseeds from landmarks (sensor resetting):
+when the set explains the reflections it sees badly (`marker_fit`, smoothed),
+some particles are replaced by poses drawn from the reflections, each one
+putting a reflector beam's endpoint on some marker (a random marker, a random
+heading, placed at the beam's range from it), kept where the robot can stand.
+Augmented MCL alone cannot do this for a filter that starts wrong: its
+long-term average starts from the first, already bad, scans."""
 
+import math
 import numpy as np
 
-from onboard.config import EstimateConfig, MotionNoise
+from onboard.angles import wrap_angle
+from onboard.config import ScanFilterConfig
 from onboard.estimate import best_cluster_estimate
-from onboard.particle_filter import ParticleFilter
-from onboard.scan_model import ScanModelConfig, scan_log_likelihood, used_beams
+from onboard.particle_filter import ParticleFilter, log_mean_exp
+from onboard.reseeding import reseed_count
+from onboard.scan_model import marker_beams, marker_fit, scan_log_likelihood, used_beams
 
 
-@dataclass(frozen=True)
-class ScanFilterConfig:
-    particles: int = 10000
-    motion: MotionNoise = MotionNoise()
-    model: ScanModelConfig = ScanModelConfig()
-    alpha_slow: float = 0.001  # smoothing of the long-term likelihood average
-    alpha_fast: float = 0.1  # and of the short-term one
-    recovery: bool = True  # augmented MCL's random injection
-    estimate: EstimateConfig = EstimateConfig(cluster_cell=0.5)
+MAX_DT = 1.0  # s: a larger gap between odometry records (clock jump) counts as this
+
+
+def scan_arrays(rec):
+    """Beam angles (rad), ranges (m; NaN where unusable) and reflector flags of a
+    `scan` record, or ValueError naming what is wrong with it."""
+    try:
+        ranges = np.asarray(rec["ranges"], float)
+        reflector = np.asarray(rec["reflector"], float)
+        a0, da = float(rec["angle_min"]), float(rec["angle_increment"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"malformed scan: {e}") from None
+    if ranges.ndim != 1 or reflector.shape != ranges.shape:
+        raise ValueError(f"scan has {ranges.size} ranges and {reflector.size} reflector flags")
+    if not (math.isfinite(a0) and math.isfinite(da)):
+        raise ValueError("scan angles are not finite")
+    ranges = np.where(np.isfinite(ranges) & (ranges >= 0), ranges, np.nan)  # NaN: no endpoint (used_beams)
+    return a0 + da * np.arange(ranges.size), ranges, reflector > 0
 
 
 class ScanLocalizer:
+    """Laser localization in an occupancy map: `odometry(...)` and `scan(record)` as
+    inputs arrive, `estimate()` any time (the runtime's localizer interface)."""
+
+    field = None  # no soccer field: the runtime offers the map's tasks (scan, patrol)
+
     def __init__(self, grid, cfg=ScanFilterConfig(), seed=0):
         self.grid, self.cfg = grid, cfg
         self.rng = np.random.default_rng(seed)
         h, w = grid.obstacle.shape
         x0, y0 = grid.origin
         self.pf = ParticleFilter(cfg.particles, self.rng, (x0, x0 + w * grid.resolution, y0, y0 + h * grid.resolution),
-                                 initial_probability=1.0 / cfg.particles)
-        self.free = np.argwhere(grid.obstacle_distance > 0.2)  # cells a robot can stand in (m from walls)
+                                 initial_probability=1.0 / cfg.particles, kld=cfg.kld)
+        self.standable = grid.standable(cfg.clearance)  # where recovery poses go
+        self.free = np.argwhere(self.standable)
         self.w_slow = self.w_fast = None
-        self.injected = 0
+        self.injected = 0  # augmented MCL's random poses
+        self.reseeded = 0  # poses drawn from reflections
+        self.marker_fit = 1.0  # smoothed
+        self.updates = 0  # scans that updated the filter
+        self.skipped = 0  # scans that came before the robot had moved update_min_d or update_min_a
         self.last_t = None
+        self._travel = self._turn = 0.0  # since the last update
+        self.reset_uniform()
+
+    def reset_uniform(self):
+        """Global localization: poses uniform over where the robot can stand, any heading."""
+        self.pf.reset_uniform()  # back to the full set
+        self.pf.pose[:] = self._free_poses(self.pf.n)
+        self.pf.p[:] = 1.0 / self.pf.n
+        self.updates, self.marker_fit, self._estimate = 0, 1.0, self.estimate()
 
     def reset_gaussian(self, pose, sigma_xy=0.2, sigma_theta=0.1):
+        """A Gaussian cloud around `pose` (x, y, theta), as AMCL's initial pose."""
         self.pf.reset_gaussian(*pose, sigma_xy, sigma_theta)
         self.pf.p[:] = 1.0 / self.pf.n
+        self.updates, self.marker_fit, self._estimate = 0, 1.0, self.estimate()
+
+    @property
+    def bounds(self):
+        """Where the robot can stand (xmin, xmax, ymin, ymax), m: the free cells' extent."""
+        return self.grid.free_bounds(self.cfg.clearance)
+
+    def counters(self):
+        """Counters for the runtime's stats."""
+        return {"scans_used": self.updates, "scans_skipped": self.skipped, "injected": self.injected,
+                "reseeded": self.reseeded, "particles": self.pf.n}
 
     def odometry(self, t, dx, dy, dtheta):
-        dt = 0.0 if self.last_t is None else max(t - self.last_t, 0.0)
+        """Robot-frame displacement (m, m, rad) since the previous odometry input, at time t (s)."""
+        dt = 0.0 if self.last_t is None else min(max(t - self.last_t, 0.0), MAX_DT)
         self.last_t = t
+        self._travel += math.hypot(dx, dy)
+        self._turn += abs(dtheta)
         self.pf.predict(dx, dy, dtheta, dt, self.cfg.motion)
 
     def scan(self, rec):
-        """One `scan` record (log format). Returns the estimate."""
+        """One `scan` record (log format). Returns the estimate. As AMCL, a scan
+        updates the filter only once the robot has moved update_min_d or turned
+        update_min_a since the last update (the first scan always does)."""
         c = self.cfg
-        ranges = np.asarray(rec["ranges"], float)
-        angles = rec["angle_min"] + rec["angle_increment"] * np.arange(ranges.size)
-        reflector = np.asarray(rec["reflector"], bool)
-        beams = len(used_beams(ranges, c.model))
+        angles, ranges, reflector = scan_arrays(rec)  # a malformed scan raises ValueError before anything changes
+        if self.updates and self._travel < c.update_min_d and self._turn < c.update_min_a:
+            self.skipped += 1
+            return self._estimate
+        self._travel = self._turn = 0.0
+        self.updates += 1
+        beams = len(used_beams(ranges, c.model, reflector))
         if beams == 0:  # nothing in range: no evidence, the particles stay as they are
-            return self.estimate()
-        logl = scan_log_likelihood(self.pf.pose, angles, ranges, reflector, self.grid, c.model)
-        w_avg = self.pf.weight(logl) / beams  # log of the mean likelihood, per beam
+            return self._estimate
+        hit, marker = scan_log_likelihood(self.pf.pose, angles, ranges, reflector, self.grid, c.model, parts=True)
+        w_avg = log_mean_exp(hit) / beams  # the likelihood field's mean, per beam (log)
+        self.pf.weight(hit + marker)
+        fit = marker_fit(self.pf.pose, self.pf.p, angles, ranges, reflector, self.grid, c.model) \
+            if c.model.use_markers and c.reseed.enabled else float("nan")
+        if math.isfinite(fit):
+            self.marker_fit += c.reseed.smoothing * (fit - self.marker_fit)
         if self.w_slow is None:
             self.w_slow = self.w_fast = w_avg
-        self.w_slow += c.alpha_slow * (w_avg - self.w_slow)  # smoothed in log space (per-beam geometric mean)
+        self.w_slow += c.alpha_slow * (w_avg - self.w_slow)  # smoothed in log space
         self.w_fast += c.alpha_fast * (w_avg - self.w_fast)
         self.pf.resample_uniform()
         if c.recovery:
-            self._inject(max(0.0, 1.0 - np.exp(beams * (self.w_fast - self.w_slow))))
-        return self.estimate()
+            self._inject(max(0.0, 1.0 - math.exp(min(self.w_fast - self.w_slow, 0.0))))  # per-beam ratio
+        if math.isfinite(fit):
+            self._reseed(angles, ranges, reflector)
+        self._estimate = self.estimate()
+        return self._estimate
 
     def _inject(self, probability):
+        """Augmented MCL: replace a binomial(n, probability) draw of particles by
+        random poses in free space."""
         k = int(self.rng.binomial(self.pf.n, min(probability, 1.0)))
-        if k == 0:
-            return
-        cells = self.free[self.rng.integers(len(self.free), size=k)]
-        idx = self.rng.choice(self.pf.n, size=k, replace=False)
+        if k:
+            self.pf.pose[:, self.rng.choice(self.pf.n, size=k, replace=False)] = self._free_poses(k)
+            self.injected += k
+
+    def _reseed(self, angles, ranges, reflector):
+        """Replace particles by poses drawn from the reflections, as many as the
+        smoothed marker fit asks for (after resampling every particle weighs the same)."""
+        k = reseed_count(self.marker_fit, self.pf.n, self.cfg.reseed)
+        poses = self._poses_from_reflections(k, angles, ranges, reflector)
+        if poses.shape[1]:
+            self.pf.pose[:, self.rng.choice(self.pf.n, size=poses.shape[1], replace=False)] = poses
+            self.reseeded += poses.shape[1]
+
+    def _free_poses(self, k):
+        """k poses uniform over the cells a robot can stand in, any heading."""
         g = self.grid
-        self.pf.pose[0, idx] = g.origin[0] + (cells[:, 1] + self.rng.random(k)) * g.resolution
-        self.pf.pose[1, idx] = g.origin[1] + (cells[:, 0] + self.rng.random(k)) * g.resolution
-        self.pf.pose[2, idx] = self.rng.uniform(-np.pi, np.pi, k)
-        self.injected += k
+        cells = self.free[self.rng.integers(len(self.free), size=k)]
+        return np.vstack([g.origin[0] + (cells[:, 1] + self.rng.random(k)) * g.resolution,
+                          g.origin[1] + (cells[:, 0] + self.rng.random(k)) * g.resolution,
+                          self.rng.uniform(-np.pi, np.pi, k)])
+
+    def _poses_from_reflections(self, k, angles, ranges, reflector):
+        """Up to k poses that each put one reflector beam's endpoint on one marker;
+        those where the robot could not stand are dropped. (3, <= k)."""
+        m, g = self.cfg.model, self.grid
+        use = used_beams(ranges, m, reflector)
+        use = use[np.isin(use, marker_beams(reflector))]
+        if k == 0 or not m.use_markers or len(use) == 0 or len(g.markers) == 0:
+            return np.zeros((3, 0))
+        b = use[self.rng.integers(len(use), size=k)]
+        mk = g.markers[self.rng.integers(len(g.markers), size=k)]
+        lx, ly, lth = m.laser_pose
+        scanner_heading = self.rng.uniform(-np.pi, np.pi, k)
+        sx = mk[:, 0] - ranges[b] * np.cos(scanner_heading + angles[b])
+        sy = mk[:, 1] - ranges[b] * np.sin(scanner_heading + angles[b])
+        theta = scanner_heading - lth
+        x = sx - np.cos(theta) * lx + np.sin(theta) * ly  # the robot's origin, from the scanner's
+        y = sy - np.sin(theta) * lx - np.cos(theta) * ly
+        row, col, inside = g.cells(x, y)
+        ok = inside & self.standable[row, col]
+        return np.vstack([x[ok], y[ok], wrap_angle(theta[ok])])
 
     def estimate(self):
-        return best_cluster_estimate(self.pf.pose, self.pf.p, self.pf.carpet, self.cfg.estimate)
+        return best_cluster_estimate(self.pf.pose, self.pf.p, self.pf.carpet, self.cfg.estimate, probabilities=False)

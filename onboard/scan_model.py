@@ -7,13 +7,22 @@ precomputed likelihood field), and
 For a beam flagged as a reflector, d_b is the distance from its endpoint to
 the nearest marker and
   p_b(z) = N(d_b; 0, sigma_b^2).
-The paper's combination p(z | x, m) = prod_k p_hit(z_k) * prod_k gamma p_b(z_k)
-(the second product over the reflector beams) is evaluated in log space:
-  log p = sum_k log p_hit + sum_{k reflector} (log gamma + log p_b).
-We read gamma as a weight per reflector beam: gamma > 1 rewards poses that
-put a reflection on a marker, and sigma_b sets how close it must land.
+Two readings of how the paper merges the terms (`combination`):
+- "product", the paper's formula as written, p(z | x, m) = prod_k p_hit(z_k)
+  * prod_k gamma p_b(z_k), the second product over the reflector beams, in log
+  space: log p = sum_k log p_hit + sum_{k reflector} (log gamma + log p_b).
+  Every particle sees the same reflector beams, so gamma^(their number) is
+  one factor for the whole set: it cancels when the weights are normalised
+  and only sigma_b shapes the posterior.
+- "mixture": a reflector beam's likelihood is p_hit + gamma p_b, the way
+  AMCL mixes z_hit and z_rand: gamma weighs a reflection landing on a marker
+  against it landing on a plain wall, and a reflection from something that
+  is not a marker costs a factor, not the whole particle set.
 Beams at max range carry no endpoint and are skipped, as in AMCL; `max_beams`
-evenly spaced beams are used. Both terms are precomputed per map cell
+evenly spaced beams are used, and the marker correction applies to one beam
+per marker seen, the middle of each run of adjacent reflector-flagged beams
+(`marker_beams`): the second product runs over markers seen, not over the
+twenty-odd beams one marker reflects. The terms are precomputed per map cell
 (`log_fields`), so an update is endpoint arithmetic and two lookups,
 vectorized over particles and beams.
 """
@@ -22,6 +31,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+
+COMBINATIONS = ("product", "mixture")
 
 
 @dataclass(frozen=True)
@@ -34,12 +46,15 @@ class ScanModelConfig:
     use_markers: bool = True
     gamma: float = 2.0
     sigma_b: float = 0.1  # m
-    laser_pose: tuple = (0.0, 0.0, 0.0)  # the scanner in the robot frame (x, y, yaw)
+    combination: str = "product"  # or "mixture" (see the module's docstring)
+    laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the scanner in the robot frame (m, m, rad)
 
     def validate(self):
         for name in ("sigma_hit", "max_range", "gamma", "sigma_b"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
+        if self.combination not in COMBINATIONS:
+            raise ValueError(f"combination must be one of {', '.join(COMBINATIONS)}, got '{self.combination}'")
         if self.max_beams < 1:
             raise ValueError("max_beams must be >= 1")
 
@@ -51,55 +66,102 @@ def subsample(n_beams, max_beams):
     return np.round(np.linspace(0, n_beams - 1, max_beams)).astype(np.intp)
 
 
-def used_beams(ranges, cfg: ScanModelConfig):
-    """Indices of the beams the model uses: `max_beams` evenly spaced ones, less
-    those without an endpoint (no return, or at max range)."""
+def marker_beams(reflector):
+    """The beams that stand for the markers seen: the middle beam of each run of
+    adjacent reflector-flagged beams. A marker at 1 m spans some twenty of the
+    S300's 0.5 deg beams, which are one sighting of one marker, not twenty
+    independent measurements."""
+    r = np.asarray(reflector, bool).astype(np.int8)
+    edges = np.diff(np.r_[0, r, 0])
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return (starts + ends - 1) // 2
+
+
+def used_beams(ranges, cfg: ScanModelConfig, reflector=None):
+    """Indices of the beams the model uses: `max_beams` evenly spaced ones plus,
+    with markers on, one beam per marker seen (`marker_beams`; the subsample
+    would mostly miss them); less those without an endpoint (no return, or at
+    max range)."""
     keep = subsample(len(ranges), cfg.max_beams)
+    if cfg.use_markers and reflector is not None:
+        keep = np.union1d(keep, marker_beams(reflector))
     r = np.asarray(ranges, float)[keep]
     return keep[np.isfinite(r) & (r > 0) & (r < cfg.max_range)]
 
 
-def scan_log_likelihood(poses, angles, ranges, reflector, grid, cfg: ScanModelConfig):
-    """log p(z | x, m) for poses (3, N), one scan: beam angles (B,) rad in the scanner
-    frame, ranges (B,) m, reflector (B,) bool. Returns (N,)."""
-    use = used_beams(ranges, cfg)
-    a, r, refl = np.asarray(angles)[use], np.asarray(ranges, float)[use], np.asarray(reflector, bool)[use]
-    n = poses.shape[1]
-    if r.size == 0:
-        return np.zeros(n)
+def endpoint_index(poses, angles, ranges, grid, cfg: ScanModelConfig):
+    """Flat indices into the padded map (`grid.padded_field`) of the endpoints of
+    beams at `angles` (B,) rad, scanner frame, with `ranges` (B,) m, from poses
+    (3, N): (N, B). Off the map an endpoint lands in the pad."""
     lx, ly, lth = cfg.laser_pose
     c, s = np.cos(poses[2]), np.sin(poses[2])
     # the scanner in the map per particle, in the padded grid's cell units
     ox, oy = grid.padded_cells(poses[0] + c * lx - s * ly, poses[1] + s * lx + c * ly)
     # endpoints by the angle-sum identities (no cos or sin over particles x beams),
     # computed in cell units and in place: the update is bound by memory traffic
-    bx, by = r * np.cos(a + lth) / grid.resolution, r * np.sin(a + lth) / grid.resolution  # (B,)
+    bx, by = ranges * np.cos(angles + lth) / grid.resolution, ranges * np.sin(angles + lth) / grid.resolution
     ex = np.multiply.outer(c, bx)
     ex -= np.multiply.outer(s, by)
     ex += ox[:, None]
     ey = np.multiply.outer(s, bx)
     ey += np.multiply.outer(c, by)
     ey += oy[:, None]
-    flat = grid.padded_index_of_cells(ex, ey)  # off the map: the pad, far from everything
+    return grid.padded_index_of_cells(ex, ey)
+
+
+def scan_log_likelihood(poses, angles, ranges, reflector, grid, cfg: ScanModelConfig, parts=False):
+    """log p(z | x, m) for poses (3, N), one scan: beam angles (B,) rad in the scanner
+    frame, ranges (B,) m, reflector (B,) bool. Returns (N,); with `parts`, the
+    likelihood field's sum and what the markers add to it apart: ((N,), (N,))."""
+    use = used_beams(ranges, cfg, reflector)
+    a, r, refl = np.asarray(angles)[use], np.asarray(ranges, float)[use], np.isin(use, marker_beams(reflector))
+    n = poses.shape[1]
+    if r.size == 0:
+        return (np.zeros(n), np.zeros(n)) if parts else np.zeros(n)
+    flat = endpoint_index(poses, a, r, grid, cfg)
     log_hit, log_marker = log_fields(grid, cfg)
-    logp = log_hit.take(flat).sum(axis=1)
+    hit = log_hit.take(flat).sum(axis=1)
+    marker = np.zeros(n)
     if cfg.use_markers and refl.any() and np.isfinite(grid.marker_distance).any():
-        logp += log_marker.take(flat[:, refl]).sum(axis=1)
-    return logp
+        marker = log_marker.take(flat[:, refl]).sum(axis=1)
+    return (hit, marker) if parts else hit + marker
+
+
+def _marker_terms(log_p_hit, d_b, cfg: ScanModelConfig):
+    """What a reflector beam adds to log p_hit, per cell: log(gamma p_b) for the
+    product, log(p_hit + gamma p_b) - log p_hit for the mixture."""
+    log_gamma_pb = math.log(cfg.gamma) - 0.5 * (d_b / cfg.sigma_b) ** 2 - math.log(math.sqrt(2 * math.pi) * cfg.sigma_b)
+    if cfg.combination == "product":
+        return log_gamma_pb
+    return np.logaddexp(log_p_hit, log_gamma_pb) - log_p_hit
+
+
+def marker_fit(poses, weights, angles, ranges, reflector, grid, cfg: ScanModelConfig):
+    """How well a weighted particle set explains the scan's reflections, in [0, 1]:
+    the weighted mean over particles of the mean over reflector beams of
+    exp(-0.5 (d_b / sigma_b)^2) (1 with every reflection on a marker). NaN when the
+    scan has no usable reflector beam."""
+    use = used_beams(ranges, cfg, reflector)
+    use = use[np.isin(use, marker_beams(reflector))]
+    if len(use) == 0 or not np.isfinite(grid.marker_distance).any():
+        return float("nan")
+    flat = endpoint_index(poses, np.asarray(angles)[use], np.asarray(ranges, float)[use], grid, cfg)
+    d_b = grid.padded_field("marker", cfg.max_range).take(flat)
+    s = np.exp(-0.5 * (d_b / cfg.sigma_b) ** 2).mean(axis=1)
+    return float(s @ weights / weights.sum())
 
 
 def log_fields(grid, cfg: ScanModelConfig):
-    """log p_hit and log(gamma p_b) for every cell of the padded map (flat), from its
-    distance fields: the per-beam terms are then lookups, as AMCL's precomputed
-    likelihood field, with no exp or log over particles x beams. Cached on the
-    map per model parameters."""
-    key = (cfg.z_hit, cfg.z_rand, cfg.sigma_hit, cfg.max_range, cfg.gamma, cfg.sigma_b)
+    """log p_hit and the reflector beam's term (`_marker_terms`) for every cell of the
+    padded map (flat), from its distance fields: the per-beam terms are then
+    lookups, as AMCL's precomputed likelihood field, with no exp or log over
+    particles x beams. Cached on the map per model parameters."""
+    key = (cfg.z_hit, cfg.z_rand, cfg.sigma_hit, cfg.max_range, cfg.gamma, cfg.sigma_b, cfg.combination)
     cache = grid.__dict__.setdefault("_log_fields", {})
     if key not in cache:
         d_hit = grid.padded_field("obstacle", cfg.max_range)
         norm = 1.0 / (math.sqrt(2 * math.pi) * cfg.sigma_hit)
         p_hit = cfg.z_hit * norm * np.exp(-0.5 * (d_hit / cfg.sigma_hit) ** 2) + cfg.z_rand / cfg.max_range
-        d_b = grid.padded_field("marker", cfg.max_range)
-        log_pb = -0.5 * (d_b / cfg.sigma_b) ** 2 - math.log(math.sqrt(2 * math.pi) * cfg.sigma_b)
-        cache[key] = (np.log(p_hit), math.log(cfg.gamma) + log_pb)
+        log_p_hit = np.log(p_hit)
+        cache[key] = (log_p_hit, _marker_terms(log_p_hit, grid.padded_field("marker", cfg.max_range), cfg))
     return cache[key]

@@ -30,7 +30,9 @@ def good_records():
             {"landmark": "goal-yellow", "bearing": -3.0, "distance": None},
         ]},
         {"type": "joints", "t": 0.04, "joints": {"head_pan": 0.1, "lf_1": -0.2}},
-        {"type": "scan", "t": 0.04, "ranges": [1.0, 2.0]},  # a later issue's type: passed through
+        {"type": "scan", "t": 0.04, "angle_min": -0.1, "angle_increment": 0.1, "ranges": [1.0, 0.0],
+         "reflector": [0, 1]},
+        {"type": "future-sensor", "t": 0.05, "values": [1.0]},  # an unknown type: passed through
     ]
 
 
@@ -47,6 +49,11 @@ def test_round_trip(tmp_path):
         ({"type": "odometry", "t": 1.0, "dx": 0, "dy": 0}, "missing field 'dtheta'"),
         ({"type": "truth", "t": math.inf, "x": 0, "y": 0, "theta": 0}, "record 1 (truth): field 't' is not finite"),
         ({"type": "landmarks", "t": 1.0, "observations": {}}, "'observations' must be a list"),
+        ({"type": "scan", "t": 1.0, "angle_min": 0, "angle_increment": 0.1, "ranges": [1.0], "reflector": []},
+         "1 ranges but 0 reflector flags"),
+        ({"type": "scan", "t": 1.0, "angle_min": 0, "angle_increment": 0.1, "ranges": [-1.0], "reflector": [0]},
+         "ranges[0] must be a number >= 0"),
+        ({"type": "scan", "t": 1.0, "angle_increment": 0.1, "ranges": [], "reflector": []}, "missing field 'angle_min'"),
         ({"type": "landmarks", "t": 1.0, "observations": [{"landmark": 3.5, "bearing": 0}]}, "observations[0]: field 'landmark' must be a landmark id"),
         ({"type": "landmarks", "t": 1.0, "observations": [{"landmark": "a", "bearing": 0, "distance": -1}]}, "'distance' is negative"),
         ({"type": "landmarks", "t": 1.0, "observations": [{"landmark": "a", "bearing": 0, "confidence": 2}]}, "'confidence' must be in [0, 1]"),

@@ -37,7 +37,7 @@ def test_corridor_map_and_its_cache(tmp_path):
     for name in ("corridor.yaml", "corridor.pgm"):
         shutil.copy(CORRIDOR.parent / name, tmp_path / name)
     m = load_map(tmp_path / "corridor.yaml")
-    assert m.obstacle.shape == (60, 260) and m.resolution == 0.05 and len(m.markers) == 4
+    assert m.obstacle.shape == (60, 260) and m.resolution == 0.05 and len(m.markers) == 3
     r, c, inside = m.cells(6.0, 1.0)
     assert inside and m.obstacle_distance[r, c] == pytest.approx(1.0, abs=0.06)  # mid-corridor: a metre to a wall
     assert m.marker_distance[m.cells(6.0, 0.2)[:2]] == pytest.approx(0.2, abs=0.06)

@@ -1,10 +1,14 @@
-"""Reproduce the paper's experiments (Tables I-VI) on the simulator and write
-a report with the published figures beside ours.
+"""Reproduce the papers' experiments on the simulators and write a report with
+the published figures beside ours.
 
-NAME: accuracy (Tables I-II), stability (III), keeper (IV), recovery (V-VI),
-or all. The paper's six conditions run with the paper's reseeding (two or
-three landmarks needed); the row `ours` is condition all with legged-mcl's
-defaults (single-landmark reseeding too)."""
+The legged-robot paper, NAME: accuracy (Tables I-II), stability (III), keeper
+(IV), recovery (V-VI), or all. The paper's six conditions run with the
+paper's reseeding (two or three landmarks needed); the row `ours` is
+condition all with legged-mcl's defaults (single-landmark reseeding too).
+
+The reflective-marker paper, in the corridor: markers-gaussian (case 1),
+markers-clusters (case 2), markers-kidnap (case 3), or markers (all three);
+see tools/marker_experiments.py."""
 
 import dataclasses
 import json
@@ -21,10 +25,13 @@ from onboard.errors import LeggedMclError
 from onboard.field import load_field
 
 from tools import experiments as ex
+from tools import marker_experiments as mx
 from tools.sim_calibration import simulated_calibration
 
-HELP = "reproduce the paper's experiments (Tables I-VI)"
-NAMES = ("accuracy", "stability", "keeper", "recovery", "all")
+HELP = "reproduce the papers' experiments (legged Tables I-VI; corridor markers cases 1-3)"
+LEGGED_NAMES = ("accuracy", "stability", "keeper", "recovery", "all")
+MARKER_NAMES = ("markers-gaussian", "markers-clusters", "markers-kidnap", "markers")
+NAMES = LEGGED_NAMES + MARKER_NAMES
 OURS = "ours"
 RECOVERY_CONDITIONS = ("none", "hst", "dst+fa", "all", OURS)  # the paper's Table V rows, plus ours
 DISTURBANCES = ("undisturbed", "collision", "kidnap")
@@ -42,6 +49,11 @@ def add_arguments(p):
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
     p.add_argument("--config", metavar="CFG", help="robot config TOML (default: built-in defaults)")
     p.add_argument("--sim-config", metavar="TOML", help="simulator noise settings ([sim] table)")
+    p.add_argument("--map", metavar="YAML", help="markers: the corridor map (default maps/corridor.yaml)")
+    p.add_argument("--particles", type=int, help="markers: particles (default 10000 as in the paper; --quick 2000)")
+    p.add_argument("--max-range", type=float, default=4.0,
+                   help="markers: the scanner's usable range, m (default 4: the corridor's ends out of range "
+                        "from its middle)")
 
 
 def make_setups(args):
@@ -59,10 +71,30 @@ def make_setups(args):
     }
 
 
+def make_marker_setups(args):
+    """The corridor setup: the map, the scanner's range, the paper's 10000 particles."""
+    from hal.corridor_sim import CorridorSimConfig
+    from hal.scanner_sim import ScannerConfig
+    from onboard.occupancy_map import load_map
+    from onboard.scan_localizer import ScanFilterConfig
+    from onboard.scan_model import ScanModelConfig
+
+    map_path = args.map or str(Path(__file__).resolve().parents[1] / "maps" / "corridor.yaml")
+    load_map(map_path)  # a bad map is one error here, not one per worker; builds the cache once
+    particles = args.particles or (2000 if args.quick else 10000)
+    sim = CorridorSimConfig(scanner=ScannerConfig(max_range=args.max_range))
+    cfg = ScanFilterConfig(particles=particles, model=ScanModelConfig(max_range=args.max_range))
+    return {"corridor": mx.CorridorSetup(map_path, sim, cfg)}
+
+
 def plan(name, runs, seed, minutes, quick):
     """The list of tasks (experiment, key, setup name, function name, args)."""
+    if name in MARKER_NAMES:
+        from tools.marker_report import plan_markers
+
+        return plan_markers(name, runs, seed, quick)
     tasks = []
-    names = NAMES[:-1] if name == "all" else (name,)
+    names = LEGGED_NAMES[:-1] if name == "all" else (name,)
     conditions = list(CONDITIONS) + [OURS]
     for exp in names:
         if exp == "accuracy":
@@ -106,7 +138,8 @@ def _init(setups):
 
 def _work(task):
     exp, key, setup, fn, fargs = task
-    return exp, key, getattr(ex, fn)(_SETUPS[setup], *fargs)
+    module = mx if exp.startswith("markers") else ex
+    return exp, key, getattr(module, fn)(_SETUPS[setup], *fargs)
 
 
 def _require_tools_extra():
@@ -123,13 +156,16 @@ def run(args):
     minutes = args.minutes if args.minutes is not None else (2.0 if args.quick else 120.0)
     if runs < 1 or minutes <= 0 or args.jobs < 1:
         raise LeggedMclError("--runs and --jobs must be >= 1 and --minutes > 0")
+    markers = args.name in MARKER_NAMES
+    if markers and (args.particles is not None and args.particles < 3 or not args.max_range > 0):
+        raise LeggedMclError("--particles must be >= 3 and --max-range > 0")
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise LeggedMclError(f"{out}: cannot create: {e.strerror}") from None
     start = time.perf_counter()
-    setups = make_setups(args)
+    setups = make_marker_setups(args) if markers else make_setups(args)
     tasks = plan(args.name, runs, args.seed, minutes, args.quick)
     results = {}
     ctx = get_context("fork") if "fork" in get_all_start_methods() else get_context()
@@ -142,12 +178,20 @@ def run(args):
             exp[key].sort(key=lambda r: json.dumps(r, sort_keys=True))
     elapsed = time.perf_counter() - start
     meta = {"command": "legged-mcl " + " ".join(sys.argv[1:]),
-            "name": args.name, "runs": runs, "seed": args.seed, "minutes": minutes, "quick": args.quick,
-            "jobs": args.jobs, "seconds": round(elapsed, 1), "date": time.strftime("%Y-%m-%d"),
-            "calibration": dataclasses.asdict(setups["paper"].calibration)}
-    from tools.experiment_report import write_report
+            "name": args.name, "runs": runs, "seed": args.seed, "quick": args.quick,
+            "jobs": args.jobs, "seconds": round(elapsed, 1), "date": time.strftime("%Y-%m-%d")}
+    if markers:
+        from tools.marker_report import write_marker_report
 
-    checks = write_report(out, results, meta)
+        corridor = setups["corridor"]
+        meta.update(map=corridor.map_path, particles=corridor.filter.particles, max_range=args.max_range,
+                    speed=corridor.speed)
+        checks = write_marker_report(out, results, meta)
+    else:
+        from tools.experiment_report import write_report
+
+        meta.update(minutes=minutes, calibration=dataclasses.asdict(setups["paper"].calibration))
+        checks = write_report(out, results, meta)
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and plots in {elapsed:.0f} s")
     for line in checks:
         print(line)
