@@ -20,6 +20,8 @@ class ScannerConfig:
     marker_radius: float = 0.05  # m: a beam ending this close to a marker returns a reflection
     people: int = 0  # moving occluders
     person_radius: float = 0.25  # m
+    false_reflections: float = 0.0  # spurious reflective patches per scan (glossy surfaces, safety vests), Poisson mean
+    false_patch: float = 0.1  # m: the width of one
 
 
 def beam_angles(cfg: ScannerConfig):
@@ -56,6 +58,18 @@ class SimScanner:
                             grid.origin[1] + (pick[:, 0] + 0.5) * grid.resolution]
         self.people_v = self.rng.normal(0.0, 0.5, (cfg.people, 2))
 
+    def _false_reflections(self, r, seen):
+        """Reflector flags of spurious patches: each a run of adjacent returning
+        beams `false_patch` m wide at its range, around a random returning beam."""
+        c = self.cfg
+        out = np.zeros(r.size, bool)
+        hits = np.flatnonzero(seen)
+        for _ in range(self.rng.poisson(c.false_reflections) if c.false_reflections > 0 and hits.size else 0):
+            b = hits[self.rng.integers(hits.size)]
+            half = max(int(0.5 * c.false_patch / (r[b] * c.angle_increment)), 0)
+            out[max(b - half, 0):b + half + 1] = True
+        return out & seen
+
     def scan(self, pose, t):
         c, x, y, th = self.cfg, *pose
         r = trace(self.grid, x, y, th, self.angles, c.max_range)
@@ -71,6 +85,7 @@ class SimScanner:
         marker_d = self.grid.padded_field("marker", np.inf).take(self.grid.padded_index(ex, ey))
         seen = r < c.max_range
         reflector = seen & (marker_d <= c.marker_radius + self.grid.resolution)
+        reflector |= self._false_reflections(r, seen)
         noisy = np.where(seen, np.maximum(r + c.range_sigma * self.rng.standard_normal(r.size), 0.01), 0.0)
         return {"type": "scan", "t": t, "angle_min": c.angle_min, "angle_increment": c.angle_increment,
                 "ranges": np.round(noisy, 3).tolist(), "reflector": reflector.astype(int).tolist()}

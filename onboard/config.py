@@ -219,7 +219,7 @@ class ReflectionReseed:
     reflections (onboard.reseeding.reseed_count)."""
 
     enabled: bool = True
-    fit_threshold: float = 0.3  # a tracking set scores ~0.6-0.9, a wrong one ~0 (docs/architecture.md)
+    fit_threshold: float = 0.5  # a tracking set scores ~0.6-0.9, a wrong one ~0, an alias that explains half ~0.4
     min_fraction: float = 0.0
     max_fraction: float = 0.25
     smoothing: float = 0.5

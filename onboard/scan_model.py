@@ -44,9 +44,11 @@ class ScanModelConfig:
     max_range: float = 30.0  # m
     max_beams: int = 60
     use_markers: bool = True
-    gamma: float = 2.0
+    gamma: float = 5.0  # the mixture's weight of a reflection on a marker (docs/results/markers)
     sigma_b: float = 0.1  # m
-    combination: str = "product"  # or "mixture" (see the module's docstring)
+    # "mixture" (default) or the paper's "product" (see the module's docstring): a spurious
+    # reflection (a glossy surface, a safety vest) costs the product the particles that are right
+    combination: str = "mixture"
     laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the scanner in the robot frame (m, m, rad)
 
     def validate(self):

@@ -79,7 +79,8 @@ def _scan(m, pose, angles, max_range=30.0):
     return np.array(ranges), np.array(refl)
 
 
-def test_likelihood_peaks_at_the_true_pose_and_markers_tell_where_along():
+@pytest.mark.parametrize("combination, peak", [("product", 5.0), ("mixture", 2.0)])
+def test_likelihood_peaks_at_the_true_pose_and_markers_tell_where_along(combination, peak):
     m = load_map(CORRIDOR, cache=False)
     angles = np.radians(np.arange(-135, 135.5, 4.5))
     truth = (6.0, 0.8, 0.0)  # beside the marker at (6, 0)
@@ -88,12 +89,12 @@ def test_likelihood_peaks_at_the_true_pose_and_markers_tell_where_along():
     xs = np.arange(1.0, 11.0, 0.05)
     poses = np.stack([xs, np.full_like(xs, 0.8), np.zeros_like(xs)])
     plain = scan_log_likelihood(poses, angles, ranges, refl, m, ScanModelConfig(use_markers=False, max_range=5.0))
-    marked = scan_log_likelihood(poses, angles, ranges, refl, m, ScanModelConfig(max_range=5.0))
+    marked = scan_log_likelihood(poses, angles, ranges, refl, m, ScanModelConfig(max_range=5.0, combination=combination))
     # without markers the corridor is featureless along x while its ends are out of range: a plateau
     assert np.ptp(plain[(xs > 5.2) & (xs < 6.8)]) < 1.0
     # with them the best pose is within 10 cm of the truth along the corridor
     assert abs(xs[np.argmax(marked)] - 6.0) < 0.1
-    assert marked.max() - np.median(marked) > 5.0
+    assert marked.max() - np.median(marked) > peak
 
 
 def test_simulated_scanner_sees_walls_markers_and_people():
@@ -116,32 +117,15 @@ def test_simulated_scanner_sees_walls_markers_and_people():
     assert ll[0] > ll[1]
 
 
-def _wrong_start_runs(m, use_markers, runs=10):
-    """Case 3 of the paper: the filter starts 2 m from the truth (its cloud does not
-    cover it); the robot drives 1.6 m along the corridor's middle, where its ends are
-    out of the scanner's 5 m range, past the marker at (6, 0). Converged runs."""
-    from hal.scanner_sim import ScannerConfig, SimScanner
-    from onboard.scan_localizer import ScanFilterConfig, ScanLocalizer
-
-    converged = 0
-    for seed in range(runs):
-        rng = np.random.default_rng(seed)
-        cfg = ScanFilterConfig(particles=2000, model=ScanModelConfig(max_range=5.0, use_markers=use_markers))
-        loc = ScanLocalizer(m, cfg, seed=seed)
-        scanner = SimScanner(m, ScannerConfig(max_range=5.0), seed=seed)
-        truth = np.array([5.2, 1.0, 0.0])
-        loc.reset_gaussian((3.2, 1.0, 0.0), 0.2, 0.05)
-        for k in range(32):  # 0.05 m per 10 Hz scan
-            truth[0] += 0.05 * (1 + 0.03 * rng.standard_normal())
-            loc.odometry(0.1 * (k + 1), 0.05, 0.0, 0.0)
-            e = loc.scan(scanner.scan(tuple(truth), 0.1 * (k + 1)))
-        converged += math.hypot(e.x - truth[0], e.y - truth[1]) < 0.3
-    return converged
-
-
 def test_a_marker_rescues_a_wrong_initial_estimate():
-    """With a marker seen the filter (augmented MCL) converges to the truth in at least
-    9 of 10 runs; without markers, in the featureless middle, in at most 1."""
-    m = load_map(CORRIDOR, cache=False)
-    assert _wrong_start_runs(m, True) >= 9
-    assert _wrong_start_runs(m, False) <= 1
+    """Case 3 at 2000 particles (the experiment runs 10000): starting 2 m from the
+    truth, the filter converges with markers in at least 9 of 10 runs, without in
+    at most 1."""
+    from tools.marker_experiments import CorridorSetup, run_kidnap
+    from hal.corridor_sim import CorridorSimConfig
+    from onboard.config import ScanFilterConfig
+
+    setup = CorridorSetup(str(CORRIDOR), CorridorSimConfig(), ScanFilterConfig(particles=2000,
+                                                                                model=ScanModelConfig(max_range=4.0)))
+    assert sum(run_kidnap(setup, True, seed)["converged"] for seed in range(10)) >= 9
+    assert sum(run_kidnap(setup, False, seed)["converged"] for seed in range(10)) <= 1

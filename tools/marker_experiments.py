@@ -71,8 +71,11 @@ def _filter_cfg(setup, use_markers, combination=None, gamma=None, sigma_b=None, 
     return cfg if recovery is None else dataclasses.replace(cfg, recovery=recovery)
 
 
-def _records(setup, path, seed):
-    return simulate_corridor(_grid(setup), setup.map_path, path, setup.speed, seed, setup.sim)
+def _records(setup, path, seed, false_reflections=None):
+    sim = setup.sim
+    if false_reflections is not None:
+        sim = dataclasses.replace(sim, scanner=dataclasses.replace(sim.scanner, false_reflections=false_reflections))
+    return simulate_corridor(_grid(setup), setup.map_path, path, setup.speed, seed, sim)
 
 
 def _track(loc, records):
@@ -105,14 +108,15 @@ def _draw(rng, centre, sigma):
     return tuple(float(c + s * rng.standard_normal()) for c, s in zip(centre, sigma))
 
 
-def run_gaussian(setup, use_markers, combination, gamma, sigma_b, seed, kld=False):
-    """Case 1: error per iteration from AMCL's Gaussian initialisation."""
+def run_gaussian(setup, use_markers, combination, gamma, sigma_b, seed, kld=False, false_reflections=None):
+    """Case 1: error per iteration from AMCL's Gaussian initialisation (optionally with
+    spurious reflections, a Poisson mean per scan)."""
     rng = np.random.default_rng(seed + 7919)  # the guess's error: its own stream, the same for every parameter set
     loc = ScanLocalizer(_grid(setup), _filter_cfg(setup, use_markers, combination, gamma, sigma_b, kld), seed=seed)
     start = (*GAUSSIAN_PATH[0], 0.0)
     guess = _draw(rng, start, AMCL_INITIAL_SIGMA)
     loc.reset_gaussian(guess, AMCL_INITIAL_SIGMA[0], AMCL_INITIAL_SIGMA[2])
-    steps = _track(loc, _records(setup, GAUSSIAN_PATH, seed))
+    steps = _track(loc, _records(setup, GAUSSIAN_PATH, seed, false_reflections))
     pos = [s[0] for s in steps]
     return {"position": pos, "angle": [s[1] for s in steps], "particles": [s[2] for s in steps],
             "reflectors": [s[3] for s in steps], "mean": float(np.mean(pos)), "final": pos[-1]}

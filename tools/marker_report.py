@@ -9,10 +9,13 @@ import numpy as np
 
 from tools.experiment_report import _check, _fmt_p, _plt, _pvalue, _rounded
 
-COMBINATIONS = ("product", "mixture")
-GAMMAS = (1.0, 2.0, 5.0)
+from onboard.scan_model import COMBINATIONS, ScanModelConfig
+
+GAMMAS = (1.0, 2.0, 5.0, 10.0)
 SIGMAS_B = (0.05, 0.1, 0.2)  # m
-DEFAULT_SET = ("product", 2.0, 0.1)  # ScanModelConfig's defaults: cases 2 and 3 and the KLD row use them
+_D = ScanModelConfig()
+DEFAULT_SET = (_D.combination, _D.gamma, _D.sigma_b)  # the defaults: cases 2 and 3 and the KLD row use them
+FALSE_REFLECTIONS = 1.0  # spurious reflective patches per scan in the robustness rows
 CASES = {"markers-gaussian": "gaussian", "markers-clusters": "clusters", "markers-kidnap": "kidnap"}
 MIN_GAIN_CM = 10.0  # case 1: markers must cut the mean error by this much (the paper's figure)
 
@@ -24,7 +27,7 @@ def set_key(combination, gamma, sigma_b):
 def plan_markers(name, runs, seed, quick):
     """Tasks (experiment, key, setup, function, args) for one case or all three."""
     names = list(CASES) if name == "markers" else [name]
-    gammas, sigmas = ((2.0,), (0.1,)) if quick else (GAMMAS, SIGMAS_B)
+    gammas, sigmas = ((DEFAULT_SET[1],), (DEFAULT_SET[2],)) if quick else (GAMMAS, SIGMAS_B)
     tasks = []
     for exp in names:
         for k in range(runs):
@@ -33,6 +36,10 @@ def plan_markers(name, runs, seed, quick):
                 tasks.append((exp, "none", "corridor", "run_gaussian", (False, "product", None, None, s)))
                 tasks.append((exp, "none kld", "corridor", "run_gaussian", (False, "product", None, None, s, True)))
                 tasks.append((exp, set_key(*DEFAULT_SET) + " kld", "corridor", "run_gaussian", (True, *DEFAULT_SET, s, True)))
+                for comb in COMBINATIONS:  # robustness: the default set's gamma and sigma_b, spurious reflections
+                    tasks.append((exp, f"{set_key(comb, DEFAULT_SET[1], DEFAULT_SET[2])} false", "corridor",
+                                  "run_gaussian", (True, comb, DEFAULT_SET[1], DEFAULT_SET[2], s, False,
+                                                   FALSE_REFLECTIONS)))
                 for comb in COMBINATIONS:
                     for g in gammas:
                         for sb in sigmas:
@@ -81,38 +88,58 @@ def write_marker_report(out, results, meta):
 
 def _gaussian(out, res):
     none = np.array([r["mean"] for r in res["none"]]) * 100
+    grid_keys = sorted((k for k in res if k != "none" and not k.endswith((" kld", " false"))), key=_set_order)
+    extra = sorted((k for k in res if k.endswith((" kld", " false")) and k != "none kld"), key=_set_order)
     rows = ["## Case 1: Gaussian initial pose", "",
             "AMCL's initialisation: a cloud with AMCL's default covariance (0.5 m, 0.5 m, pi/12) around the "
             "operator's guess, itself off from the truth by a draw from that covariance. Error of the estimate "
-            "per iteration; the mean is over the iterations of a run, then over runs (± the runs' sd).", "",
+            "per iteration; the mean is over the iterations of a run, then over runs (± the runs' sd). "
+            "`kld`: KLD-sampling on (AMCL's kld_err 0.01, kld_z 0.99, at most the particles above). "
+            f"`false`: {FALSE_REFLECTIONS:g} spurious reflective patch per scan on average (a glossy surface, "
+            "a safety vest), 10 cm wide, somewhere the beams hit.", "",
             "| parameter set | mean error (cm) | p | final error (cm) | mean particles |", "|---|---:|---:|---:|---:|"]
-    order = ["none", "none kld"] + sorted(k for k in res if k not in ("none", "none kld"))
-    for key in order:
+    for key in ["none", "none kld"] + grid_keys + extra:
+        if key not in res:
+            continue
         means = np.array([r["mean"] for r in res[key]]) * 100
         final = np.array([r["final"] for r in res[key]]) * 100
         particles = np.mean([np.mean(r["particles"]) for r in res[key]])
         p = _pvalue(means, none) if key != "none" else float("nan")
         rows.append(f"| {key} | {means.mean():.1f} ± {_sd(means):.1f} | {_fmt_p(p)} | "
                     f"{final.mean():.1f} ± {_sd(final):.1f} | {particles:.0f} |")
-    grid = {k: np.mean([r["mean"] for r in v]) * 100 for k, v in res.items() if "kld" not in k and k != "none"}
+    grid = {k: np.mean([r["mean"] for r in res[k]]) * 100 for k in grid_keys}
     best = min(grid, key=grid.get)
     gain = none.mean() - grid[best]
     rows += ["", f"Best parameter set: **{best}**, {grid[best]:.1f} cm against {none.mean():.1f} cm without "
-             f"markers ({gain:.1f} cm less).", ""]
-    product = {k: v for k, v in grid.items() if k.startswith("product")}
-    if len(product) > 1:
-        spread = {}
-        for k, v in product.items():
-            spread.setdefault(k.split("sigma_b=")[1], []).append(v)
-        same = max(np.ptp(v) for v in spread.values())
-        rows += [f"With the product reading, gamma is one factor per reflector beam shared by every particle, "
-                 f"so it cancels in the normalised weights: across gamma the mean errors differ by at most "
-                 f"{same:.2g} cm at each sigma_b (the runs are the same, seed for seed). The mixture reading "
-                 "is where gamma matters.", ""]
+             f"markers ({gain:.1f} cm less). The default set is {set_key(*DEFAULT_SET)}.", ""]
+    by_sigma = {}
+    for k in grid_keys:
+        if k.startswith("product"):
+            by_sigma.setdefault(k.split("sigma_b=")[1], []).append(grid[k])
+    if any(len(v) > 1 for v in by_sigma.values()):
+        same = max(np.ptp(v) for v in by_sigma.values())
+        rows += ["With the product reading gamma is one factor per reflector beam, shared by every particle, "
+                 "so it cancels in the normalised weights: across gamma the mean errors "
+                 + ("are identical" if same == 0 else f"differ by at most {same:.2g} cm")
+                 + " at each sigma_b. In the mixture reading gamma weighs a reflection on a marker against one "
+                 "on a plain wall.", ""]
+    false = {k.split()[0]: np.mean([r["mean"] for r in res[k]]) * 100 for k in extra if k.endswith(" false")}
+    if false:
+        rows += ["With spurious reflections: " + ", ".join(f"{c} {v:.1f} cm" for c, v in sorted(false.items()))
+                 + ". Under the product a reflection that lands on no marker multiplies every particle that is "
+                 "right by N(d_b; 0, sigma_b^2) with d_b metres, so one glossy surface outweighs the walls; "
+                 "under the mixture it costs nothing a wrong particle does not pay too.", ""]
     rows += ["![case 1](gaussian.png)", ""]
     _gaussian_plot(out / "gaussian.png", res, best)
     return rows, [_check(f"case 1: markers cut the mean error by at least {MIN_GAIN_CM:g} cm", gain >= MIN_GAIN_CM,
                          f"{none.mean():.1f} -> {grid[best]:.1f} cm with {best}")]
+
+
+def _set_order(key):
+    """Parameter sets in the order combination, gamma, sigma_b (numerically), suffix."""
+    parts = key.split()
+    values = dict(p.split("=") for p in parts if "=" in p)
+    return (parts[0], float(values.get("gamma", 0)), float(values.get("sigma_b", 0)), " ".join(parts[3:]))
 
 
 def _clusters(out, res):
