@@ -30,7 +30,7 @@ class CorridorBackend(Backend):
             pose = start_pose(self.grid)
         self.sim = CorridorSim(self.grid, cfg, seed, pose)
         self.command = (0.0, 0.0, 0.0)
-        self.header = corridor_header(map_path, seed, cfg, None)
+        self.header = corridor_header(map_path, seed, cfg)
         self._started = False
 
     @classmethod

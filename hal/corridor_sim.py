@@ -11,6 +11,7 @@ diameter), plus per-step slip proportional to distance and turn. One
 """
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -82,9 +83,12 @@ def drive_command(pose, target, speed, turn_gain=2.0):
     return speed * max(math.cos(bearing), 0.0), 0.0, turn_gain * float(bearing)
 
 
-def corridor_header(map_path, seed, cfg: CorridorSimConfig, scenario):
-    return {"type": "header", "t": 0.0, "version": 1, "source": "sim", "map": str(map_path), "seed": seed,
-            "scenario": scenario, "rate": cfg.scan_rate, "scanner_max_range": cfg.scanner.max_range}
+def corridor_header(map_path, seed, cfg: CorridorSimConfig, scenario=None):
+    """The log header of a corridor run; the map's path made absolute so a replay
+    from another directory finds it."""
+    header = {"type": "header", "t": 0.0, "version": 1, "source": "sim", "map": os.path.abspath(map_path),
+              "seed": seed, "rate": cfg.scan_rate, "scanner_max_range": cfg.scanner.max_range}
+    return header if scenario is None else dict(header, scenario=scenario)
 
 
 def simulate_corridor(grid, map_path, waypoints, speed=0.3, seed=0, cfg=CorridorSimConfig(), start=None):

@@ -16,6 +16,7 @@ scan and patrol.
 import dataclasses
 import json
 import math
+import os
 import sys
 
 from hal.registry import open_backend
@@ -169,6 +170,7 @@ def _build_scan(args, robot, rt, backend, map_path):
     if isinstance(header.get("rate"), (int, float)) and header["rate"] > 0:  # the scan rate of the sim or log
         rt = dataclasses.replace(rt, rate=float(header["rate"]))
     localizer = ScanLocalizer(load_map(map_path), cfg, seed=seed)
+    map_path = os.path.abspath(map_path)  # recorded so that a replay from elsewhere finds it
     static = {"map": str(map_path), "scan_config": dataclasses.asdict(cfg), "runtime": dataclasses.asdict(rt),
               "seed": seed, "version": __version__}
     telemetry = recorder = None

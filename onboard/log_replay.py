@@ -1,7 +1,8 @@
 """Run the localizer over a stream of log records (a recorded or simulated run).
 
 Pure driving logic, no file output: `replay_records` yields one `ReplayStep`
-per landmarks record, with the latest ground truth when the log has it.
+per landmarks record, with the latest ground truth when the log has it;
+`ScanLogReplay` does the same for a laser robot's log (one step per scan).
 """
 
 from dataclasses import dataclass
@@ -51,6 +52,43 @@ class LogReplay:
             self.truth = (rec["x"], rec["y"], rec["theta"])
         # other record types (joints, scans, disturbances...) are skipped
         return None
+
+
+class ScanLogReplay:
+    """A fresh ScanLocalizer fed record by record (a log whose header names a map):
+    `feed(record)` returns a ReplayStep for each scan. The truth that follows a
+    scan in a simulated log is the pose it was taken from, so the step is
+    completed by the next record when that is its truth."""
+
+    def __init__(self, grid, cfg, seed):
+        from onboard.scan_localizer import ScanLocalizer
+
+        self.localizer = ScanLocalizer(grid, cfg, seed=seed)
+        self.truth = None
+        self._pending = None  # the last scan's (t, estimate), until its truth is known
+
+    def feed(self, rec):
+        kind, out = rec["type"], None
+        if kind == "truth":
+            self.truth = (rec["x"], rec["y"], rec["theta"])
+            if self._pending is not None and self._pending[0] == rec["t"]:
+                out, self._pending = ReplayStep(*self._pending, self.truth), None
+            return out
+        if self._pending is not None:  # no truth for it at its time: the latest one
+            out, self._pending = ReplayStep(*self._pending, self.truth), None
+        if kind == "odometry":
+            self.localizer.odometry(rec["t"], rec["dx"], rec["dy"], rec["dtheta"])
+        elif kind == "scan":
+            try:
+                self._pending = (rec["t"], self.localizer.scan(rec))
+            except ValueError as e:
+                raise LogError(f"scan at t={rec['t']:.3f}: {e}") from None
+        return out
+
+    def finish(self):
+        """The last scan's step, if its truth never came."""
+        out, self._pending = (ReplayStep(*self._pending, self.truth) if self._pending else None), None
+        return out
 
 
 def replay_records(records, cfg, calibration, seed, field=None):

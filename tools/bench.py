@@ -50,6 +50,8 @@ def add_arguments(p):
                                                       "10000 particles x 60 beams, and its scaling")
     p.add_argument("--vision", action="store_true", help="vision on one 208x160 frame (fixed rendered input); "
                                                          "with --cycles N exactly N frames, with --instructions counted")
+    p.add_argument("--kld", action="store_true", help="the legged filter with KLD-sampling off and on: particles, "
+                                                     "error and time per frame on 120 s figure-8 runs")
     add_filter_options(p, seed_help="seed of the filter")
 
 
@@ -88,6 +90,8 @@ def run(args):
         return bench_vision(args)
     if args.scan:
         return bench_scan(args)
+    if args.kld:
+        return bench_kld(args, cfg)
     if args.instructions and args.cycles is None:
         return count_instructions(args, cfg)  # the counted child processes build their own input
     field, cycles = bench_input()
@@ -305,11 +309,85 @@ def bench_vision(args):
     return 0
 
 
+KLD_SEEDS = (11, 12, 13)
+SETTLE_FRAMES = 300  # the first 10 s (global localization) are left out
+
+
+def bench_kld(args, cfg):
+    """The legged filter on 120 s figure-8 runs with KLD-sampling off and on (at its
+    configured settings): mean particles, position error and time per frame, after
+    the first 10 s of global localization."""
+    from onboard.log_replay import LogReplay
+    from tools.metrics import pose_errors
+
+    field = load_field()
+    cal = simulated_calibration(field)
+    print(f"legged filter, figure-8 120 s, seeds {', '.join(map(str, KLD_SEEDS))}, after the first 10 s")
+    print(f"{'kld':>4} {'mean particles':>15} {'error cm':>9} {'ms per frame update':>20}")
+    for enabled in (False, True):
+        c = dataclasses.replace(cfg, kld=dataclasses.replace(cfg.kld, enabled=enabled))
+        counts, errors, times = [], [], []
+        for seed in KLD_SEEDS:
+            records = simulate(field, "figure-8", 120.0, seed=seed)
+            replay = LogReplay(next(records), c, cal, seed)
+            steps, n, dt = [], [], []
+            for rec in records:
+                t0 = time.perf_counter()
+                step = replay.feed(rec)
+                if step is not None:  # a camera frame: its update, and the odometry before it is cheap
+                    dt.append(time.perf_counter() - t0)
+                    steps.append(step)
+                    n.append(replay.localizer.pf.n)
+            errors.extend(pose_errors(steps)[0][SETTLE_FRAMES:])
+            counts.extend(n[SETTLE_FRAMES:])
+            times.extend(dt[SETTLE_FRAMES:])
+        print(f"{'on' if enabled else 'off':>4} {np.mean(counts):>15.0f} {100 * np.mean(errors):>9.2f} "
+              f"{1e3 * np.median(times):>20.3f}")
+    return 0
+
+
 SCAN_BUDGET_MS = 20.0  # one update at 10000 particles x 60 beams
 
 
+def _median_ms(fn, repeats):
+    """Median wall clock of fn() in ms, after one warm-up call."""
+    fn()
+    t = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        t.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(t))
+
+
+def _scan_update_ms(grid, kld):
+    """Median ms of ScanLocalizer.scan on a simulated drive along the corridor, after
+    its first 20 updates, and the particle count then."""
+    from hal.corridor_sim import CorridorSimConfig, simulate_corridor
+    from onboard.config import ScanFilterConfig
+    from onboard.scan_localizer import ScanLocalizer
+
+    cfg = ScanFilterConfig()
+    cfg = dataclasses.replace(cfg, kld=dataclasses.replace(cfg.kld, enabled=kld),
+                              model=dataclasses.replace(cfg.model, max_range=4.0))
+    loc = ScanLocalizer(grid, cfg, seed=INPUT_SEED)
+    loc.reset_gaussian((2.0, 1.0, 0.0), 0.2, 0.1)
+    times = []
+    for rec in simulate_corridor(grid, "corridor", [(2.0, 1.0), (10.0, 1.0)], seed=INPUT_SEED, cfg=CorridorSimConfig()):
+        if rec["type"] == "odometry":
+            loc.odometry(rec["t"], rec["dx"], rec["dy"], rec["dtheta"])
+        elif rec["type"] == "scan":
+            before = loc.updates
+            t0 = time.perf_counter()
+            loc.scan(rec)
+            if loc.updates > before:
+                times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times[20:])), loc.pf.n
+
+
 def bench_scan(args):
-    """Wall clock of scan_log_likelihood on the corridor map, particles x beams."""
+    """Wall clock of the laser sensor model on the corridor map, particles x beams,
+    and of one whole scan update of the localizer at 10000 x 60."""
     from onboard.occupancy_map import load_map
     from onboard.scan_model import ScanModelConfig, scan_log_likelihood
 
@@ -317,22 +395,22 @@ def bench_scan(args):
     rng = np.random.default_rng(INPUT_SEED)
     angles = np.radians(np.arange(-135.0, 135.5, 0.5))  # the S300's 541 beams
     ranges = rng.uniform(0.3, 6.0, angles.size)
-    reflector = rng.random(angles.size) < 0.05
-    print("laser likelihood field with the marker correction, corridor map (median of 15 updates)")
+    reflector = np.zeros(angles.size, bool)
+    reflector[100:120] = reflector[400:415] = True  # two markers in view, ~20 beams each: 2 marker beams
+    print("laser likelihood field with the marker correction, corridor map (median of 15 updates);")
+    print("beams: the evenly spaced ones, plus one per marker seen (2 here)")
     print(f"{'particles':>9} {'beams':>5} {'ms':>8} {'ns per particle-beam':>21}")
     rows = []
     for n, beams in ((1000, 60), (10000, 30), (10000, 60), (10000, 120), (20000, 60)):
         poses = np.stack([rng.uniform(0.5, 11.5, n), rng.uniform(0.3, 1.7, n), rng.uniform(-np.pi, np.pi, n)])
         cfg = ScanModelConfig(max_beams=beams)
-        scan_log_likelihood(poses, angles, ranges, reflector, grid, cfg)  # warm up
-        t = []
-        for _ in range(15):
-            t0 = time.perf_counter()
-            scan_log_likelihood(poses, angles, ranges, reflector, grid, cfg)
-            t.append(time.perf_counter() - t0)
-        ms = 1e3 * float(np.median(t))
+        ms = _median_ms(lambda: scan_log_likelihood(poses, angles, ranges, reflector, grid, cfg), 15)
         rows.append((n, beams, ms))
-        print(f"{n:>9} {beams:>5} {ms:>8.2f} {1e6 * ms / (n * beams):>21.1f}")
+        print(f"{n:>9} {beams:>5} {ms:>8.2f} {1e6 * ms / (n * (beams + 2)):>21.1f}")
     at = next(ms for n, b, ms in rows if (n, b) == (10000, 60))
     print(f"10000 x 60: {at:.2f} ms (budget {SCAN_BUDGET_MS:g} ms)")
+    print("one whole scan update (model, weights, resampling, recovery, estimate), tracking in the corridor:")
+    for kld in (False, True):
+        ms, n = _scan_update_ms(grid, kld)
+        print(f"  KLD-sampling {'on ' if kld else 'off'}: {ms:.2f} ms at {n} particles (of at most 10000)")
     return 0

@@ -184,7 +184,7 @@ def run(args):
         from tools.marker_report import write_marker_report
 
         corridor = setups["corridor"]
-        meta.update(map=corridor.map_path, particles=corridor.filter.particles, max_range=args.max_range,
+        meta.update(map=os.path.relpath(corridor.map_path), particles=corridor.filter.particles, max_range=args.max_range,
                     speed=corridor.speed)
         checks = write_marker_report(out, results, meta)
     else:
