@@ -237,3 +237,30 @@ def test_marker_experiment_bad_options(tmp_path, capsys):
     assert "--particles" in capsys.readouterr().err
     assert main(["experiment", "markers", "--map", str(tmp_path / "no.yaml"), "--out", str(tmp_path)]) == 2
     assert "cannot read" in capsys.readouterr().err
+
+
+def test_the_laser_robot_config_is_the_defaults():
+    from onboard.config import load_robot_config
+
+    robot = load_robot_config(Path(__file__).resolve().parents[1] / "configs" / "pma0.toml")
+    assert robot.scan == ScanFilterConfig()
+    assert robot.runtime.task == "patrol" and robot.runtime.hal.startswith("sim://?map=")
+
+
+def test_offline_replay_of_a_laser_log(tmp_path, capsys):
+    from onboard.logformat import LogWriter
+    from tools.cli import main
+
+    log = tmp_path / "c.log"
+    with LogWriter(log) as w:
+        for rec in simulate_corridor(load_map(CORRIDOR), CORRIDOR, [(2.0, 1.0), (8.0, 1.0)], seed=5):
+            w.write(rec)
+    out = tmp_path / "est.jsonl"
+    assert main(["replay", str(log), "--particles", "3000", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "scans" in printed and "position error mean" in printed
+    lines = out.read_text().splitlines()
+    assert len(lines) == sum(1 for r in simulate_corridor(load_map(CORRIDOR), CORRIDOR, [(2.0, 1.0), (8.0, 1.0)],
+                                                          seed=5) if r["type"] == "scan")
+    last = json.loads(lines[-1])
+    assert abs(last["x"] - 8.0) < 0.3
