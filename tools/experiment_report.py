@@ -192,6 +192,13 @@ def _plt():
     return plt
 
 
+def _save(fig, path):
+    """Lay out, write (PNG, 100 dpi) and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    _plt().close(fig)
+
+
 def _boxplot(path, rows, cols, title):
     plt = _plt()
     fig, axes = plt.subplots(1, len(cols), figsize=(5 * len(cols), 4))
@@ -202,9 +209,7 @@ def _boxplot(path, rows, cols, title):
         ax.set_ylabel(label)
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _recovery_plot(path, rec):
@@ -228,6 +233,4 @@ def _recovery_plot(path, rec):
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("mean position error (cm)")
     axes[1].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)

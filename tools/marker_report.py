@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from tools.experiment_report import _check, _fmt_p, _plt, _pvalue, _rounded
+from tools.experiment_report import _check, _fmt_p, _plt, _pvalue, _rounded, _save
 
 from onboard.scan_model import COMBINATIONS, ScanModelConfig
 
@@ -219,9 +219,7 @@ def _gaussian_plot(path, res, best):
     ax.set_title("case 1: Gaussian initial pose")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _clusters_plot(path, res):
@@ -235,9 +233,7 @@ def _clusters_plot(path, res):
     ax.set_title("case 2: weight of the correct cluster over the next")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _kidnap_plot(path, res):
@@ -250,6 +246,4 @@ def _kidnap_plot(path, res):
         ax.set_xlabel("iteration (0.2 m each)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("position error (cm)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
