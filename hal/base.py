@@ -3,8 +3,9 @@ log-format records (docs/log-format.md) and takes the loop's commands.
 
 - `poll()`: the records that arrived since the last call, in time order, never
   blocking: `odometry` (robot-frame increments), `joints` (head pan/tilt and
-  leg angles by name, rad), `landmarks` (one per camera frame), and `truth`
-  from simulators. An empty list means nothing new.
+  leg angles by name, rad), `landmarks` (one per camera frame) or `frame`
+  (camera images), `scan` (range scanners: beam angles, ranges, reflector
+  flags), and `truth` from simulators. An empty list means nothing new.
 - `walk(vx, vy, vtheta)` (m/s, m/s, rad/s, robot frame) and `head(pan, tilt)`
   (rad): commands, latest wins.
 - `status()`: a flat map of counters (frames, errors, reconnects...) for telemetry.

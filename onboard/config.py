@@ -174,6 +174,23 @@ class KldConfig:
 
 
 @dataclass(frozen=True)
+class AugmentedMclConfig:
+    """Augmented MCL's recovery (Thrun, Burgard and Fox, Probabilistic Robotics,
+    table 8.3; AMCL's recovery_alpha_slow / _fast): w_slow and w_fast smooth the
+    filter's per-measurement likelihood (log space) with weights alpha_slow and
+    alpha_fast; each update, particles are replaced by random poses with
+    probability max(0, 1 - w_fast / w_slow)."""
+
+    enabled: bool = False
+    alpha_slow: float = 0.001
+    alpha_fast: float = 0.1
+
+    def validate(self):
+        if not (0 <= self.alpha_slow <= 1 and 0 <= self.alpha_fast <= 1):
+            raise ValueError("alpha_slow and alpha_fast must be in [0, 1]")
+
+
+@dataclass(frozen=True)
 class FilterConfig:
     """Everything the localizer needs besides the field and the calibration."""
 
@@ -188,6 +205,7 @@ class FilterConfig:
     reseed: ReseedConfig = field(default_factory=ReseedConfig)
     estimate: EstimateConfig = field(default_factory=EstimateConfig)
     kld: KldConfig = field(default_factory=KldConfig)
+    augmented: AugmentedMclConfig = field(default_factory=AugmentedMclConfig)  # off: reseeding recovers
 
     def validate(self):
         if not 1 <= self.particles <= 1_000_000:
@@ -237,9 +255,7 @@ class ScanFilterConfig:
     particles: int = 10000
     motion: MotionNoise = field(default_factory=MotionNoise)
     model: ScanModelConfig = field(default_factory=ScanModelConfig)
-    alpha_slow: float = 0.001  # smoothing of the long-term likelihood average
-    alpha_fast: float = 0.1  # and of the short-term one
-    recovery: bool = True  # augmented MCL's random injection
+    augmented: AugmentedMclConfig = field(default_factory=lambda: AugmentedMclConfig(enabled=True))
     estimate: EstimateConfig = field(default_factory=lambda: EstimateConfig(cluster_cell=0.5))
     # AMCL's kld_err and kld_z when enabled; `particles` is then the maximum
     kld: KldConfig = field(default_factory=lambda: KldConfig(err=0.01))
@@ -252,8 +268,6 @@ class ScanFilterConfig:
         if self.particles < 1:
             raise ValueError("particles must be >= 1")
         _nonneg(self, "clearance")
-        if not (0 <= self.alpha_slow <= 1 and 0 <= self.alpha_fast <= 1):
-            raise ValueError("alpha_slow and alpha_fast must be in [0, 1]")
         self.reseed.validate()
         if self.update_min_d < 0 or self.update_min_a < 0:
             raise ValueError("update_min_d and update_min_a must be >= 0")

@@ -8,6 +8,7 @@ sensor update + capped step (eqs. 4-6, DST) -> reseed -> resample (eq. 3) ->
 estimate. Odometry (`odometry`) moves particles and history between frames.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ from onboard.distance_correction import IDENTITY
 from onboard.field import is_landmark_id
 from onboard.landmark_history import LandmarkHistory
 from onboard.landmark_model import observation_likelihood
-from onboard.particle_filter import ParticleFilter
+from onboard.particle_filter import AugmentedMcl, ParticleFilter
 from onboard.reseeding import reseed_count, triangulate
 
 MAX_DT = 1.0  # s: a larger gap between odometry records (clock jump) counts as this
@@ -42,6 +43,7 @@ class LocalizerStats:
     observations: int = 0
     rejected_observations: int = 0  # unknown landmark or unusable values
     reseeded: int = 0
+    injected: int = 0  # augmented MCL's random poses
 
 
 class Localizer:
@@ -58,6 +60,7 @@ class Localizer:
         self.unique = np.array([lm.unique for lm in field.landmarks])
         self.look_alikes = [field.look_alikes(i) for i in range(len(field.landmarks))]
         self.fit = 1.0  # smoothed per-observation likelihood of the particle set
+        self.augmented = AugmentedMcl(cfg.augmented) if cfg.augmented.enabled else None
         self.last_odometry_t = None
         self.stats = LocalizerStats()
         self.pf.reset_uniform()
@@ -99,6 +102,8 @@ class Localizer:
             a = self.cfg.reseed.smoothing
             self.fit = (1.0 - a) * self.fit + a * frame_fit
             self._reseed(obs)
+            if self.augmented is not None:
+                self._inject(obs, self.augmented.injection_probability(math.log(max(frame_fit, 1e-300))))
             self.pf.resample()
         return self.estimate()
 
@@ -114,7 +119,7 @@ class Localizer:
         """Counters for the runtime's stats."""
         s = self.stats
         return {"observations": s.observations, "rejected_observations": s.rejected_observations,
-                "reseeded": s.reseeded, "particles": self.pf.n}
+                "reseeded": s.reseeded, "injected": s.injected, "particles": self.pf.n}
 
     # -- internals ------------------------------------------------------------
     def _arrays(self, observations):
@@ -181,6 +186,17 @@ class Localizer:
         likelihood, _ = self._likelihood(poses, obs)
         self.pf.replace_least_probable(poses, likelihood, self.cfg.capped_step)
         self.stats.reseeded += poses.shape[1]
+
+    def _inject(self, obs, probability):
+        """Augmented MCL: a binomial(n, probability) draw of the least probable particles
+        become random poses on the carpet, through the capped step like reseeded ones."""
+        k = int(self.rng.binomial(self.pf.n, min(probability, 1.0)))
+        if k == 0:
+            return
+        poses = self.pf.uniform_poses(k)
+        likelihood, _ = self._likelihood(poses, obs)
+        self.pf.replace_least_probable(poses, likelihood, self.cfg.capped_step)
+        self.stats.injected += k
 
     def _reseed_inputs(self, obs):
         """Unique landmarks to triangulate from: this frame's, or with HST the merged

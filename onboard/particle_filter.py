@@ -7,6 +7,8 @@ the capped-step update, resampling, replacement (the reseeding hook) and
 the estimate.
 """
 
+import math
+
 import numpy as np
 
 from onboard.angles import wrap_angle
@@ -76,6 +78,25 @@ def kld_resample(pose, weights, rng, cfg, n_max):
     return idx[: int(np.argmax(enough)) + 1] if enough.any() else idx
 
 
+class AugmentedMcl:
+    """Augmented MCL's recovery trigger (Probabilistic Robotics, table 8.3), in log
+    space: `injection_probability(log_w)` takes an update's per-measurement log
+    likelihood and returns max(0, 1 - w_fast / w_slow)."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.w_slow = self.w_fast = None
+
+    def injection_probability(self, log_w):
+        if not math.isfinite(log_w):
+            return 0.0
+        if self.w_slow is None:
+            self.w_slow = self.w_fast = log_w
+        self.w_slow += self.cfg.alpha_slow * (log_w - self.w_slow)
+        self.w_fast += self.cfg.alpha_fast * (log_w - self.w_fast)
+        return max(0.0, 1.0 - math.exp(min(self.w_fast - self.w_slow, 0.0)))
+
+
 class ParticleFilter:
     """A particle set and the operations of one MCL cycle."""
 
@@ -103,12 +124,14 @@ class ParticleFilter:
     def reset_uniform(self):
         """Uniform prior over the carpet, every heading."""
         self._full_size()
-        xmin, xmax, ymin, ymax = self.carpet
-        u = self.rng.random((3, self.n))
-        self.pose[0] = xmin + (xmax - xmin) * u[0]
-        self.pose[1] = ymin + (ymax - ymin) * u[1]
-        self.pose[2] = np.pi * (2.0 * u[2] - 1.0)
+        self.pose[:] = self.uniform_poses(self.n)
         self.p[:] = self.initial_probability
+
+    def uniform_poses(self, k):
+        """k poses uniform over the carpet, every heading: (3, k)."""
+        xmin, xmax, ymin, ymax = self.carpet
+        u = self.rng.random((3, k))
+        return np.vstack([xmin + (xmax - xmin) * u[0], ymin + (ymax - ymin) * u[1], np.pi * (2.0 * u[2] - 1.0)])
 
     def reset_gaussian(self, x, y, theta, sigma_xy, sigma_theta):
         """A Gaussian cloud around a known pose."""

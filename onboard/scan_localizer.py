@@ -23,7 +23,7 @@ import numpy as np
 from onboard.angles import wrap_angle
 from onboard.config import ScanFilterConfig
 from onboard.estimate import best_cluster_estimate
-from onboard.particle_filter import ParticleFilter, log_mean_exp
+from onboard.particle_filter import AugmentedMcl, ParticleFilter, log_mean_exp
 from onboard.reseeding import reseed_count
 from onboard.scan_model import marker_beams, marker_fit, scan_log_likelihood, used_beams
 
@@ -63,7 +63,7 @@ class ScanLocalizer:
                                  initial_probability=1.0 / cfg.particles, kld=cfg.kld)
         self.standable = grid.standable(cfg.clearance)  # where recovery poses go
         self.free = np.argwhere(self.standable)
-        self.w_slow = self.w_fast = None
+        self.augmented = AugmentedMcl(cfg.augmented)
         self.injected = 0  # augmented MCL's random poses
         self.reseeded = 0  # poses drawn from reflections
         self.marker_fit = 1.0  # smoothed
@@ -125,13 +125,10 @@ class ScanLocalizer:
             if c.model.use_markers and c.reseed.enabled else float("nan")
         if math.isfinite(fit):
             self.marker_fit += c.reseed.smoothing * (fit - self.marker_fit)
-        if self.w_slow is None:
-            self.w_slow = self.w_fast = w_avg
-        self.w_slow += c.alpha_slow * (w_avg - self.w_slow)  # smoothed in log space
-        self.w_fast += c.alpha_fast * (w_avg - self.w_fast)
+        p_inject = self.augmented.injection_probability(w_avg)
         self.pf.resample_uniform()
-        if c.recovery:
-            self._inject(max(0.0, 1.0 - math.exp(min(self.w_fast - self.w_slow, 0.0))))  # per-beam ratio
+        if c.augmented.enabled:
+            self._inject(p_inject)
         if math.isfinite(fit):
             self._reseed(angles, ranges, reflector)
         self._estimate = self.estimate()

@@ -107,3 +107,19 @@ def test_indistinguishable_markers_help_the_legged_filter():
         means.append(np.mean([errors(f, FilterConfig(), cal, "figure-8", 60.0, seed)[0][300:].mean()
                               for seed in (1, 2, 3)]))
     assert means[1] < 0.7 * means[0]
+
+
+def test_augmented_mcl_recovers_the_legged_filter_without_reseeding(field, calibration):
+    """AMCL parity (issue 7): with landmark reseeding off, augmented MCL's random
+    injection is what brings a kidnapped filter back."""
+    import dataclasses
+
+    from onboard.config import AugmentedMclConfig
+
+    base = FilterConfig()
+    off = dataclasses.replace(base, reseed=dataclasses.replace(base.reseed, enabled=False))
+    on = dataclasses.replace(off, augmented=AugmentedMclConfig(enabled=True))
+    kw = dict(disturbance="kidnap", every=30.0)
+    without = np.mean(errors(field, off, calibration, "figure-8", 120.0, 21, **kw)[0])
+    with_augmented = np.mean(errors(field, on, calibration, "figure-8", 120.0, 21, **kw)[0])
+    assert with_augmented < 0.6 * without

@@ -63,12 +63,11 @@ def _grid(setup):
     return _GRIDS[setup.map_path]
 
 
-def _filter_cfg(setup, use_markers, combination=None, gamma=None, sigma_b=None, kld=False, recovery=None):
+def _filter_cfg(setup, use_markers, combination=None, gamma=None, sigma_b=None, kld=False):
     m = setup.filter.model
     model = dataclasses.replace(m, use_markers=use_markers, combination=combination or m.combination,
                                 gamma=gamma or m.gamma, sigma_b=sigma_b or m.sigma_b)
-    cfg = dataclasses.replace(setup.filter, model=model, kld=dataclasses.replace(setup.filter.kld, enabled=kld))
-    return cfg if recovery is None else dataclasses.replace(cfg, recovery=recovery)
+    return dataclasses.replace(setup.filter, model=model, kld=dataclasses.replace(setup.filter.kld, enabled=kld))
 
 
 def _records(setup, path, seed, false_reflections=None):
@@ -141,7 +140,9 @@ def run_clusters(setup, use_markers, seed):
     rng = np.random.default_rng(seed)
     start = (*CLUSTER_PATH[0], 0.0)
     centres = [start, mirror(start), (start[0] + CLUSTER_SHIFT, start[1], start[2])]
-    loc = ScanLocalizer(grid, dataclasses.replace(cfg, recovery=False), seed=seed)
+    no_recovery = dataclasses.replace(cfg, augmented=dataclasses.replace(cfg.augmented, enabled=False),
+                                      reseed=dataclasses.replace(cfg.reseed, enabled=False))
+    loc = ScanLocalizer(grid, no_recovery, seed=seed)  # only its particle set is used
     n = loc.pf.n // 3
     loc.pf.pose = np.hstack([np.array(c)[:, None] + np.array(CLUSTER_SIGMA)[:, None] * rng.standard_normal((3, n))
                              for c in centres])
