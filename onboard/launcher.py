@@ -23,11 +23,11 @@ from hal.registry import open_backend
 from onboard import __version__
 from onboard.config import ODOMETRY_SOURCES, TASKS, FilterConfig, ScanFilterConfig, load_robot_config
 from onboard.distance_correction import calibration_from_dict, load_calibration
-from onboard.errors import LeggedMclError, LogError
+from onboard.errors import LeggedMclError
 from onboard.field import load_field
 from onboard.leg_odometry import LegGeometry
 from onboard.localizer import Localizer
-from onboard.log_replay import field_from_header
+from onboard.log_replay import field_from_header, recorded
 from onboard.logformat import LOG_VERSION
 from onboard.tomlconf import from_table
 
@@ -66,17 +66,6 @@ def _runtime_config(robot, args):
     return dataclasses.replace(rt, **changes)
 
 
-def _recorded(header, key, build):
-    """A setting recorded in a replayed log's header, or None."""
-    value = header.get(key)
-    if value is None:
-        return None
-    try:
-        return build(value)
-    except LeggedMclError as e:
-        raise LogError(f"log header: {key}: {e}") from None
-
-
 def build(args):
     """The Runtime with its backend, telemetry and recorder opened, and the one-line
     warnings to print: (runtime, warnings)."""
@@ -110,14 +99,14 @@ def build(args):
     if replaying:  # the recorded run's field, and its settings unless given here
         field = field_from_header(header, where=f"{rt.hal}: header")
         if args.config is None:
-            cfg = _recorded(header, "config", lambda v: from_table(FilterConfig, v, "config")) or cfg
+            cfg = recorded(header, "config", lambda v: from_table(FilterConfig, v, "config")) or cfg
         if args.calibration is None and not rt.calibration:
-            cal = _recorded(header, "calibration", lambda v: calibration_from_dict({"calibration": v}, "calibration")) or cal
+            cal = recorded(header, "calibration", lambda v: calibration_from_dict({"calibration": v}, "calibration")) or cal
         if seed is None and isinstance(header.get("localizer_seed"), int):
             seed = header["localizer_seed"]
         if args.config is None and header.get("odometry") in ODOMETRY_SOURCES:  # as the recorded run did
             rt = dataclasses.replace(rt, odometry=header["odometry"])
-            legs = _recorded(header, "legs", lambda v: from_table(LegGeometry, v, "legs")) or legs
+            legs = recorded(header, "legs", lambda v: from_table(LegGeometry, v, "legs")) or legs
     seed = seed or 0
     localizer = Localizer(field, cfg, cal, seed=seed)
     static = {"field": field.to_dict(), "config": dataclasses.asdict(cfg), "runtime": dataclasses.asdict(rt),
@@ -161,7 +150,7 @@ def _build_scan(args, robot, rt, backend, map_path):
     cfg, seed = robot.scan, args.seed
     if rt.hal.startswith("replay:"):  # the recorded run's settings unless given here
         if args.config is None:
-            cfg = _recorded(header, "scan_config", lambda v: from_table(ScanFilterConfig, v, "scan_config")) or cfg
+            cfg = recorded(header, "scan_config", lambda v: from_table(ScanFilterConfig, v, "scan_config")) or cfg
         if seed is None and isinstance(header.get("localizer_seed"), int):
             seed = header["localizer_seed"]
     seed = seed or 0

@@ -7,7 +7,7 @@ per landmarks record, with the latest ground truth when the log has it;
 
 from dataclasses import dataclass
 
-from onboard.errors import ConfigError, LogError
+from onboard.errors import ConfigError, LeggedMclError, LogError
 from onboard.field import field_from_dict, load_field
 from onboard.localizer import Localizer
 from onboard.vision import CameraReader
@@ -30,6 +30,34 @@ def field_from_header(header, where="header"):
         raise LogError(f"{where}: {e}") from None
 
 
+def recorded(header, key, build):
+    """A setting recorded in a log's header (by the runtime's recorder), built by
+    `build`, or None when absent; a bad one is a LogError naming the key."""
+    value = header.get(key)
+    if value is None:
+        return None
+    try:
+        return build(value)
+    except LeggedMclError as e:
+        raise LogError(f"log header: {key}: {e}") from None
+
+
+def recorded_settings(header):
+    """What a runtime-recorded header says the robot ran: `config` (FilterConfig),
+    `calibration`, `scan_config` (ScanFilterConfig), `seed`; None for each it lacks."""
+    from onboard.config import FilterConfig, ScanFilterConfig
+    from onboard.distance_correction import calibration_from_dict
+    from onboard.tomlconf import from_table
+
+    seed = header.get("localizer_seed")
+    return {
+        "config": recorded(header, "config", lambda v: from_table(FilterConfig, v, "config")),
+        "calibration": recorded(header, "calibration", lambda v: calibration_from_dict({"calibration": v}, "calibration")),
+        "scan_config": recorded(header, "scan_config", lambda v: from_table(ScanFilterConfig, v, "scan_config")),
+        "seed": seed if isinstance(seed, int) and not isinstance(seed, bool) else None,
+    }
+
+
 class LogReplay:
     """A fresh Localizer fed record by record: `feed(record)` returns a ReplayStep
     for each landmarks record, None for the others. The field is the header's
@@ -40,6 +68,7 @@ class LogReplay:
         self.localizer = Localizer(self.field, cfg, calibration, seed=seed)
         self.camera = CameraReader(self.field, vision)  # for logs of camera frames
         self.truth = None
+        self.observations = []  # the last camera frame's
 
     def feed(self, rec):
         kind = rec["type"]
@@ -47,6 +76,7 @@ class LogReplay:
             self.localizer.odometry(rec["t"], rec["dx"], rec["dy"], rec["dtheta"])
         elif kind in ("landmarks", "frame"):
             observations = self.camera.observations(rec) or []  # a malformed frame: a frame without sightings
+            self.observations = observations
             return ReplayStep(rec["t"], self.localizer.landmarks(rec["t"], observations), self.truth)
         elif kind == "truth":
             self.truth = (rec["x"], rec["y"], rec["theta"])

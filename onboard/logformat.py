@@ -131,6 +131,9 @@ def validate_record(rec, index):
         for i, r in enumerate(ranges):
             if isinstance(r, bool) or not isinstance(r, (int, float)) or not r >= 0:
                 raise LogError(f"{where}: ranges[{i}] must be a number >= 0 (m), got {r!r}")
+    elif kind == "stats":
+        if not isinstance(rec.get("stats"), dict):
+            raise LogError(f"{where}: field 'stats' must be a map")
     elif kind == "joints":
         joints = rec.get("joints")
         if not isinstance(joints, dict):

@@ -6,8 +6,9 @@ One `cycle()`:
   filter     odometry -> localizer.odometry, landmarks -> localizer.landmarks,
              scans -> localizer.scan (a ScanLocalizer: laser localization in a map)
   behaviour  the task's walk command and the head scanner's pan -> backend
-  telemetry  pose every cycle; particles, stats and static at their rates
-  recording  every HAL record into the recorder's queue (never blocks)
+  telemetry  pose (and truth when known) every cycle; particles, stats and static at their rates
+  recording  every HAL record into the recorder's queue (never blocks), and a
+             `stats` record at the stats rate
 `run()` paces cycles with `FixedRate` (absolute deadlines, overruns skipped),
 runs the garbage collector in the slack after a cycle instead of inside one,
 and stops on `stop()`, SIGINT/SIGTERM (see `install_signal_handlers`) or when
@@ -99,13 +100,20 @@ class Runtime:
         self.backend.head(self.head.pan(now))
         marks.append(time.perf_counter())
 
+        stats = None
+        if now >= self._next_stats and (self.telemetry is not None or self.recorder is not None):
+            self._next_stats = now + 1.0 / self.cfg.stats_rate
+            stats = self.stats()
         if self.telemetry is not None:
-            self._publish(now, frame)
+            self._publish(now, frame, stats)
         marks.append(time.perf_counter())
 
         if self.recorder is not None:
-            for rec in records:  # what the HAL delivered, frames included
-                self.recorder.put(rec)
+            for rec in records:  # what the HAL delivered, frames included (a replayed log's stats are not ours)
+                if not (isinstance(rec, dict) and rec.get("type") == "stats"):
+                    self.recorder.put(rec)
+            if stats is not None:  # the loop's own timing, for viewers and plots of the log
+                self.recorder.put({"type": "stats", "t": self.sensor_t, "stats": stats})
         marks.append(time.perf_counter())
 
         for stage, a, b in zip(STAGES, marks, marks[1:]):
@@ -170,17 +178,18 @@ class Runtime:
         if self.estimates is not None:
             self.estimates.append((t, estimate.x, estimate.y, estimate.theta))
 
-    def _publish(self, now, frame):
+    def _publish(self, now, frame, stats):
         tel, cfg, t = self.telemetry, self.cfg, self.sensor_t
         tel.publish("pose", pose_payload(self.estimate, self.cycles), t)
+        if self.truth is not None:  # a simulator's (or a replayed log's) ground truth
+            tel.publish("truth", dict(zip(("x", "y", "theta"), self.truth)), t)
         if frame is not None:
             tel.publish("observations", observations_payload(frame, self.field.index), t)
         if now >= self._next_particles:
             self._next_particles = now + 1.0 / cfg.particles_rate
             tel.publish("particles", particles_payload(self.loc.pf.pose, self.loc.pf.p, cfg.particles_count), t)
-        if now >= self._next_stats:
-            self._next_stats = now + 1.0 / cfg.stats_rate
-            tel.publish("stats", self.stats(), t)
+        if stats is not None:
+            tel.publish("stats", stats, t)
         if self.last_frame is not None and now >= self._next_thumbnail:
             self._next_thumbnail = now + 1.0 / cfg.thumbnail_rate
             frame, _, _ = frame_from_record(self.last_frame)

@@ -16,7 +16,7 @@ import zmq
 from onboard.errors import ConfigError
 
 SCHEMA_VERSION = 1
-TOPICS = ("pose", "particles", "observations", "stats", "static")  # and "thumbnail" when vision runs
+TOPICS = ("pose", "particles", "observations", "stats", "static", "truth")  # and "thumbnail" when vision runs; truth when known
 
 
 class Telemetry:
@@ -58,7 +58,7 @@ def pose_payload(estimate, cycle):
     e = estimate
     return {"x": float(e.x), "y": float(e.y), "theta": float(e.theta), "confidence": float(e.confidence),
             "sigma_x": float(np.sqrt(max(e.cov[0, 0], 0.0))), "sigma_y": float(np.sqrt(max(e.cov[1, 1], 0.0))),
-            "sigma_theta": float(np.sqrt(max(e.cov[2, 2], 0.0))), "cycle": cycle}
+            "sigma_theta": float(np.sqrt(max(e.cov[2, 2], 0.0))), "cov_xy": float(e.cov[0, 1]), "cycle": cycle}
 
 
 def particles_payload(pose, p, count):

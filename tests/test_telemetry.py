@@ -3,6 +3,7 @@ that never reads, cannot slow the loop."""
 
 import time
 
+import msgpack
 import numpy as np
 import zmq
 
@@ -60,6 +61,42 @@ def test_a_subscriber_receives_and_decodes_every_topic(field):
     assert len(particles["x"]) == 100 and particles["n"] == 400
     assert all(isinstance(v, (int, float)) for v in got["stats"][-1][0].values())  # plottable as it is
     assert got["static"][0][0]["field"]["name"] == "paper"
+    truth, _ = got["truth"][-1]
+    assert set(truth) == {"x", "y", "theta", "schema"}
+
+
+def _plottable(value):
+    number = (int, float)
+    return (isinstance(value, number) and not isinstance(value, bool)) or (
+        isinstance(value, list) and all(isinstance(v, number) and not isinstance(v, bool) for v in value))
+
+
+def test_plottable_topics_are_flat_maps_of_numbers_for_plotjuggler(field):
+    """PlotJuggler's ZMQ subscriber with its msgpack parser: three frames, the third
+    the time as ASCII float seconds, and payloads of numbers and lists of numbers
+    (no raw bytes, no nesting) on every topic but `static`."""
+    tel = Telemetry("tcp://127.0.0.1:*", hwm=1000)
+    sub = zmq.Context.instance().socket(zmq.SUB)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.setsockopt(zmq.RCVHWM, 10000)
+    sub.connect(tel.endpoint)
+    sub.setsockopt(zmq.SUBSCRIBE, b"")
+    time.sleep(0.3)
+    _runtime(field, tel).run(cycles=60)
+    seen = set()
+    while sub.poll(200):
+        frames = sub.recv_multipart()
+        assert len(frames) == 3
+        topic = frames[0].decode("ascii")
+        float(frames[2].decode("ascii"))  # ASCII float seconds
+        payload = msgpack.unpackb(frames[1], raw=False)
+        seen.add(topic)
+        if topic != "static":
+            bad = {k: v for k, v in payload.items() if not _plottable(v)}
+            assert not bad, (topic, bad)
+    sub.close(0)
+    tel.close()
+    assert {"pose", "particles", "observations", "stats", "truth"} <= seen
 
 
 def _telemetry_stage_ms(field, telemetry, cycles=300):

@@ -7,7 +7,8 @@ import sys
 from onboard import __version__
 from onboard.errors import LeggedMclError
 
-from tools import bench, calib_cmd, demo, experiment_cmd, fake_controller, listen_cmd, replay_cmd, run_cmd, sim_cmd
+from tools import (bench, calib_cmd, demo, experiment_cmd, export_cmd, fake_controller, listen_cmd, plot_cmd, replay_cmd,
+                   run_cmd, sim_cmd, view_cmd)
 
 COMMANDS = {
     "demo": demo,
@@ -19,6 +20,9 @@ COMMANDS = {
     "run": run_cmd,
     "listen": listen_cmd,
     "fake-controller": fake_controller,
+    "view": view_cmd,
+    "export": export_cmd,
+    "plot": plot_cmd,
 }
 
 
