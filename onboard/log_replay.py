@@ -95,6 +95,7 @@ class ScanLogReplay:
 
         self.localizer = ScanLocalizer(grid, cfg, seed=seed)
         self.truth = None
+        self.last_scan = None  # the last scan record fed
         self._pending = None  # the last scan's (t, estimate), until its truth is known
 
     def feed(self, rec):
@@ -109,6 +110,7 @@ class ScanLogReplay:
         if kind == "odometry":
             self.localizer.odometry(rec["t"], rec["dx"], rec["dy"], rec["dtheta"])
         elif kind == "scan":
+            self.last_scan = rec
             try:
                 self._pending = (rec["t"], self.localizer.scan(rec))
             except ValueError as e:

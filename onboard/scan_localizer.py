@@ -17,7 +17,9 @@ heading, placed at the beam's range from it), kept where the robot can stand.
 Augmented MCL alone cannot do this for a filter that starts wrong: its
 long-term average starts from the first, already bad, scans."""
 
+import dataclasses
 import math
+
 import numpy as np
 
 from onboard.angles import wrap_angle
@@ -102,6 +104,11 @@ class ScanLocalizer:
         self.last_t = t
         self._travel += math.hypot(dx, dy)
         self._turn += abs(dtheta)
+        e = self._estimate  # between updates the estimate follows odometry, as AMCL's odom -> map transform does
+        mid = e.theta + 0.5 * dtheta
+        self._estimate = dataclasses.replace(
+            e, x=e.x + math.cos(mid) * dx - math.sin(mid) * dy, y=e.y + math.sin(mid) * dx + math.cos(mid) * dy,
+            theta=float(wrap_angle(e.theta + dtheta)))
         self.pf.predict(dx, dy, dtheta, dt, self.cfg.motion)
 
     def scan(self, rec):

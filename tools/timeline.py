@@ -124,7 +124,29 @@ def log_timeline(path, map_path=None, seed=None):
     return timeline
 
 
+SCAN_POINTS = 90  # beams of a scan drawn as endpoints
+
+
+def scan_view(rec, model):
+    """A scan for drawing: the markers seen as observations (bearing, distance) and
+    an evenly strided set of endpoints (`scan`: bearing and range lists)."""
+    from onboard.scan_localizer import scan_arrays
+    from onboard.scan_model import marker_beams, subsample
+
+    angles, ranges, reflector = scan_arrays(rec)
+    seen = [int(b) for b in marker_beams(reflector) if np.isfinite(ranges[b]) and 0 < ranges[b] < model.max_range]
+    keep = subsample(len(ranges), SCAN_POINTS)
+    keep = keep[np.isfinite(ranges[keep]) & (ranges[keep] > 0)]
+    return ([{"landmark": "marker", "bearing": float(angles[b]), "distance": float(ranges[b])} for b in seen],
+            {"bearing": np.round(angles[keep], 4).tolist(), "range": np.round(ranges[keep], 3).tolist()})
+
+
 def _append(timeline, replay, step, filter_ms):
-    observations = getattr(replay, "observations", None)  # a laser log has none
-    timeline.frames.append(frame_of(step.t, step.estimate, replay.localizer.pf, step.truth, observations,
-                                    round(filter_ms, 4)))
+    scan = None
+    if isinstance(replay, ScanLogReplay):
+        observations, scan = scan_view(replay.last_scan, replay.localizer.cfg.model) if replay.last_scan else ([], None)
+    else:
+        observations = replay.observations
+    frame = frame_of(step.t, step.estimate, replay.localizer.pf, step.truth, observations, round(filter_ms, 4))
+    frame["scan"] = scan
+    timeline.frames.append(frame)

@@ -108,6 +108,13 @@ function drawFrame(f) {
     px.push([u, v]);
     ctx.fillRect(u - 1.5, v - 1.5, 3, 3);
   }
+  if (f.scan) {  // a laser scan's endpoints, from the estimate
+    ctx.fillStyle = "#777";
+    for (let i = 0; i < f.scan.range.length; i++) {
+      const a = f.theta + f.scan.bearing[i], r = f.scan.range[i];
+      ctx.fillRect(view.px(f.x + r * Math.cos(a)) - 1, view.py(f.y + r * Math.sin(a)) - 1, 2, 2);
+    }
+  }
   ctx.strokeStyle = COLORS.ray;
   for (const o of f.observations || []) {
     if (o.bearing === null) continue;
