@@ -44,6 +44,7 @@ class LocalizerStats:
     rejected_observations: int = 0  # unknown landmark or unusable values
     reseeded: int = 0
     injected: int = 0  # augmented MCL's random poses
+    unusable_distances: int = 0  # negative, non-finite or implausible: used as bearing-only
 
 
 class Localizer:
@@ -119,7 +120,8 @@ class Localizer:
         """Counters for the runtime's stats."""
         s = self.stats
         return {"observations": s.observations, "rejected_observations": s.rejected_observations,
-                "reseeded": s.reseeded, "injected": s.injected, "particles": self.pf.n}
+                "reseeded": s.reseeded, "injected": s.injected, "unusable_distances": s.unusable_distances,
+                "particles": self.pf.n}
 
     # -- internals ------------------------------------------------------------
     def _arrays(self, observations):
@@ -132,9 +134,12 @@ class Localizer:
                 self.stats.rejected_observations += 1
                 continue
             b, d, c = o.get("bearing"), o.get("distance"), o.get("confidence", 1.0)
-            if not _finite(b) or not _finite(c) or not 0.0 <= c <= 1.0:
+            # a bearing is an angle in (-pi, pi]: anything else is corrupted data, not a direction
+            if not _finite(b) or abs(b) > math.pi + 1e-9 or not _finite(c) or not 0.0 <= c <= 1.0:
                 self.stats.rejected_observations += 1
                 continue
+            if d is not None and not (_finite(d) and 0 < d <= max_d):
+                self.stats.unusable_distances += 1  # kept as a bearing-only observation
             index.append(i)
             bearing.append(b)
             distance.append(d if _finite(d) and 0 < d <= max_d else np.nan)

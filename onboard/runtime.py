@@ -65,6 +65,7 @@ class Runtime:
         self.frames = 0
         self.bad_records = 0
         self.hal_errors = 0
+        self.telemetry_errors = 0
         self.timings = {s: deque(maxlen=TIMING_WINDOW) for s in STAGES + ("total", "gc")}
         self.rate = None  # the FixedRate of `run`
         self._stop = False
@@ -105,7 +106,10 @@ class Runtime:
             self._next_stats = now + 1.0 / self.cfg.stats_rate
             stats = self.stats()
         if self.telemetry is not None:
-            self._publish(now, frame, stats)
+            try:
+                self._publish(now, frame, stats)
+            except Exception:  # telemetry must never stop the robot: counted
+                self.telemetry_errors += 1
         marks.append(time.perf_counter())
 
         if self.recorder is not None:
@@ -201,16 +205,21 @@ class Runtime:
             tel.publish("static", self.static, t)
 
     # -- the loop --------------------------------------------------------------------
-    def run(self, cycles=None, report=None, report_every=None):
+    def run(self, cycles=None, report=None, report_every=None, before_cycle=None, after_cycle=None):
         """Cycle at the configured rate until stopped, finished, or `cycles` done
-        in total; `report(stats)` is called every `report_every` cycles."""
+        in total; `report(stats)` is called every `report_every` cycles;
+        `before_cycle(runtime)` and `after_cycle(runtime)` around each cycle (soak tests)."""
         if self.rate is None:
             self.rate = FixedRate(self.cfg.rate, self.clock, self.sleep)
         gc_was_enabled = gc.isenabled()
         gc.disable()  # collections happen in the slack below, not in the middle of a cycle
         try:
             while not self._stop and not self.backend.finished and (cycles is None or self.cycles < cycles):
+                if before_cycle is not None:
+                    before_cycle(self)
                 self.cycle()
+                if after_cycle is not None:
+                    after_cycle(self)
                 if report is not None and self.cycles % report_every == 0:
                     report(self.stats())
                 self._collect_garbage()
@@ -253,7 +262,8 @@ class Runtime:
                 out[f"{stage}_ms_max"] = round(float(v.max()), 4)
         out.update(self.loc.counters())
         if self.telemetry is not None:
-            out.update(telemetry_sent=self.telemetry.sent, telemetry_dropped=self.telemetry.dropped)
+            out.update(telemetry_sent=self.telemetry.sent, telemetry_dropped=self.telemetry.dropped,
+                       telemetry_errors=self.telemetry_errors)
         if self.recorder is not None:
             out.update(recorded=self.recorder.written, record_dropped=self.recorder.dropped)
         out.update(memory_mb=round(resident_mb(), 2), peak_memory_mb=round(peak_resident_mb(), 2))

@@ -69,19 +69,28 @@ def particles_payload(pose, p, count):
             "theta": np.round(pose[2, idx], 4).tolist(), "p": np.round(p[idx], 4).tolist(), "n": n}
 
 
+def _number(v, default=float("nan")):
+    """v as a float when it is a number (not a bool), else `default`."""
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else default
+
+
 def observations_payload(observations, field_index):
     """One camera frame's observations; landmark ids become their field index
-    (numbers plot, strings do not), distance NaN when unknown."""
+    (numbers plot, strings do not), distance NaN when unknown. Observations of
+    unknown landmarks or without a numeric bearing (bad sensor data) are left out."""
     out = {"landmark": [], "bearing": [], "distance": [], "confidence": []}
     for o in observations:
-        i = field_index.get(o.get("landmark")) if isinstance(o, dict) else None
-        if i is None:
+        if not isinstance(o, dict):
             continue
-        d = o.get("distance")
+        lid = o.get("landmark")
+        i = field_index.get(lid) if isinstance(lid, (str, int)) and not isinstance(lid, bool) else None
+        bearing = _number(o.get("bearing"))
+        if i is None or bearing != bearing:
+            continue
         out["landmark"].append(i)
-        out["bearing"].append(float(o.get("bearing", float("nan"))))
-        out["distance"].append(float(d) if isinstance(d, (int, float)) else float("nan"))
-        out["confidence"].append(float(o.get("confidence", 1.0)))
+        out["bearing"].append(bearing)
+        out["distance"].append(_number(o.get("distance")))
+        out["confidence"].append(_number(o.get("confidence"), 1.0))
     out["count"] = len(out["landmark"])
     return out
 

@@ -8,7 +8,7 @@ from onboard import __version__
 from onboard.errors import LeggedMclError
 
 from tools import (bench, calib_cmd, demo, experiment_cmd, export_cmd, fake_controller, listen_cmd, plot_cmd, replay_cmd,
-                   run_cmd, sim_cmd, view_cmd)
+                   run_cmd, sim_cmd, soak, view_cmd)
 
 COMMANDS = {
     "demo": demo,
@@ -23,6 +23,7 @@ COMMANDS = {
     "view": view_cmd,
     "export": export_cmd,
     "plot": plot_cmd,
+    "soak": soak,
 }
 
 

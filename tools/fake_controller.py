@@ -8,7 +8,9 @@ the simulated robot, and sends odometry, joint state (head pan/tilt), the
 landmark observations of that camera frame, ground truth and a heartbeat.
 
 For tests: `corrupt` (probability a sent frame has one payload byte altered
-after its CRC was computed: the host must count it), `yank()` / `restore()`
+after its CRC was computed: the host must count it), `inject("bit-flip")` /
+`inject("byte-drop")` (the next frame sent has one bit flipped anywhere, or
+1-5 bytes missing: the link's own noise, below the framing), `yank()` / `restore()`
 (the link disappears and comes back on a new pty; `link` names a symlink that
 follows it, as udev's by-id links do for a re-plugged adapter).
 
@@ -43,6 +45,7 @@ class FakeController:
         self.command = (0.0, 0.0, 0.0)
         self.pan = None
         self.sent = self.corrupted = self.dropped = self.commands = 0
+        self.byte_faults = []  # pending link faults for the next frames sent
         self.master = self.slave = None
         self.path = None
         self._stop = threading.Event()
@@ -136,6 +139,9 @@ class FakeController:
         if self.corrupt and self.rng.random() < self.corrupt:
             frame = self._corrupted(frame)
             self.corrupted += 1
+        if self.byte_faults:
+            frame = self._link_fault(frame, self.byte_faults.pop(0))
+            self.corrupted += 1
         try:
             n = os.write(self.master, frame)
         except (BlockingIOError, OSError):
@@ -150,6 +156,23 @@ class FakeController:
         k = 2 + int(self.rng.integers(len(body) - 4))  # a payload byte (not type, sequence or CRC)
         body[k] ^= 1 + int(self.rng.integers(255))
         return sp.cobs_encode(bytes(body)) + sp.DELIMITER
+
+    def inject(self, kind):
+        """Queue a link fault for the next frame: "bit-flip" or "byte-drop"."""
+        if kind not in ("bit-flip", "byte-drop"):
+            raise ValueError(f"unknown link fault '{kind}'")
+        with self._lock:
+            self.byte_faults.append(kind)
+
+    def _link_fault(self, frame, kind):
+        b = bytearray(frame)
+        if kind == "bit-flip":
+            k = int(self.rng.integers(len(b)))
+            b[k] ^= 1 << int(self.rng.integers(8))
+        else:
+            k = int(self.rng.integers(len(b)))
+            del b[k:k + 1 + int(self.rng.integers(5))]
+        return bytes(b)
 
     # -- running ---------------------------------------------------------------------
     def start(self):

@@ -1,0 +1,169 @@
+"""Fault injection for soak tests: a backend wrapper that corrupts what a real
+backend delivers, on a seeded random schedule.
+
+Each fault kind fires at a mean rate (events per minute of loop time); when one
+fires it changes this poll's records (or, for a stall or a clock jump, the
+polls that follow). Kinds at the HAL's record level:
+
+  frame-drop         this poll's camera records vanish
+  camera-stall       no camera records for 1-3 s
+  clock-jump         every later record's t moves by -30, -5, +5 or +60 s
+  bad-odometry       an odometry increment becomes NaN, infinite or absurd (1e6 m)
+  unknown-landmark   an observation names a landmark the field does not have
+  bad-bearing        an observation's bearing becomes NaN, 1e6 rad or a string
+  negative-distance  an observation's distance becomes negative
+  garbage-record     a record that is not one: a string, a map without t, t a string
+  hal-exception      poll() raises
+
+and on the serial link (`SerialFaults`, with the fake controller): bit-flip,
+byte-drop, link-loss (the cable pulled for 1-3 s), and on telemetry
+stalled-subscriber (a subscriber that connects and never reads).
+"""
+
+import math
+from dataclasses import dataclass, field
+
+from hal.base import Backend
+
+RECORD_FAULTS = ("frame-drop", "camera-stall", "clock-jump", "bad-odometry", "unknown-landmark", "bad-bearing",
+                 "negative-distance", "garbage-record", "hal-exception")
+SERIAL_FAULTS = ("bit-flip", "byte-drop", "link-loss")
+TELEMETRY_FAULTS = ("stalled-subscriber",)
+FAULTS = RECORD_FAULTS + SERIAL_FAULTS + TELEMETRY_FAULTS
+DEFAULT_RATE = 6.0  # events per minute of loop time, each kind
+CAMERA = ("landmarks", "frame")
+
+
+def parse_spec(spec, serial=False):
+    """`all`, or `kind[:rate],...` (rate in events per minute) -> {kind: rate}.
+    Serial faults need the serial path; `all` includes them only then."""
+    if spec.strip() == "all":
+        kinds = RECORD_FAULTS + TELEMETRY_FAULTS + (SERIAL_FAULTS if serial else ())
+        return {k: DEFAULT_RATE for k in kinds}
+    out = {}
+    for part in filter(None, (p.strip() for p in spec.split(","))):
+        kind, _, rate = part.partition(":")
+        if kind not in FAULTS:
+            raise ValueError(f"unknown fault '{kind}' (known: all, {', '.join(FAULTS)})")
+        if kind in SERIAL_FAULTS and not serial:
+            raise ValueError(f"fault '{kind}' needs the serial link (--serial)")
+        try:
+            r = float(rate) if rate else DEFAULT_RATE
+        except ValueError:
+            raise ValueError(f"fault '{kind}': rate must be a number of events per minute, got '{rate}'") from None
+        if not (r >= 0 and math.isfinite(r)):
+            raise ValueError(f"fault '{kind}': rate must be >= 0")
+        out[kind] = r
+    return out
+
+
+@dataclass
+class FaultLog:
+    events: list = field(default_factory=list)  # (loop time s, kind)
+
+    def counts(self):
+        out = {}
+        for _, k in self.events:
+            out[k] = out.get(k, 0) + 1
+        return out
+
+
+class FaultyBackend(Backend):
+    """`inner` with record-level faults; `tick(now)` is called once per cycle by
+    the soak with the loop time, and decides which faults fire."""
+
+    def __init__(self, inner, rates, rng, log, rate_hz):
+        self.inner, self.rng, self.log = inner, rng, log
+        self.p = {k: r / 60.0 / rate_hz for k, r in rates.items() if k in RECORD_FAULTS}  # per cycle
+        self.now = 0.0
+        self.firing = set()
+        self.offset = 0.0  # clock jumps so far
+        self.stall_until = -1.0
+
+    header = property(lambda self: self.inner.header)
+    finished = property(lambda self: self.inner.finished)
+    warning = property(lambda self: self.inner.warning)
+
+    def tick(self, now):
+        self.now = now
+        self.firing = {k for k, p in self.p.items() if self.rng.random() < p}
+        for k in self.firing:
+            self.log.events.append((now, k))
+        if "camera-stall" in self.firing:
+            self.stall_until = now + float(self.rng.uniform(1.0, 3.0))
+        if "clock-jump" in self.firing:
+            self.offset += float(self.rng.choice([-30.0, -5.0, 5.0, 60.0]))
+
+    def poll(self):
+        records = self.inner.poll()
+        f = self.firing
+        if "hal-exception" in f:
+            raise RuntimeError("injected: device error")
+        out = []
+        for rec in records:
+            rec = dict(rec)
+            if self.offset and isinstance(rec.get("t"), (int, float)):
+                rec["t"] = rec["t"] + self.offset
+            if rec.get("type") in CAMERA and ("frame-drop" in f or self.now < self.stall_until):
+                continue
+            if rec.get("type") == "odometry" and "bad-odometry" in f:
+                rec[str(self.rng.choice(["dx", "dy", "dtheta"]))] = float(self.rng.choice([math.nan, math.inf, 1e6]))
+            if rec.get("type") == "landmarks" and rec.get("observations"):
+                rec["observations"] = self._corrupt_observations(rec["observations"], f)
+            out.append(rec)
+        if "garbage-record" in f:
+            out.append([lambda: "not a record", lambda: {"type": "odometry", "dx": 0.1},
+                        lambda: {"type": "landmarks", "t": "soon", "observations": []}][int(self.rng.integers(3))]())
+        return out
+
+    def _corrupt_observations(self, observations, f):
+        obs = [dict(o) for o in observations]
+        k = int(self.rng.integers(len(obs)))
+        if "unknown-landmark" in f:
+            obs[k]["landmark"] = str(self.rng.choice(["ghost-17", "beacon-green-green"])) if self.rng.random() < 0.5 else 999
+        if "bad-bearing" in f:
+            obs[k]["bearing"] = [math.nan, 1e6, "left"][int(self.rng.integers(3))]
+        if "negative-distance" in f:
+            obs[k]["distance"] = -abs(float(obs[k].get("distance") or 1.0)) - 0.1
+        return obs
+
+    def walk(self, vx, vy, vtheta):
+        self.inner.walk(vx, vy, vtheta)
+
+    def head(self, pan, tilt=0.0):
+        self.inner.head(pan, tilt)
+
+    def status(self):
+        return self.inner.status()
+
+    def close(self):
+        self.inner.close()
+
+
+class SerialFaults:
+    """Serial-link faults through the fake controller: `tick(now)` fires them."""
+
+    def __init__(self, controller, rates, rng, log, rate_hz):
+        self.fake, self.rng, self.log = controller, rng, log
+        self.p = {k: r / 60.0 / rate_hz for k, r in rates.items() if k in SERIAL_FAULTS}
+        self.restore_at = None
+
+    def tick(self, now):
+        if self.restore_at is not None and now >= self.restore_at:
+            self.fake.restore()
+            self.restore_at = None
+        for k, p in self.p.items():
+            if self.rng.random() >= p:
+                continue
+            if k == "link-loss":
+                if self.restore_at is not None:
+                    continue  # already unplugged
+                self.fake.yank()
+                self.restore_at = now + float(self.rng.uniform(1.0, 3.0))
+            else:
+                self.fake.inject(k)
+            self.log.events.append((now, k))
+
+    def close(self):
+        if self.restore_at is not None:
+            self.fake.restore()
