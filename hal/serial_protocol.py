@@ -13,6 +13,8 @@ from dataclasses import dataclass, fields
 
 import msgpack
 
+from onboard.safe_msgpack import unpack
+
 DELIMITER = b"\x00"
 MAX_FRAME = 4096  # bytes of encoded frame; longer runs are discarded up to the next delimiter
 
@@ -157,8 +159,8 @@ class FrameReader:
             return None
         msg_type, seq = body[0], body[1]
         try:
-            payload = msgpack.unpackb(body[2:-2], raw=False, strict_map_key=False)
-        except Exception:  # msgpack raises several types on garbage; all mean the same here
+            payload = unpack(body[2:-2], MAX_FRAME)
+        except ValueError:
             c.bad_payload += 1
             return None
         if not isinstance(payload, dict):

@@ -9,12 +9,15 @@ takes everything waiting without blocking and returns the newest good frame;
 older ones are counted as dropped, malformed ones as bad.
 """
 
-import msgpack
 import zmq
 
 from hal.base import Backend
 from onboard.errors import HalError
+from onboard.safe_msgpack import unpack
 from onboard.vision import FrameError, frame_from_record
+
+
+MAX_MESSAGE = 2 * 1024 * 1024  # bytes: a 208x160 YCbCr frame is 100 kB; a VGA one 0.9 MB
 
 
 class ZmqCameraBackend(Backend):
@@ -22,6 +25,7 @@ class ZmqCameraBackend(Backend):
         self.endpoint = endpoint
         self.header = {"type": "header", "t": 0.0, "version": 1, "source": "robot", "field": "paper", "camera": endpoint}
         self.socket = (context or zmq.Context.instance()).socket(zmq.SUB)
+        self.socket.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE)  # a bigger message drops the sender, unread
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.RCVHWM, 4)  # a slow loop keeps only the latest few frames queued
         try:
@@ -48,11 +52,11 @@ class ZmqCameraBackend(Backend):
             except zmq.Again:
                 break
             try:
-                rec = msgpack.unpackb(parts[-1], raw=False)
+                rec = unpack(parts[-1], MAX_MESSAGE)
                 if not isinstance(rec, dict) or not isinstance(rec.get("t"), (int, float)):
                     raise FrameError("not a frame record")
                 frame_from_record(rec)  # validates size and format
-            except (FrameError, ValueError, msgpack.UnpackException, TypeError):
+            except (FrameError, ValueError, TypeError):
                 self.bad += 1
                 continue
             if newest is not None:

@@ -15,8 +15,10 @@ import msgpack
 import numpy as np
 
 from onboard.errors import ConfigError
+from onboard.safe_msgpack import unpack
 
 TABLE_VERSION = 1
+MAX_TABLE_BYTES = 64 * 1024 * 1024  # a 64^3 table of uint16 is 0.5 MB; refuse anything absurd
 MAX_CLASSES = 15  # bitmasks in uint16, one bit per class
 
 
@@ -66,11 +68,11 @@ def load_colour_table(path) -> ColourTable:
     """Read a colour table file; one-line ConfigError when it is not one."""
     try:
         with open(path, "rb") as f:
-            data = msgpack.unpackb(f.read(), raw=False, strict_map_key=False)
+            data = unpack(f.read(MAX_TABLE_BYTES + 1), MAX_TABLE_BYTES)
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-    except Exception as e:  # msgpack raises several types on garbage
-        raise ConfigError(f"{path}: not a colour table ({type(e).__name__})") from None
+    except ValueError as e:
+        raise ConfigError(f"{path}: not a colour table ({e})") from None
     if not isinstance(data, dict) or data.get("version") != TABLE_VERSION:
         raise ConfigError(f"{path}: not a version-{TABLE_VERSION} colour table")
     classes = data.get("classes")

@@ -113,6 +113,8 @@ def read_pgm(path):
         data = Path(path).read_bytes()
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    except ValueError:  # e.g. a NUL in the image name
+        raise ConfigError(f"{path!r}: not a usable file name") from None
     tokens, pos = [], 0
     while len(tokens) < 4:  # magic, width, height, maxval; '#' comments allowed
         while pos < len(data) and data[pos:pos + 1].isspace():
@@ -151,6 +153,8 @@ def read_map_yaml(path):
         text = Path(path).read_text()
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (map YAML)") from None
     out = {}
     for n, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].strip()
@@ -165,6 +169,13 @@ def read_map_yaml(path):
         except (ValueError, SyntaxError):
             out[key.strip()] = value.strip("'\"")  # a bare string (the image name)
     return out
+
+
+def _number(meta, key, default, where):
+    v = meta.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        raise ConfigError(f"{where}: '{key}' must be a number, got {v!r}")
+    return float(v)
 
 
 def load_map(yaml_path, cache=True):
@@ -182,16 +193,23 @@ def load_map(yaml_path, cache=True):
         raise ConfigError(f"{where}: 'origin' must be [x, y, yaw]")
     if origin[2] != 0:
         raise ConfigError(f"{where}: a rotated origin (yaw {origin[2]}) is not supported; rotate the image instead")
-    occ = float(meta.get("occupied_thresh", 0.65))
-    free_thresh = float(meta.get("free_thresh", 0.196))
+    occ, free_thresh = (_number(meta, k, d, where) for k, d in (("occupied_thresh", 0.65), ("free_thresh", 0.196)))
     if not 0 < occ < 1:
         raise ConfigError(f"{where}: 'occupied_thresh' must be in (0, 1)")
     if not 0 <= free_thresh <= occ:
         raise ConfigError(f"{where}: 'free_thresh' must be in [0, occupied_thresh]")
     image_path = Path(yaml_path).parent / str(meta["image"])
     img = read_pgm(image_path)
-    p = img / 255.0 if meta.get("negate", 0) else (255.0 - img) / 255.0
-    markers = np.array(meta.get("markers", []), float).reshape(-1, 2)
+    negate = meta.get("negate", 0)
+    if negate not in (0, 1):
+        raise ConfigError(f"{where}: 'negate' must be 0 or 1")
+    p = img / 255.0 if negate else (255.0 - img) / 255.0
+    try:
+        markers = np.array(meta.get("markers", []), float).reshape(-1, 2)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: 'markers' must be a list of [x, y] pairs (m)") from None
+    if not np.isfinite(markers).all():
+        raise ConfigError(f"{where}: 'markers' must be finite")
     m = OccupancyMap(float(res), (float(origin[0]), float(origin[1])), (p > occ)[::-1].copy(), markers,
                      known_free=(p < free_thresh)[::-1].copy())
     cache_path = Path(str(yaml_path) + ".fields.npz")

@@ -6,10 +6,12 @@ import math
 import sys
 import time
 
-import msgpack
 import zmq
 
 from onboard.errors import LeggedMclError
+from onboard.safe_msgpack import unpack
+
+MAX_MESSAGE = 4 * 1024 * 1024  # bytes per telemetry message: the largest (static, thumbnail) are a few kB
 
 HELP = "print a live summary of a robot's telemetry"
 
@@ -26,7 +28,7 @@ def decode(frames):
         raise ValueError(f"expected 3 frames, got {len(frames)}")
     topic = frames[0].decode("ascii", "replace")
     try:
-        payload = msgpack.unpackb(frames[1], raw=False, strict_map_key=False)
+        payload = unpack(frames[1], MAX_MESSAGE)
         t = float(frames[2].decode("ascii"))
     except Exception as e:  # any undecodable message is one bad message, counted by the caller
         raise ValueError(f"undecodable {topic} message: {type(e).__name__}") from None
@@ -58,6 +60,7 @@ def run(args):
         raise LeggedMclError("--every and --seconds must be > 0")
     ctx = zmq.Context.instance()
     sock = ctx.socket(zmq.SUB)
+    sock.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE)
     sock.setsockopt(zmq.LINGER, 0)
     try:
         sock.connect(args.endpoint)

@@ -79,13 +79,14 @@ class LiveSource:
     def __init__(self, endpoint, map_path=None):
         import zmq
 
-        from tools.listen_cmd import decode
+        from tools.listen_cmd import MAX_MESSAGE, decode
 
         self._decode = decode
         self.name, self.map_path = endpoint, map_path
         self.socket = zmq.Context.instance().socket(zmq.SUB)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.RCVHWM, 64)
+        self.socket.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE)
         try:
             self.socket.connect(endpoint)
         except zmq.ZMQError as e:

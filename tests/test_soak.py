@@ -1,0 +1,72 @@
+"""Issue 9: every fault kind injected into the running loop (tools/faults.py via
+tools/soak.py): no crash, nothing lost from the recording, and the counter that
+should see the fault does."""
+
+import pytest
+
+from tools.faults import FAULTS, RECORD_FAULTS, parse_spec
+from tools.soak import Soak
+
+
+def _soak(spec, minutes=0.5, **kw):
+    return Soak(minutes, parse_spec(spec, serial=kw.get("serial", False)), fast=not kw.get("serial", False),
+                seed=kw.get("seed", 1), serial=kw.get("serial", False)).run()
+
+
+# the counter each kind must move (beyond "no crash, nothing lost")
+EFFECT = {
+    "frame-drop": lambda r: r["cycles"] > 0,
+    "camera-stall": lambda r: r["cycles"] > 0,
+    "clock-jump": lambda r: r["log_warning"] is None,  # the log reads back across the jumps
+    "bad-odometry": lambda r: r["bad_records"] > 0,
+    "unknown-landmark": lambda r: r["rejected_observations"] > 0,
+    "bad-bearing": lambda r: r["rejected_observations"] > 0,
+    "negative-distance": lambda r: r["unusable_distances"] > 0,
+    "garbage-record": lambda r: r["bad_records"] > 0,
+    "hal-exception": lambda r: r["hal_errors"] > 0,
+    "stalled-subscriber": lambda r: r["cycles"] == 900,  # the loop never waited for it
+}
+
+
+@pytest.mark.parametrize("kind", RECORD_FAULTS + ("stalled-subscriber",))
+def test_each_fault_kind_is_survived(kind):
+    r = _soak(f"{kind}:60")
+    assert r["faults"].get(kind, 0) >= 10
+    assert r["crashes"] == 0, r["crash_messages"]
+    assert r["records_lost"] == 0 and r["records_in_log"] == r["records_handed"]
+    assert r["trailer"] is not None and r["trailer"]["dropped"] == r["records_dropped_counted"]
+    assert EFFECT[kind](r), r
+
+
+def test_all_faults_at_once_and_the_estimate_recovers():
+    r = _soak("all", minutes=1.0, seed=2)
+    assert set(r["faults"]) == set(RECORD_FAULTS) | {"stalled-subscriber"}
+    assert r["crashes"] == 0 and r["records_lost"] == 0
+    assert r["worst_recovery_s"] is not None and r["worst_recovery_s"] < 15.0
+
+
+def test_serial_link_faults_are_counted_and_survived():
+    """Through the fake controller on a pty, in real time (20 s): bit flips and
+    dropped bytes fail the CRC or the framing, a pulled cable is an outage."""
+    r = _soak("bit-flip:40,byte-drop:40,link-loss:6", minutes=20 / 60, serial=True)
+    assert r["crashes"] == 0 and r["records_lost"] == 0
+    assert r["faults"].get("bit-flip", 0) > 0 and r["faults"].get("byte-drop", 0) > 0
+    assert r["serial_bad_crc"] + r["serial_bad_cobs"] > 0
+    if r["faults"].get("link-loss"):
+        assert r["serial_outages"] >= 1 and r["serial_reconnects"] >= 1
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("teleport", "unknown fault"), ("bit-flip", "needs the serial link"), ("frame-drop:often", "rate must be"),
+    ("frame-drop:-1", ">= 0"),
+])
+def test_bad_fault_specs(spec, message):
+    with pytest.raises(ValueError, match=message):
+        parse_spec(spec)
+
+
+def test_every_documented_kind_is_known():
+    import tools.faults
+
+    for kind in FAULTS:
+        assert kind in tools.faults.__doc__
