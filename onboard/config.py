@@ -300,6 +300,9 @@ class RuntimeConfig:
     odometry: str = "walk-engine"  # or "legs": computed from leg joint angles ([legs] geometry)
     colour_table: str = ""  # vision's colour table file (calib colors); "": the simulator's, configs/colours-sim.msgpack
     thumbnail_rate: float = 1.0  # Hz of `thumbnail` telemetry (segmented frame, downsampled) when vision runs
+    control: str = ""  # the control channel's endpoint (e.g. tcp://*:5557); "": closed (onboard/control.py)
+    control_secret_key: str = ""  # the robot's CURVE secret key file (legged-mcl keys)
+    control_clients: str = ""  # a directory of the client public keys it accepts
 
     def validate(self):
         _pos(self, "rate", "particles_rate", "stats_rate", "static_every", "thumbnail_rate")
@@ -309,6 +312,8 @@ class RuntimeConfig:
             raise ValueError("particles_count and record_queue must be >= 1")
         if not 0 <= self.realtime_priority <= 99:
             raise ValueError("realtime_priority must be in 0..99")
+        if self.control and not (self.control_secret_key and self.control_clients):
+            raise ValueError("control needs control_secret_key and control_clients (CURVE keys: legged-mcl keys)")
         if self.odometry not in ODOMETRY_SOURCES:
             raise ValueError(f"odometry must be one of {', '.join(ODOMETRY_SOURCES)}, got '{self.odometry}'")
 

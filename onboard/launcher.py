@@ -112,27 +112,18 @@ def build(args):
     static = {"field": field.to_dict(), "config": dataclasses.asdict(cfg), "runtime": dataclasses.asdict(rt),
               "calibration": None if cal.is_identity else dataclasses.asdict(cal), "seed": seed,
               "version": __version__}
-    telemetry = recorder = None
-    try:
-        telemetry = _open_telemetry(rt)
-        if args.record:
-            rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "field": field.to_dict(),
-                          "source": header.get("source", "robot"), "hal": rt.hal, "localizer_seed": seed,
-                          "config": dataclasses.asdict(cfg), "calibration": static["calibration"],
-                          "odometry": rt.odometry, "legs": dataclasses.asdict(legs),
-                          **{k: v for k, v in header.items() if k in ("seed", "rate", "disturbance")}}
-            recorder = _open_recorder(args.record, rec_header, rt)
-    except LeggedMclError:
-        backend.close()
-        if telemetry is not None:
-            telemetry.close()
-        raise
+    rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "field": field.to_dict(),
+                  "source": header.get("source", "robot"), "hal": rt.hal, "localizer_seed": seed,
+                  "config": dataclasses.asdict(cfg), "calibration": static["calibration"],
+                  "odometry": rt.odometry, "legs": dataclasses.asdict(legs),
+                  **{k: v for k, v in header.items() if k in ("seed", "rate", "disturbance")}}
+    telemetry, recorder, control = _open_outputs(args, rt, rec_header, backend)
     clock = _clock(args)
     from onboard.vision import default_vision
 
     vision = default_vision(field, rt.colour_table or None, robot.camera)  # used when the camera gives frames
     runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static, legs=legs,
-                      vision=vision, **clock)
+                      vision=vision, control=control, record_header=rec_header, **clock)
     warnings = apply_scheduling(rt)
     if cfg.distance_updates and cfg.distance_correction and cal.is_identity:
         warnings.append("no distance calibration: distances are used uncorrected, which the paper found worse "
@@ -162,21 +153,35 @@ def _build_scan(args, robot, rt, backend, map_path):
     map_path = os.path.abspath(map_path)  # recorded so that a replay from elsewhere finds it
     static = {"map": str(map_path), "scan_config": dataclasses.asdict(cfg), "runtime": dataclasses.asdict(rt),
               "seed": seed, "version": __version__}
-    telemetry = recorder = None
+    rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "map": str(map_path),
+                  "source": header.get("source", "robot"), "hal": rt.hal, "localizer_seed": seed,
+                  "scan_config": dataclasses.asdict(cfg),
+                  **{k: v for k, v in header.items() if k in ("seed", "rate", "scanner_max_range")}}
+    telemetry, recorder, control = _open_outputs(args, rt, rec_header, None)
+    runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static, control=control,
+                      record_header=rec_header, **_clock(args))
+    return runtime, apply_scheduling(rt)
+
+
+def _open_outputs(args, rt, rec_header, backend):
+    """Telemetry, the recorder (with --record) and the control channel (when
+    configured), as the runtime config says; closes what it opened, and the
+    backend if one is given, when one of them fails."""
+    telemetry = recorder = control = None
     try:
         telemetry = _open_telemetry(rt)
         if args.record:
-            rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "map": str(map_path),
-                          "source": header.get("source", "robot"), "hal": rt.hal, "localizer_seed": seed,
-                          "scan_config": dataclasses.asdict(cfg),
-                          **{k: v for k, v in header.items() if k in ("seed", "rate", "scanner_max_range")}}
             recorder = _open_recorder(args.record, rec_header, rt)
+        if rt.control:
+            from onboard.control import ControlServer
+
+            control = ControlServer(rt.control, rt.control_secret_key, rt.control_clients)
     except LeggedMclError:
-        if telemetry is not None:
-            telemetry.close()
+        for opened in (backend, telemetry, recorder, control):
+            if opened is not None:
+                opened.close()
         raise
-    runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static, **_clock(args))
-    return runtime, apply_scheduling(rt)
+    return telemetry, recorder, control
 
 
 def _open_telemetry(rt):
@@ -226,6 +231,8 @@ def run(args):
             runtime.recorder.close(t=runtime.sensor_t)
         if runtime.telemetry is not None:
             runtime.telemetry.close()
+        if runtime.control is not None:
+            runtime.control.close()
     if runtime.backend.warning:
         print(f"warning: {runtime.backend.warning}", file=sys.stderr)
     if runtime.recorder is not None and runtime.recorder.error:

@@ -77,6 +77,19 @@ class Localizer:
             self.history.clear()
         self.fit = 1.0
 
+    def set_condition(self, condition):
+        """Switch to one of the paper's conditions (history, distance updates,
+        distance correction) in place; ValueError for an unknown name."""
+        from onboard.config import CONDITIONS, apply_condition
+
+        if condition not in CONDITIONS:
+            raise ValueError(f"unknown condition '{condition}' (known: {', '.join(CONDITIONS)})")
+        self.cfg = apply_condition(self.cfg, condition)
+        if self.cfg.history and self.history is None:
+            self.history = LandmarkHistory(self.cfg.landmark_history, len(self.field.landmarks))
+        elif not self.cfg.history:
+            self.history = None
+
     def odometry(self, t, dx, dy, dtheta):
         """Robot-frame displacement (m, m, rad) since the previous odometry input, at time t (s)."""
         dt = 0.0 if self.last_odometry_t is None else min(max(t - self.last_odometry_t, 0.0), MAX_DT)

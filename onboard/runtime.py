@@ -43,10 +43,13 @@ THUMBNAIL_STEP = 4  # the `thumbnail` telemetry keeps every 4th pixel each way (
 
 class Runtime:
     def __init__(self, backend, localizer, runtime_cfg, behaviour_cfg, telemetry=None, recorder=None,
-                 clock=time.monotonic, sleep=time.sleep, static=None, legs=None, vision=None):
+                 clock=time.monotonic, sleep=time.sleep, static=None, legs=None, vision=None, control=None,
+                 record_header=None):
         self.backend, self.loc = backend, localizer
         self.cfg, self.behaviour_cfg = runtime_cfg, behaviour_cfg
         self.telemetry, self.recorder = telemetry, recorder
+        self.control = control  # an onboard.control.ControlServer, or None (closed)
+        self.record_header = record_header  # for recordings started over the control channel
         self.clock, self.sleep = clock, sleep
         self.static = static or {}
         self.field = getattr(localizer, "field", None)  # None for laser localization in a map
@@ -95,6 +98,8 @@ class Runtime:
             frame = obs if obs is not None else frame
         marks.append(time.perf_counter())
 
+        if self.control is not None:
+            self.control.serve(self._command)
         now = self.clock() - self._t0
         command = self.task.command((self.estimate.x, self.estimate.y, self.estimate.theta))
         self.backend.walk(*command)
@@ -173,6 +178,42 @@ class Runtime:
         except (KeyError, TypeError, ValueError):
             self.bad_records += 1
         return None
+
+    def _command(self, req):
+        """One control-channel request (onboard.control); raises ValueError for a bad one."""
+        cmd = req["cmd"]
+        if cmd == "status":
+            return {"ok": True, "stats": self.stats()}
+        if cmd == "set_pose":
+            pose = tuple(float(req[k]) for k in ("x", "y", "theta"))
+            if not all(map(math.isfinite, pose)):
+                raise ValueError("x, y and theta must be finite")
+            self.loc.reset(pose)
+            self.estimate = self.loc.estimate()
+        elif cmd == "relocalize":
+            self.loc.reset(None)
+            self.estimate = self.loc.estimate()
+        elif cmd == "set_condition":
+            if not hasattr(self.loc, "set_condition"):
+                raise ValueError("conditions are the legged filter's")
+            self.loc.set_condition(str(req["condition"]))
+        elif cmd == "record_start":
+            if self.recorder is not None:
+                raise ValueError(f"already recording to {self.recorder.path}")
+            from onboard.recorder import Recorder
+
+            try:
+                self.recorder = Recorder(str(req["path"]), self.record_header or {"type": "header", "t": 0.0},
+                                         max_queue=self.cfg.record_queue)
+            except OSError as e:
+                raise ValueError(f"{req['path']}: cannot record: {e.strerror}") from None
+        elif cmd == "record_stop":
+            if self.recorder is None:
+                raise ValueError("not recording")
+            rec, self.recorder = self.recorder, None
+            rec.close(t=self.sensor_t)
+            return {"ok": True, "path": str(rec.path), "written": rec.written, "dropped": rec.dropped}
+        return {"ok": True}
 
     def _estimated(self, t, estimate):
         """A sensor update's estimate at sensor time t."""

@@ -82,6 +82,13 @@ class ScanLocalizer:
         self.pf.p[:] = 1.0 / self.pf.n
         self.updates, self.marker_fit, self._estimate = 0, 1.0, self.estimate()
 
+    def reset(self, pose=None, sigma_xy=0.2, sigma_theta=0.1):
+        """Forget everything: global localization, or a Gaussian around `pose` (x, y, theta)."""
+        if pose is None:
+            self.reset_uniform()
+        else:
+            self.reset_gaussian(pose, sigma_xy, sigma_theta)
+
     def reset_gaussian(self, pose, sigma_xy=0.2, sigma_theta=0.1):
         """A Gaussian cloud around `pose` (x, y, theta), as AMCL's initial pose."""
         self.pf.reset_gaussian(*pose, sigma_xy, sigma_theta)

@@ -7,8 +7,8 @@ import sys
 from onboard import __version__
 from onboard.errors import LeggedMclError
 
-from tools import (bench, calib_cmd, demo, experiment_cmd, export_cmd, fake_controller, listen_cmd, plot_cmd, replay_cmd,
-                   run_cmd, sim_cmd, soak, view_cmd)
+from tools import (bench, calib_cmd, control_cmd, demo, experiment_cmd, export_cmd, fake_controller, keys_cmd, listen_cmd,
+                   plot_cmd, replay_cmd, run_cmd, sim_cmd, soak, view_cmd)
 
 COMMANDS = {
     "demo": demo,
@@ -24,6 +24,8 @@ COMMANDS = {
     "export": export_cmd,
     "plot": plot_cmd,
     "soak": soak,
+    "keys": keys_cmd,
+    "control": control_cmd,
 }
 
 

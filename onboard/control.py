@@ -1,0 +1,131 @@
+"""The control channel: a separate ZMQ socket for commands, closed by default.
+
+The telemetry PUB socket only sends. Commands go over this REP socket, which
+exists only when `[runtime] control` names an endpoint, and then only with
+CURVE encryption and authentication: the robot's secret key
+(`control_secret_key`, a `.key_secret` file from `legged-mcl keys`) and a
+directory of the client public keys it accepts (`control_clients`). A client
+without CURVE, or with a key not in that directory, never completes the
+handshake: it gets no reply and changes nothing. (The ZAP handler is pyzmq's
+ThreadAuthenticator.)
+
+Requests and replies are msgpack maps (at most MAX_REQUEST bytes):
+  {"cmd": "set_pose", "x": m, "y": m, "theta": rad}   a Gaussian cloud there
+  {"cmd": "relocalize"}                               global localization again
+  {"cmd": "set_condition", "condition": "dst+fa"}     the paper's switches (legged filter)
+  {"cmd": "record_start", "path": "/var/log/run.log"} start recording (if not already)
+  {"cmd": "record_stop"}                              stop and close the recording
+  {"cmd": "status"}                                   the stats map
+Reply: {"ok": true, ...} or {"ok": false, "error": "one line"}. The loop
+serves at most a few requests per cycle, never waiting for one.
+"""
+
+import os
+
+import zmq
+
+from onboard.errors import ConfigError
+from onboard.safe_msgpack import unpack
+
+MAX_REQUEST = 64 * 1024  # bytes
+PER_CYCLE = 4  # requests served per loop cycle at most
+COMMANDS = ("set_pose", "relocalize", "set_condition", "record_start", "record_stop", "status")
+
+
+def load_keys(secret_key_path, clients_dir):
+    """(server public, server secret) from a .key_secret file, with one-line errors."""
+    from zmq.auth import load_certificate
+
+    if not secret_key_path or not clients_dir:
+        raise ConfigError("the control channel needs CURVE keys: set control_secret_key and control_clients "
+                          "(make them with `legged-mcl keys`)")
+    if not os.path.isdir(clients_dir):
+        raise ConfigError(f"{clients_dir}: control_clients must be a directory of client public keys")
+    try:
+        public, secret = load_certificate(secret_key_path)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{secret_key_path}: not a CURVE key file: {e}") from None
+    if not secret:
+        raise ConfigError(f"{secret_key_path}: holds no secret key (use the .key_secret file)")
+    return public, secret
+
+
+class ControlServer:
+    """The REP socket, CURVE-authenticated; `serve(handler)` answers pending requests."""
+
+    def __init__(self, endpoint, secret_key_path, clients_dir, context=None):
+        from zmq.auth.thread import ThreadAuthenticator
+
+        public, secret = load_keys(secret_key_path, clients_dir)
+        self.context = context or zmq.Context.instance()
+        self.auth = ThreadAuthenticator(self.context)
+        self.auth.start()
+        self.auth.configure_curve(domain="*", location=str(clients_dir))  # only these client keys
+        self.socket = self.context.socket(zmq.REP)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        self.socket.setsockopt(zmq.MAXMSGSIZE, MAX_REQUEST)
+        self.socket.curve_secretkey = secret
+        self.socket.curve_publickey = public
+        self.socket.curve_server = True
+        try:
+            self.socket.bind(endpoint)
+        except zmq.ZMQError as e:
+            self.close()
+            raise ConfigError(f"{endpoint}: cannot bind the control socket: {e}") from None
+        self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.served = self.bad = 0
+
+    def serve(self, handler):
+        """Answer up to PER_CYCLE waiting requests with handler(request) -> reply map."""
+        import msgpack
+
+        for _ in range(PER_CYCLE):
+            try:
+                raw = self.socket.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            try:
+                request = unpack(raw, MAX_REQUEST)
+                if not isinstance(request, dict) or request.get("cmd") not in COMMANDS:
+                    raise ValueError(f"unknown command (known: {', '.join(COMMANDS)})")
+                reply = handler(request)
+                self.served += 1
+            except (ValueError, TypeError, KeyError) as e:
+                self.bad += 1
+                reply = {"ok": False, "error": str(e)}
+            try:
+                self.socket.send(msgpack.packb(reply, use_bin_type=True), zmq.NOBLOCK)
+            except zmq.ZMQError:
+                self.bad += 1  # the client went away; REP is ready for the next one after a send attempt
+
+    def close(self):
+        if getattr(self, "socket", None) is not None:
+            self.socket.close(0)
+            self.socket = None
+        if getattr(self, "auth", None) is not None:
+            self.auth.stop()
+            self.auth = None
+
+
+def request(endpoint, message, server_public_key, client_key_path, timeout=2.0, context=None):
+    """Send one request with CURVE (the client's .key_secret, the server's public key
+    file); the reply map, or None when none came within `timeout` s."""
+    import msgpack
+    from zmq.auth import load_certificate
+
+    server_public, _ = load_certificate(server_public_key)
+    public, secret = load_certificate(client_key_path)
+    if not secret:
+        raise ConfigError(f"{client_key_path}: holds no secret key (use the .key_secret file)")
+    ctx = context or zmq.Context.instance()
+    s = ctx.socket(zmq.REQ)
+    s.setsockopt(zmq.LINGER, 0)
+    s.curve_secretkey, s.curve_publickey, s.curve_serverkey = secret, public, server_public
+    try:
+        s.connect(endpoint)
+        s.send(msgpack.packb(message, use_bin_type=True))
+        if not s.poll(int(timeout * 1000)):
+            return None
+        return unpack(s.recv(), MAX_REQUEST)
+    finally:
+        s.close(0)
