@@ -18,7 +18,7 @@ from onboard.tomlconf import check_number, read_toml
 
 SCENARIOS = ("figure-8", "random-walk", "waypoints", "stand")
 CAMERAS = ("landmarks", "frames")  # what the simulated camera delivers
-DISTURBANCES = ("none", "collision", "kidnap", "mixed")  # mixed: collision and kidnap in turn
+DISTURBANCES = ("none", "collision", "kidnap", "mixed", "fall", "pickup")  # mixed: collision and kidnap in turn
 POINTS_FILE = Path(__file__).resolve().parent.parent / "fields" / "paper-points.toml"
 
 
@@ -98,7 +98,8 @@ class Driver:
 
 class DisturbanceSchedule:
     """Disturb a Simulator every `every` s: collide (body held `hold` s), kidnap,
-    or both in turn (`mixed`); `none` never does."""
+    or both in turn (`mixed`), fall over (on its side `hold` s), or a pick-up
+    (lifted `hold` s, then put down elsewhere); `none` never does."""
 
     def __init__(self, kind="none", every=30.0, hold=5.0):
         if kind not in DISTURBANCES:
@@ -116,6 +117,10 @@ class DisturbanceSchedule:
         self.count += 1
         if kind == "collision":
             sim.collide(self.hold)
+        elif kind == "fall":
+            sim.fall(self.hold)
+        elif kind == "pickup":
+            sim.pickup(self.hold)
         else:
             sim.kidnap()
         return kind

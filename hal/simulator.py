@@ -97,6 +97,9 @@ def distance_bias(d, cfg: SimConfig):
     return cfg.bias_far * (np.asarray(d) / cfg.bias_range) ** cfg.bias_exponent
 
 
+G = 9.81  # m/s^2
+
+
 class Simulator:
     """The simulated robot: truth pose, head pan, clock; steps at cfg.rate."""
 
@@ -116,7 +119,10 @@ class Simulator:
         self.gait = None  # leg joint angles (hal.gait): started by the first joints() call, so runs
         # that never read joints (experiments, landmark logs) do not pay for the trot
         self._joint_rng = np.random.default_rng([seed, 1])  # encoder noise: apart from the main stream
-
+        self._imu_rng = np.random.default_rng([seed, 3])  # accelerometer and foot-load noise, apart too
+        self.fallen_until = -1.0  # on its side while t < fallen_until
+        self.lifted_until = -1.0  # in a referee's hands while t < lifted_until
+        self._put_down_at = None  # where a pick-up ends
     @property
     def dt(self):
         return 1.0 / self.cfg.rate
@@ -144,8 +150,11 @@ class Simulator:
         phase = 1.0 - (self.next_step_t - self.t) / c.step_period if c.step_period > 0 else 1.0
         if self.gait is not None:
             self.gait.advance(self.velocity * dt, phase)  # the legs move even when the body is held
-        if self.t < self.held_until:
-            return odo  # collision: legs move, body does not
+        if self.lifted_until >= 0 and self.t >= self.lifted_until:
+            self.place(self._put_down_at)  # the referee puts it down, elsewhere
+            self.lifted_until, self._put_down_at = -1.0, None
+        if self.t < self.held_until or self.t < self.fallen_until or self.t < self.lifted_until:
+            return odo  # collision, fallen or lifted: legs move, body does not
         e = rng.standard_normal(3)
         v = self.velocity * dt
         trans = math.hypot(v[0], v[1])
@@ -167,7 +176,23 @@ class Simulator:
             self.gait = TrotGait()  # all four feet down at neutral: right for a robot about to read its legs
         joints = {"head_pan": float(self.pan), "head_tilt": 0.0}
         joints.update(self.gait.joints(self._joint_rng))
+        joints.update(self.imu())
         return joints
+
+    def imu(self):
+        """The body's accelerometer (m/s^2, body frame: x ahead, z up) and the share of
+        its weight on each foot: upright, on its side, or lifted."""
+        e = self._imu_rng.standard_normal(7)
+        if self.t < self.fallen_until:
+            acc, loads = (0.3 * e[0], G * self._fall_side + 0.3 * e[1], 0.3 * e[2]), (0.0, 0.0, 0.0, 0.0)
+        elif self.t < self.lifted_until:
+            acc, loads = (1.5 * e[0], 1.5 * e[1], G + 2.0 * e[2]), (0.0, 0.0, 0.0, 0.0)  # swung about
+        else:
+            acc = (0.4 * e[0], 0.4 * e[1], G + 0.4 * e[2])
+            loads = tuple(min(max(0.25 + 0.08 * v, 0.0), 1.0) for v in e[3:])
+        out = {f"acc_{a}": round(float(v), 4) for a, v in zip("xyz", acc)}
+        out.update({f"load_{leg}": round(float(v), 4) for leg, v in zip(("lf", "rf", "lh", "rh"), loads)})
+        return out
 
     def _move_head(self, target):
         c = self.cfg
@@ -195,10 +220,15 @@ class Simulator:
         bearing_sigma = math.hypot(c.bearing_sigma, c.walk_bearing_sigma * walking)
         u = rng.random((4, len(dist)))
         seen = np.flatnonzero(in_view & (u[0] < p_detect))
+        if self.t < self.lifted_until:
+            return []  # looking at the referee, not the field
+        fallen = self.t < self.fallen_until
         out = []
         for i in seen:
             d_true = dist[i]
             b = float(wrap_angle(bearing[i] + bearing_sigma * rng.standard_normal()))
+            if fallen:  # the camera lies on its side: what it sees is not where the head points
+                b = float(rng.uniform(-c.fov / 2, c.fov / 2) + self.pan)
             d_raw = d_true * (1.0 - distance_bias(d_true, c)) * (1.0 + c.distance_sigma * rng.standard_normal())
             pixels = c.focal_pixels() * f.landmarks[i].height / d_true
             conf = float(min(1.0, pixels / c.confidence_pixels))
@@ -219,6 +249,20 @@ class Simulator:
     def collide(self, seconds):
         """Hold the body for `seconds` while odometry keeps reporting the commands."""
         self.held_until = self.t + seconds
+
+    def fall(self, seconds):
+        """Fall on one side for `seconds`, then get up facing up to 0.5 rad off."""
+        self.fallen_until = self.t + seconds
+        self._fall_side = 1.0 if self.rng.random() < 0.5 else -1.0
+        x, y, th = self.pose
+        self.place((x, y, float(wrap_angle(th + self.rng.uniform(-0.5, 0.5)))))
+
+    def pickup(self, seconds):
+        """Lifted for `seconds`, then put down at a random spot (a referee's penalty)."""
+        self.lifted_until = self.t + seconds
+        hx, hy = self.field.length / 2 - 0.3, self.field.width / 2 - 0.3
+        u = self.rng.random(3)
+        self._put_down_at = (hx * (2 * u[0] - 1), hy * (2 * u[1] - 1), math.pi * (2 * u[2] - 1))
 
     def kidnap(self):
         """Teleport to a random spot on the field with a random heading."""

@@ -14,6 +14,7 @@ from onboard.errors import ConfigError
 from onboard.behaviour import BehaviourConfig
 from onboard.camera import CameraModel
 from onboard.leg_odometry import LegGeometry
+from onboard.safety import SafetyConfig
 from onboard.scan_model import ScanModelConfig
 from onboard.tomlconf import from_table, read_toml
 
@@ -320,7 +321,7 @@ class RuntimeConfig:
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """One robot's TOML file: [filter], [runtime], [behaviour], [legs], [camera] and [scan] tables."""
+    """One robot's TOML file: [filter], [runtime], [behaviour], [legs], [camera], [scan] and [safety] tables."""
 
     filter: FilterConfig = field(default_factory=FilterConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
@@ -328,6 +329,7 @@ class RobotConfig:
     legs: LegGeometry = field(default_factory=LegGeometry)
     camera: CameraModel = field(default_factory=CameraModel)
     scan: ScanFilterConfig = field(default_factory=ScanFilterConfig)  # laser localization in a map
+    safety: SafetyConfig = field(default_factory=SafetyConfig)  # fallen / picked-up states (onboard/safety.py)
 
 
 def load_robot_config(path=None) -> RobotConfig:

@@ -57,7 +57,9 @@ class ControlServer:
         from zmq.auth.thread import ThreadAuthenticator
 
         public, secret = load_keys(secret_key_path, clients_dir)
-        self.context = context or zmq.Context.instance()
+        # its own context: a context has one ZAP handler (inproc://zeromq.zap.01), this server's
+        self._own_context = context is None
+        self.context = context or zmq.Context()
         self.auth = ThreadAuthenticator(self.context)
         self.auth.start()
         self.auth.configure_curve(domain="*", location=str(clients_dir))  # only these client keys
@@ -105,6 +107,9 @@ class ControlServer:
         if getattr(self, "auth", None) is not None:
             self.auth.stop()
             self.auth = None
+        if getattr(self, "_own_context", False) and self.context is not None:
+            self.context.term()
+            self.context = None
 
 
 def request(endpoint, message, server_public_key, client_key_path, timeout=2.0, context=None):

@@ -123,7 +123,7 @@ def build(args):
 
     vision = default_vision(field, rt.colour_table or None, robot.camera)  # used when the camera gives frames
     runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static, legs=legs,
-                      vision=vision, control=control, record_header=rec_header, **clock)
+                      vision=vision, control=control, record_header=rec_header, safety=_safety(robot), **clock)
     warnings = apply_scheduling(rt)
     if cfg.distance_updates and cfg.distance_correction and cal.is_identity:
         warnings.append("no distance calibration: distances are used uncorrected, which the paper found worse "
@@ -159,8 +159,14 @@ def _build_scan(args, robot, rt, backend, map_path):
                   **{k: v for k, v in header.items() if k in ("seed", "rate", "scanner_max_range")}}
     telemetry, recorder, control = _open_outputs(args, rt, rec_header, None)
     runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static, control=control,
-                      record_header=rec_header, **_clock(args))
+                      record_header=rec_header, safety=_safety(robot), **_clock(args))
     return runtime, apply_scheduling(rt)
+
+
+def _safety(robot):
+    from onboard.safety import SafetyMonitor
+
+    return SafetyMonitor(robot.safety) if robot.safety.enabled else None
 
 
 def _open_outputs(args, rt, rec_header, backend):

@@ -77,6 +77,13 @@ class Localizer:
             self.history.clear()
         self.fit = 1.0
 
+    def spread(self, sigma_xy, sigma_theta):
+        """Widen the particle set (after a get-up turned the body); the landmark
+        history, measured from the old pose, is dropped."""
+        self.pf.spread(sigma_xy, sigma_theta)
+        if self.history is not None:
+            self.history.clear()
+
     def set_condition(self, condition):
         """Switch to one of the paper's conditions (history, distance updates,
         distance correction) in place; ValueError for an unknown name."""

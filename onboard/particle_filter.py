@@ -143,6 +143,13 @@ class ParticleFilter:
         self.p[:] = self.initial_probability
         self.keep_on_carpet()
 
+    def spread(self, sigma_xy, sigma_theta):
+        """Widen the set: Gaussian noise on every particle (m, rad), kept on the carpet."""
+        e = self.rng.standard_normal((3, self.n))
+        self.pose[:2] += sigma_xy * e[:2]
+        self.pose[2] = wrap_angle(self.pose[2] + sigma_theta * e[2])
+        self.keep_on_carpet()
+
     def predict(self, dx, dy, dtheta, dt, noise):
         """Motion update (eq. 1) by a robot-frame increment."""
         sample_motion(self.pose, dx, dy, dtheta, dt, noise, self.rng)

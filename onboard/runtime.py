@@ -44,11 +44,13 @@ THUMBNAIL_STEP = 4  # the `thumbnail` telemetry keeps every 4th pixel each way (
 class Runtime:
     def __init__(self, backend, localizer, runtime_cfg, behaviour_cfg, telemetry=None, recorder=None,
                  clock=time.monotonic, sleep=time.sleep, static=None, legs=None, vision=None, control=None,
-                 record_header=None):
+                 record_header=None, safety=None):
         self.backend, self.loc = backend, localizer
         self.cfg, self.behaviour_cfg = runtime_cfg, behaviour_cfg
         self.telemetry, self.recorder = telemetry, recorder
         self.control = control  # an onboard.control.ControlServer, or None (closed)
+        self.safety = safety  # an onboard.safety.SafetyMonitor, or None
+        self.paused_records = 0  # sensor records not used while fallen or lifted
         self.record_header = record_header  # for recordings started over the control channel
         self.clock, self.sleep = clock, sleep
         self.static = static or {}
@@ -152,6 +154,10 @@ class Runtime:
             t = float(rec["t"])
             if not math.isfinite(t):
                 raise ValueError("non-finite time")
+            if kind in ("odometry", "landmarks", "scan") and self.safety is not None and self.safety.paused:
+                float(rec["t"])
+                self.paused_records += 1  # fallen or lifted: what it senses now is not where it is
+                return None
             if kind == "odometry" and self.leg_odometry is None:
                 d = [float(rec[k]) for k in ("dx", "dy", "dtheta")]
                 if not all(map(math.isfinite, d)):
@@ -162,11 +168,15 @@ class Runtime:
                 if not isinstance(obs, list):
                     raise ValueError("observations is not a list")
                 self._estimated(t, self.loc.landmarks(t, obs))
+                if self.safety is not None and hasattr(self.loc, "fit"):
+                    self._safety_event(self.safety.vision(t, self.loc.fit, self.estimate.confidence))
                 return obs
             elif kind == "scan" and hasattr(self.loc, "scan"):
                 self._estimated(t, self.loc.scan(rec))
             elif kind == "joints":
                 joints = rec["joints"]
+                if self.safety is not None:
+                    self._safety_event(self.safety.update(t, joints))
                 self.head_angles = (float(joints.get("head_pan", self.head_angles[0])),
                                     float(joints.get("head_tilt", self.head_angles[1])))
                 if self.leg_odometry is not None:
@@ -178,6 +188,14 @@ class Runtime:
         except (KeyError, TypeError, ValueError):
             self.bad_records += 1
         return None
+
+    def _safety_event(self, event):
+        """Act on a safety state change (onboard.safety)."""
+        if event == "got-up" and hasattr(self.loc, "spread"):
+            self.loc.spread(0.05, self.safety.cfg.getup_heading_sigma)  # getting up turns the body
+        elif event in ("put-down", "lost"):
+            self.loc.reset(None)  # put down (or moved) somewhere else: particles over the whole field
+            self.estimate = self.loc.estimate()
 
     def _command(self, req):
         """One control-channel request (onboard.control); raises ValueError for a bad one."""
@@ -293,6 +311,9 @@ class Runtime:
                "hal_errors": self.hal_errors}
         if self.leg_odometry is not None:
             out["leg_odometry_unusable"] = self.leg_odometry.unusable
+        if self.safety is not None:
+            out.update(safety_state=("ok", "fallen", "lifted").index(self.safety.state), paused_records=self.paused_records,
+                       **self.safety.counts)
         if self.rate is not None:
             out.update(overruns=self.rate.overruns, late_cycles=self.rate.late_cycles)
         for stage, values in self.timings.items():
