@@ -231,6 +231,8 @@ class Runtime:
             rec, self.recorder = self.recorder, None
             rec.close(t=self.sensor_t)
             return {"ok": True, "path": str(rec.path), "written": rec.written, "dropped": rec.dropped}
+        else:
+            raise ValueError(f"unknown command {cmd!r}")
         return {"ok": True}
 
     def _estimated(self, t, estimate):

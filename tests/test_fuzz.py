@@ -193,3 +193,35 @@ def test_the_runtime_never_crashes_on_any_record(record):
 
 def test_every_parser_error_is_a_legged_mcl_error():
     assert issubclass(ConfigError, LeggedMclError) and issubclass(LogError, LeggedMclError)
+
+
+@FUZZ
+@given(request=st.dictionaries(st.sampled_from(["cmd", "x", "y", "theta", "condition", "path"]),
+                               st.one_of(st.sampled_from(["set_pose", "relocalize", "set_condition", "record_stop",
+                                                          "status", "none", "all"]),
+                                         st.floats(), st.integers(), st.none(), st.lists(st.integers(), max_size=2)),
+                               max_size=6))
+def test_control_requests_are_answered_or_refused(request):
+    """What the control channel's handler does with any request: a reply, or one
+    of the errors the server turns into {"ok": false} (record_start is left out:
+    it writes files)."""
+    from onboard.behaviour import BehaviourConfig
+    from onboard.config import FilterConfig, RuntimeConfig
+    from onboard.field import load_field
+    from onboard.localizer import Localizer
+    from onboard.runtime import Runtime
+    from hal.base import Backend
+
+    class Idle(Backend):
+        def poll(self):
+            return []
+
+    rt = Runtime(Idle(), Localizer(load_field(), FilterConfig(particles=20), seed=0), RuntimeConfig(telemetry=""),
+                 BehaviourConfig(), clock=lambda: 0.0, sleep=lambda s: None)
+    if request.get("cmd") == "record_start":
+        return
+    try:
+        reply = rt._command(request)
+        assert reply["ok"] is True
+    except (ValueError, TypeError, KeyError):
+        pass
