@@ -35,14 +35,20 @@ def _runtime(field, telemetry):
                    static={"field": field.to_dict()})
 
 
-def test_a_subscriber_receives_and_decodes_every_topic(field):
+def _publisher_and_subscriber():
+    """A local publisher and a subscriber to everything, past the slow-joiner handshake."""
     tel = Telemetry("tcp://127.0.0.1:*", hwm=1000)
     sub = zmq.Context.instance().socket(zmq.SUB)
     sub.setsockopt(zmq.LINGER, 0)
     sub.setsockopt(zmq.RCVHWM, 10000)
     sub.connect(tel.endpoint)
     sub.setsockopt(zmq.SUBSCRIBE, b"")
-    time.sleep(0.3)  # the slow-joiner handshake
+    time.sleep(0.3)
+    return tel, sub
+
+
+def test_a_subscriber_receives_and_decodes_every_topic(field):
+    tel, sub = _publisher_and_subscriber()
     runtime = _runtime(field, tel)
     runtime.run(cycles=90)  # 3 s of loop time
     got = {}
@@ -75,13 +81,7 @@ def test_plottable_topics_are_flat_maps_of_numbers_for_plotjuggler(field):
     """PlotJuggler's ZMQ subscriber with its msgpack parser: three frames, the third
     the time as ASCII float seconds, and payloads of numbers and lists of numbers
     (no raw bytes, no nesting) on every topic but `static`."""
-    tel = Telemetry("tcp://127.0.0.1:*", hwm=1000)
-    sub = zmq.Context.instance().socket(zmq.SUB)
-    sub.setsockopt(zmq.LINGER, 0)
-    sub.setsockopt(zmq.RCVHWM, 10000)
-    sub.connect(tel.endpoint)
-    sub.setsockopt(zmq.SUBSCRIBE, b"")
-    time.sleep(0.3)
+    tel, sub = _publisher_and_subscriber()
     _runtime(field, tel).run(cycles=60)
     seen = set()
     while sub.poll(200):
