@@ -241,3 +241,11 @@ def test_plot_writes_four_pngs(corridor_log, tmp_path, capsys):
     for png in ("trajectory.png", "error.png", "particles.png", "cycle-time.png"):
         assert (tmp_path / "plots" / png).stat().st_size > 5_000
     assert "wrote" in capsys.readouterr().out
+
+
+def test_export_of_a_bad_log_writes_nothing(tmp_path, capsys):
+    from tools.cli import main
+
+    (tmp_path / "bad.log").write_bytes(b"\x05")
+    assert main(["export", str(tmp_path / "bad.log"), "--mcap", str(tmp_path / "out.mcap")]) == 2
+    assert "not a map" in capsys.readouterr().err and not (tmp_path / "out.mcap").exists()

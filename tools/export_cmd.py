@@ -96,7 +96,13 @@ class McapOut:
 
 
 def export(log, out_path, encoding="json", estimate=True):
-    """Write the MCAP; returns (message counts per topic, warning or None)."""
+    """Write the MCAP; returns (message counts per topic, warning or None). A log
+    whose header cannot be read is an error before anything is written."""
+    records = read_log(log)
+    try:
+        header = next(records)
+    except StopIteration:
+        raise LogError(f"{log}: empty log (no header)") from None
     try:
         stream = open(out_path, "wb")
     except OSError as e:
@@ -104,14 +110,10 @@ def export(log, out_path, encoding="json", estimate=True):
     warning = None
     with stream:
         out = McapOut(stream, encoding)
-        records = read_log(log)
+        out.writer.add_metadata("legged-mcl header", {k: v if isinstance(v, str) else json.dumps(for_json(v))
+                                                      for k, v in header.items()})
         try:
-            for i, rec in enumerate(records):
-                if i == 0:
-                    out.writer.add_metadata("legged-mcl header",
-                                            {k: v if isinstance(v, str) else json.dumps(for_json(v))
-                                             for k, v in rec.items()})
-                    continue
+            for rec in records:
                 out.write(f"/{rec['type']}", {k: v for k, v in rec.items() if k != "type"}, rec["t"])
         except LogError as e:
             warning = str(e)  # the records before the bad one are written
