@@ -18,6 +18,7 @@ import numpy as np
 
 from hal.scanner_sim import ScannerConfig, SimScanner
 from onboard.angles import wrap_angle
+from onboard.motion_model import compose
 
 
 @dataclass(frozen=True)
@@ -62,10 +63,7 @@ class CorridorSim:
         tx = dx * self.scale + c.slip_per_m * dist * e[0]
         ty = dy * self.scale + c.slip_per_m * dist * e[1]
         tth = dth + (c.turn_slip_per_m * dist + c.turn_slip_per_rad * abs(dth)) * e[2]
-        mid = self.pose[2] + 0.5 * tth
-        self.pose[0] += math.cos(mid) * tx - math.sin(mid) * ty
-        self.pose[1] += math.sin(mid) * tx + math.cos(mid) * ty
-        self.pose[2] = float(wrap_angle(self.pose[2] + tth))
+        self.pose[:] = compose(*self.pose, tx, ty, tth)
         self.t = round(self.t + dt, 9)
         return [{"type": "odometry", "t": self.t, "dx": dx, "dy": dy, "dtheta": dth},
                 self.scanner.scan(tuple(self.pose), self.t),

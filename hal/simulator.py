@@ -32,6 +32,7 @@ import numpy as np
 
 from hal.gait import TrotGait
 from onboard.angles import wrap_angle
+from onboard.motion_model import compose
 from onboard.tomlconf import from_table, read_toml
 
 
@@ -162,12 +163,9 @@ class Simulator:
         tdx = v[0] * k * (1 + c.odometry_sigma_translation * e[0])
         tdy = v[1] * k * (1 + c.odometry_sigma_translation * e[1])
         tdt = v[2] * (1 - c.slip_rotation) * (1 + c.odometry_sigma_rotation * e[2]) + c.drift * trans
-        x, y, th = self.pose
-        mid = th + 0.5 * tdt
-        x += math.cos(mid) * tdx - math.sin(mid) * tdy
-        y += math.sin(mid) * tdx + math.cos(mid) * tdy
+        x, y, th = compose(*self.pose, tdx, tdy, tdt)
         xmin, xmax, ymin, ymax = self.field.carpet
-        self.pose = np.array([min(max(x, xmin), xmax), min(max(y, ymin), ymax), float(wrap_angle(th + tdt))])
+        self.pose = np.array([min(max(x, xmin), xmax), min(max(y, ymin), ymax), float(th)])
         return odo
 
     def joints(self):

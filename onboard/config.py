@@ -238,7 +238,8 @@ class ReflectionReseed:
     reflections (onboard.reseeding.reseed_count)."""
 
     enabled: bool = True
-    fit_threshold: float = 0.5  # a tracking set scores ~0.6-0.9, a wrong one ~0, an alias that explains half ~0.4
+    # a set near the truth scores > 0.6, one 1 m off < 0.1 (tests/test_corridor.py); one sighting of two ~0.5
+    fit_threshold: float = 0.5
     min_fraction: float = 0.0
     max_fraction: float = 0.25
     smoothing: float = 0.5

@@ -22,6 +22,7 @@ serves at most a few requests per cycle, never waiting for one.
 
 import os
 
+import msgpack
 import zmq
 
 from onboard.errors import ConfigError
@@ -79,8 +80,6 @@ class ControlServer:
 
     def serve(self, handler):
         """Answer up to PER_CYCLE waiting requests with handler(request) -> reply map."""
-        import msgpack
-
         for _ in range(PER_CYCLE):
             try:
                 raw = self.socket.recv(zmq.NOBLOCK)
@@ -115,7 +114,6 @@ class ControlServer:
 def request(endpoint, message, server_public_key, client_key_path, timeout=2.0, context=None):
     """Send one request with CURVE (the client's .key_secret, the server's public key
     file); the reply map, or None when none came within `timeout` s."""
-    import msgpack
     from zmq.auth import load_certificate
 
     server_public, _ = load_certificate(server_public_key)

@@ -95,9 +95,10 @@ def validate_record(rec, index):
     kind = rec.get("type")
     if not isinstance(kind, str):
         raise LogError(f"{where}: missing or non-string 'type'")
-    where = f"record {index} ({kind})"
+    shown = kind if kind.isprintable() else repr(kind)  # errors stay one line, whatever the type says
+    where = f"record {index} ({shown})"
     t = _num(rec, "t", where)
-    where = f"record {index} ({kind}, t={t:.3f})"
+    where = f"record {index} ({shown}, t={t:.3f})"
     if index == 0 and kind != "header":
         raise LogError(f"{where}: the first record must be the header")
     if kind == "header":

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from onboard.angles import wrap_angle_fast
+from onboard.angles import wrap_angle, wrap_angle_fast
 
 
 def motion_sigmas(dx, dy, dtheta, dt, noise):
@@ -22,6 +22,15 @@ def motion_sigmas(dx, dy, dtheta, dt, noise):
     return sigma_t, sigma_r
 
 
+def compose(x, y, theta, dx, dy, dtheta, wrap=wrap_angle):
+    """A robot-frame increment (dx forward, dy left, m; dtheta CCW, rad) applied to
+    pose(s) at the mid-point heading (exact for a constant-curvature step), the
+    deterministic part of eq. 1. Scalars or arrays; returns (x, y, theta)."""
+    mid = theta + 0.5 * dtheta
+    c, s = np.cos(mid), np.sin(mid)
+    return x + (c * dx - s * dy), y + (s * dx + c * dy), wrap(theta + dtheta)
+
+
 def sample_motion(pose, dx, dy, dtheta, dt, noise, rng):
     """Apply a noisy robot-frame increment to `pose` (3, N) = (x, y, theta) in place.
 
@@ -34,9 +43,5 @@ def sample_motion(pose, dx, dy, dtheta, dt, noise, rng):
     ldx = dx + sigma_t * e[0]
     ldy = dy + sigma_t * e[1]
     ldt = dtheta + sigma_r * e[2]
-    mid = pose[2] + 0.5 * ldt
-    c, s = np.cos(mid), np.sin(mid)
-    pose[0] += c * ldx - s * ldy
-    pose[1] += s * ldx + c * ldy
-    pose[2] = wrap_angle_fast(pose[2] + ldt)
+    pose[0], pose[1], pose[2] = compose(pose[0], pose[1], pose[2], ldx, ldy, ldt, wrap_angle_fast)
     return pose

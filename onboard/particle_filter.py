@@ -123,9 +123,12 @@ class ParticleFilter:
 
     def reset_uniform(self):
         """Uniform prior over the carpet, every heading."""
-        self._full_size()
-        self.pose[:] = self.uniform_poses(self.n)
-        self.p[:] = self.initial_probability
+        self.reset_to(self.uniform_poses(self.max_particles))
+
+    def reset_to(self, poses):
+        """A fresh set: `poses` (3, n), each at the initial probability."""
+        self.pose = np.array(poses, dtype=float)
+        self.p = np.full(self.pose.shape[1], self.initial_probability)
 
     def uniform_poses(self, k):
         """k poses uniform over the carpet, every heading: (3, k)."""
@@ -193,16 +196,15 @@ class ParticleFilter:
 
     def weight(self, log_likelihood):
         """Importance weighting (AMCL style, beside the capped step): p *= likelihood,
-        normalised to sum 1, computed in log space. Returns log of the mean likelihood."""
+        normalised to sum 1, computed in log space."""
         log_likelihood = np.where(np.isnan(log_likelihood), -np.inf, log_likelihood)
         top = float(np.max(log_likelihood))
         if not np.isfinite(top):  # no particle explains the scan at all: keep the weights
-            return -np.inf
+            return
         scaled = np.exp(log_likelihood - top)  # in (0, 1], the best particle at 1
         w = self.p * scaled
         total = float(w.sum())
         self.p = w / total if total > 0 else np.full(self.n, 1.0 / self.n)
-        return top + float(np.log(scaled.mean()))
 
     def resample_uniform(self):
         """Resample in proportion to probability; copies start again at 1/n (AMCL)."""

@@ -155,7 +155,6 @@ class Runtime:
             if not math.isfinite(t):
                 raise ValueError("non-finite time")
             if kind in ("odometry", "landmarks", "scan") and self.safety is not None and self.safety.paused:
-                float(rec["t"])
                 self.paused_records += 1  # fallen or lifted: what it senses now is not where it is
                 return None
             if kind == "odometry" and self.leg_odometry is None:
@@ -191,11 +190,15 @@ class Runtime:
 
     def _safety_event(self, event):
         """Act on a safety state change (onboard.safety)."""
-        if event == "got-up" and hasattr(self.loc, "spread"):
+        if event == "got-up":
             self.loc.spread(0.05, self.safety.cfg.getup_heading_sigma)  # getting up turns the body
         elif event in ("put-down", "lost"):
-            self.loc.reset(None)  # put down (or moved) somewhere else: particles over the whole field
-            self.estimate = self.loc.estimate()
+            self._reset(None)  # put down (or moved) somewhere else: particles over the whole field
+
+    def _reset(self, pose):
+        """The localizer reset (None: global localization), and its estimate at once."""
+        self.loc.reset(pose)
+        self.estimate = self.loc.estimate()
 
     def _command(self, req):
         """One control-channel request (onboard.control); raises ValueError for a bad one."""
@@ -206,11 +209,9 @@ class Runtime:
             pose = tuple(float(req[k]) for k in ("x", "y", "theta"))
             if not all(map(math.isfinite, pose)):
                 raise ValueError("x, y and theta must be finite")
-            self.loc.reset(pose)
-            self.estimate = self.loc.estimate()
+            self._reset(pose)
         elif cmd == "relocalize":
-            self.loc.reset(None)
-            self.estimate = self.loc.estimate()
+            self._reset(None)
         elif cmd == "set_condition":
             if not hasattr(self.loc, "set_condition"):
                 raise ValueError("conditions are the legged filter's")

@@ -25,6 +25,7 @@ import numpy as np
 from onboard.angles import wrap_angle
 from onboard.config import ScanFilterConfig
 from onboard.estimate import best_cluster_estimate
+from onboard.motion_model import compose
 from onboard.particle_filter import AugmentedMcl, ParticleFilter, log_mean_exp
 from onboard.reseeding import reseed_count
 from onboard.scan_model import marker_beams, marker_fit, scan_log_likelihood, used_beams
@@ -77,10 +78,12 @@ class ScanLocalizer:
 
     def reset_uniform(self):
         """Global localization: poses uniform over where the robot can stand, any heading."""
-        self.pf.reset_uniform()  # back to the full set
-        self.pf.pose[:] = self._free_poses(self.pf.n)
-        self.pf.p[:] = 1.0 / self.pf.n
+        self.pf.reset_to(self._free_poses(self.pf.max_particles))
         self.updates, self.marker_fit, self._estimate = 0, 1.0, self.estimate()
+
+    def spread(self, sigma_xy, sigma_theta):
+        """Widen the particle set (m, rad)."""
+        self.pf.spread(sigma_xy, sigma_theta)
 
     def reset(self, pose=None, sigma_xy=0.2, sigma_theta=0.1):
         """Forget everything: global localization, or a Gaussian around `pose` (x, y, theta)."""
@@ -112,10 +115,8 @@ class ScanLocalizer:
         self._travel += math.hypot(dx, dy)
         self._turn += abs(dtheta)
         e = self._estimate  # between updates the estimate follows odometry, as AMCL's odom -> map transform does
-        mid = e.theta + 0.5 * dtheta
-        self._estimate = dataclasses.replace(
-            e, x=e.x + math.cos(mid) * dx - math.sin(mid) * dy, y=e.y + math.sin(mid) * dx + math.cos(mid) * dy,
-            theta=float(wrap_angle(e.theta + dtheta)))
+        x, y, theta = compose(e.x, e.y, e.theta, dx, dy, dtheta)
+        self._estimate = dataclasses.replace(e, x=float(x), y=float(y), theta=float(theta))
         self.pf.predict(dx, dy, dtheta, dt, self.cfg.motion)
 
     def scan(self, rec):
@@ -152,18 +153,21 @@ class ScanLocalizer:
         """Augmented MCL: replace a binomial(n, probability) draw of particles by
         random poses in free space."""
         k = int(self.rng.binomial(self.pf.n, min(probability, 1.0)))
-        if k:
-            self.pf.pose[:, self.rng.choice(self.pf.n, size=k, replace=False)] = self._free_poses(k)
-            self.injected += k
+        self.injected += self._replace_random(self._free_poses(k))
 
     def _reseed(self, angles, ranges, reflector):
         """Replace particles by poses drawn from the reflections, as many as the
         smoothed marker fit asks for (after resampling every particle weighs the same)."""
         k = reseed_count(self.marker_fit, self.pf.n, self.cfg.reseed)
-        poses = self._poses_from_reflections(k, angles, ranges, reflector)
-        if poses.shape[1]:
-            self.pf.pose[:, self.rng.choice(self.pf.n, size=poses.shape[1], replace=False)] = poses
-            self.reseeded += poses.shape[1]
+        self.reseeded += self._replace_random(self._poses_from_reflections(k, angles, ranges, reflector))
+
+    def _replace_random(self, poses):
+        """Random particles become `poses` (3, k); after resampling every particle
+        weighs the same, so random ones are as good as the least probable. Returns k."""
+        k = poses.shape[1]
+        if k:
+            self.pf.pose[:, self.rng.choice(self.pf.n, size=k, replace=False)] = poses
+        return k
 
     def _free_poses(self, k):
         """k poses uniform over the cells a robot can stand in, any heading."""

@@ -69,7 +69,7 @@ def particles_payload(pose, p, count):
             "theta": np.round(pose[2, idx], 4).tolist(), "p": np.round(p[idx], 4).tolist(), "n": n}
 
 
-def _number(v, default=float("nan")):
+def as_number(v, default=float("nan")):
     """v as a float when it is a number (not a bool), else `default`."""
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else default
 
@@ -84,13 +84,13 @@ def observations_payload(observations, field_index):
             continue
         lid = o.get("landmark")
         i = field_index.get(lid) if isinstance(lid, (str, int)) and not isinstance(lid, bool) else None
-        bearing = _number(o.get("bearing"))
+        bearing = as_number(o.get("bearing"))
         if i is None or bearing != bearing:
             continue
         out["landmark"].append(i)
         out["bearing"].append(bearing)
-        out["distance"].append(_number(o.get("distance")))
-        out["confidence"].append(_number(o.get("confidence"), 1.0))
+        out["distance"].append(as_number(o.get("distance")))
+        out["confidence"].append(as_number(o.get("confidence"), 1.0))
     out["count"] = len(out["landmark"])
     return out
 

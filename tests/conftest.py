@@ -5,6 +5,23 @@ import pytest
 from onboard.field import load_field
 
 
+class FakeClock:
+    """A monotonic clock that only moves when slept on or told to: a loop paced by it
+    is deterministic (no wall time leaks into the head pan or the telemetry rates)."""
+
+    def __init__(self, t=1000.0):
+        self.t = t
+        self.sleeps = 0
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, seconds):
+        assert seconds >= 0
+        self.sleeps += 1
+        self.t += seconds
+
+
 @pytest.fixture(scope="session")
 def field():
     return load_field()
@@ -21,3 +38,35 @@ def _calibration():
 def calibration():
     """The FA conditions' correction, fitted on a separate simulated calibration run."""
     return _calibration()
+
+
+def record_run(argv, cycles, log):
+    """`legged-mcl run ARGV --record LOG --fast --telemetry none` for `cycles` cycles:
+    (the closed runtime, its stats); runtime.estimates holds its per-frame estimates."""
+    import argparse
+
+    from onboard.launcher import add_arguments, build
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    runtime, _ = build(p.parse_args([*argv, "--record", str(log), "--fast", "--telemetry", "none"]))
+    runtime.estimates = []
+    stats = runtime.run(cycles=cycles)
+    runtime.backend.close()
+    runtime.recorder.close(t=runtime.sensor_t)
+    return runtime, stats
+
+
+def replay_estimates(log):
+    """The per-frame estimates of `replay://LOG` through the runtime, to its end."""
+    import argparse
+
+    from onboard.launcher import add_arguments, build
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    replay, _ = build(p.parse_args(["--hal", f"replay://{log}", "--fast", "--telemetry", "none"]))
+    replay.estimates = []
+    replay.run()
+    assert replay.backend.finished and replay.backend.warning is None
+    return replay.estimates

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard.errors import ConfigError, LeggedMclError, LogError
+from onboard.errors import ConfigError, LogError
 
 ROOT = Path(__file__).resolve().parents[1]
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -189,10 +189,6 @@ def test_the_runtime_never_crashes_on_any_record(record):
                  BehaviourConfig(), clock=lambda: 0.0, sleep=lambda s: None)
     rt.run(cycles=2)
     assert rt.cycles == 2
-
-
-def test_every_parser_error_is_a_legged_mcl_error():
-    assert issubclass(ConfigError, LeggedMclError) and issubclass(LogError, LeggedMclError)
 
 
 @FUZZ

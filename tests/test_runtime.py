@@ -6,6 +6,7 @@ import signal
 import threading
 
 import pytest
+from conftest import FakeClock
 
 from hal.base import Backend
 from hal.registry import open_backend
@@ -20,21 +21,6 @@ from onboard.logformat import read_log
 from onboard.recorder import Recorder
 from onboard.runtime import Runtime
 
-
-class FakeClock:
-    """A monotonic clock that only moves when slept on or told to."""
-
-    def __init__(self, t=1000.0):
-        self.t = t
-        self.sleeps = 0
-
-    def __call__(self):
-        return self.t
-
-    def sleep(self, seconds):
-        assert seconds >= 0
-        self.sleeps += 1
-        self.t += seconds
 
 
 def test_fixed_rate_does_not_drift_over_10000_cycles():

@@ -118,14 +118,14 @@ def test_simulated_scanner_sees_walls_markers_and_people():
 
 
 def test_a_marker_rescues_a_wrong_initial_estimate():
-    """Case 3 at 2000 particles (the experiment runs 10000): starting 2 m from the
-    truth, the filter converges with markers in at least 9 of 10 runs, without in
-    at most 1."""
+    """Case 3 at the paper's 10000 particles: starting 2 m from the truth, the filter
+    converges with markers in at least 9 of 10 runs, without in at most 1. (At 2000
+    particles it is 18 of 20 runs: a cloud locks onto the pose 1.5 m back, where
+    the marker at 7.5 m looks like the one at 6 m.)"""
     from tools.marker_experiments import CorridorSetup, run_kidnap
     from hal.corridor_sim import CorridorSimConfig
     from onboard.config import ScanFilterConfig
 
-    setup = CorridorSetup(str(CORRIDOR), CorridorSimConfig(), ScanFilterConfig(particles=2000,
-                                                                                model=ScanModelConfig(max_range=4.0)))
+    setup = CorridorSetup(str(CORRIDOR), CorridorSimConfig(), ScanFilterConfig(model=ScanModelConfig(max_range=4.0)))
     assert sum(run_kidnap(setup, True, seed)["converged"] for seed in range(10)) >= 9
     assert sum(run_kidnap(setup, False, seed)["converged"] for seed in range(10)) <= 1

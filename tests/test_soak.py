@@ -14,9 +14,9 @@ def _soak(spec, minutes=0.5, **kw):
 
 
 # the counter each kind must move (beyond "no crash, nothing lost")
-EFFECT = {
-    "frame-drop": lambda r: r["cycles"] > 0,
-    "camera-stall": lambda r: r["cycles"] > 0,
+EFFECT = {  # the simulator gives one camera frame per cycle
+    "frame-drop": lambda r: r["cycles"] - r["frames"] >= 0.5 * r["faults"]["frame-drop"],
+    "camera-stall": lambda r: r["cycles"] - r["frames"] >= 10 * r["faults"]["camera-stall"],  # 1-3 s each, may overlap
     "clock-jump": lambda r: r["log_warning"] is None,  # the log reads back across the jumps
     "bad-odometry": lambda r: r["bad_records"] > 0,
     "unknown-landmark": lambda r: r["rejected_observations"] > 0,
@@ -24,7 +24,7 @@ EFFECT = {
     "negative-distance": lambda r: r["unusable_distances"] > 0,
     "garbage-record": lambda r: r["bad_records"] > 0,
     "hal-exception": lambda r: r["hal_errors"] > 0,
-    "stalled-subscriber": lambda r: r["cycles"] == 900,  # the loop never waited for it
+    "stalled-subscriber": lambda r: r["telemetry_sent"] >= r["cycles"],  # a pose every cycle: it never waited
 }
 
 

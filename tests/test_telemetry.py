@@ -6,6 +6,7 @@ import time
 import msgpack
 import numpy as np
 import zmq
+from conftest import FakeClock
 
 from hal.registry import open_backend
 from onboard.behaviour import BehaviourConfig
@@ -14,17 +15,6 @@ from onboard.localizer import Localizer
 from onboard.runtime import Runtime
 from onboard.telemetry import SCHEMA_VERSION, TOPICS, Telemetry
 from tools.listen_cmd import decode
-
-
-class FakeClock:
-    def __init__(self):
-        self.t = 0.0
-
-    def __call__(self):
-        return self.t
-
-    def sleep(self, s):
-        self.t += s
 
 
 def _runtime(field, telemetry):

@@ -11,6 +11,7 @@ from pathlib import Path
 import msgpack
 import pytest
 
+from conftest import record_run
 from onboard.launcher import add_arguments, build
 from onboard.logformat import read_log
 from tools.timeline import log_timeline
@@ -20,27 +21,25 @@ CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 CORRIDOR = Path(__file__).resolve().parents[1] / "maps" / "corridor.yaml"
 
 
-def _record(path, hal, cycles, *extra):
-    p = argparse.ArgumentParser()
-    add_arguments(p)
-    runtime, _ = build(p.parse_args(["--hal", hal, "--fast", "--telemetry", "none", "--record", str(path), *extra]))
-    runtime.run(cycles=cycles)
-    runtime.backend.close()
-    runtime.recorder.close(t=runtime.sensor_t)
-    return path
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A 20 s figure-8 with kidnaps, recorded by the runtime (so it has stats records):
+    (log, the runtime's per-frame estimates)."""
+    log = tmp_path_factory.mktemp("view") / "run.log"
+    runtime, _ = record_run(["--hal", "sim://?seed=3&scenario=figure-8&disturbance=kidnap&every=8"], 600, log)
+    return log, runtime.estimates
 
 
 @pytest.fixture(scope="module")
-def run_log(tmp_path_factory):
-    """A 20 s figure-8 with kidnaps, recorded by the runtime (so it has stats records)."""
-    return _record(tmp_path_factory.mktemp("view") / "run.log", "sim://?seed=3&scenario=figure-8&disturbance=kidnap&every=8",
-                   600)
+def run_log(recorded):
+    return recorded[0]
 
 
 @pytest.fixture(scope="module")
 def corridor_log(tmp_path_factory):
-    return _record(tmp_path_factory.mktemp("view") / "corridor.log", f"sim://?map={CORRIDOR}&seed=1", 150,
-                   "--task", "patrol")
+    log = tmp_path_factory.mktemp("view") / "corridor.log"
+    record_run(["--hal", f"sim://?map={CORRIDOR}&seed=1", "--task", "patrol"], 150, log)
+    return log
 
 
 def _get(url):
@@ -68,12 +67,12 @@ def test_the_api_serves_what_the_filter_computed(run_log):
         server.shutdown()
 
 
-def test_a_recorded_run_replays_to_the_robots_estimates(run_log):
-    """The timeline replays with the log's recorded config and seed: the same estimates
-    the runtime had (its recording replays bit for bit, tests/test_runtime.py)."""
-    timeline = log_timeline(run_log)
-    header = next(read_log(run_log))
-    assert header["localizer_seed"] == 0 and "config" in header
+def test_a_recorded_run_replays_to_the_robots_estimates(recorded):
+    """The timeline replays with the log's recorded config, calibration and seed: it
+    shows the estimates the runtime had, frame for frame."""
+    log, estimates = recorded
+    timeline = log_timeline(log)
+    assert [(f["t"], f["x"], f["y"], f["theta"]) for f in timeline.frames] == estimates
     assert all(f["error"] is not None for f in timeline.frames)
 
 

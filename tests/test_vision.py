@@ -194,27 +194,15 @@ def test_localization_from_frames_within_1_5x_of_landmark_level(field, calibrati
 
 
 def test_runtime_runs_vision_and_replays_frames_identically(field, tmp_path):
-    import argparse
-
-    from onboard.launcher import add_arguments, build
+    from conftest import record_run, replay_estimates
     from onboard.logformat import read_log
 
     log = tmp_path / "frames.log"
-    p = argparse.ArgumentParser()
-    add_arguments(p)
-    live, _ = build(p.parse_args(["--hal", "sim://?seed=5&camera=frames&scenario=figure-8", "--telemetry", "none",
-                                  "--record", str(log), "--fast"]))
-    live.estimates = []
-    stats = live.run(cycles=120)
-    live.backend.close()
-    live.recorder.close(t=live.sensor_t)
+    live, stats = record_run(["--hal", "sim://?seed=5&camera=frames&scenario=figure-8"], 120, log)
     assert stats["frames"] == 120 and stats["vision_ms_median"] > 0 and stats["bad_records"] == 0
     recs = list(read_log(log))
     assert sum(r["type"] == "frame" for r in recs) == 120 and not any(r["type"] == "landmarks" for r in recs)
-    replay, _ = build(p.parse_args(["--hal", f"replay://{log}", "--telemetry", "none", "--fast"]))
-    replay.estimates = []
-    replay.run()
-    assert replay.estimates == live.estimates
+    assert replay_estimates(log) == live.estimates
 
 
 def test_a_bad_frame_in_the_loop_is_counted(field):

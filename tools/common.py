@@ -1,6 +1,8 @@
 """Options shared by several subcommands, and what they resolve to."""
 
+import base64
 import dataclasses
+import math
 
 from onboard.config import CONDITIONS, apply_condition, load_config
 from onboard.distance_correction import load_calibration
@@ -29,3 +31,21 @@ def filter_config(args):
 
 def calibration(args):
     return load_calibration(args.calibration)
+
+
+def for_json(value):
+    """`value` ready for JSON: bytes as base64 strings (key `<key>_base64`),
+    NaN and infinities as null, tuples as lists."""
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if isinstance(v, (bytes, bytearray)):
+                out[f"{k}_base64"] = base64.b64encode(v).decode("ascii")
+            else:
+                out[k] = for_json(v)
+        return out
+    if isinstance(value, (list, tuple)):
+        return [for_json(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

@@ -28,6 +28,11 @@ def _pvalue(a, b):
     return float(ttest_ind(a, b, equal_var=True).pvalue)
 
 
+def _sd(v):
+    """Sample standard deviation; 0 for fewer than two values."""
+    return float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
+
+
 def _fmt_p(p):
     return "-" if not math.isfinite(p) else (f"{p:.2g}" if p >= 1e-15 else "<1e-15")
 
@@ -57,7 +62,7 @@ def _table(title, rows, unit_cols, paper, baseline="none"):
         for col, _, pkey in unit_cols:
             v = np.asarray(cols[col])
             p = _pvalue(v, np.asarray(rows[baseline][col])) if key != baseline and baseline in rows else float("nan")
-            sd = v.std(ddof=1) if len(v) > 1 else 0.0
+            sd = _sd(v)
             cells.append(f"{v.mean():.2f} ± {sd:.2f} | {_fmt_p(p)} | {_fmt_paper(paper.get(pkey, {}).get(key))}")
         lines.append(f"| {LABELS.get(key, key)} | " + " | ".join(cells) + " |")
     return lines + [""]

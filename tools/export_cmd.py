@@ -11,12 +11,12 @@ PlotJuggler and keep bytes as msgpack bin. Log time is the record's `t` in ns.
 The header goes into a metadata record named `legged-mcl header`.
 """
 
-import base64
 import json
-import math
 
 from onboard.errors import LeggedMclError, LogError
 from onboard.logformat import read_log
+
+from tools.common import for_json
 
 HELP = "convert a log to MCAP (Foxglove: json; PlotJuggler: msgpack)"
 ENCODINGS = ("json", "msgpack")
@@ -46,23 +46,6 @@ def json_schema(value):
     if isinstance(value, dict):
         return {"type": "object", "properties": {str(k): json_schema(v) for k, v in value.items()}}
     return {}
-
-
-def for_json(value):
-    """`value` with bytes as base64 strings (key `<key>_base64`) and NaN/inf as null."""
-    if isinstance(value, dict):
-        out = {}
-        for k, v in value.items():
-            if isinstance(v, (bytes, bytearray)):
-                out[f"{k}_base64"] = base64.b64encode(v).decode("ascii")
-            else:
-                out[k] = for_json(v)
-        return out
-    if isinstance(value, list):
-        return [for_json(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 class McapOut:

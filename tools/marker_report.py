@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from tools.experiment_report import _check, _fmt_p, _plt, _pvalue, _rounded, _save
+from tools.experiment_report import _check, _fmt_p, _plt, _pvalue, _rounded, _save, _sd
 
 from onboard.scan_model import COMBINATIONS, ScanModelConfig
 
@@ -197,10 +197,6 @@ def _kidnap(out, res):
                counts["markers"] >= math.ceil(0.9 * n), f"{counts['markers']} / {n}"),
         _check("case 3: without markers in at most 1 of 10", counts["none"] <= math.floor(0.1 * len(res["none"])),
                f"{counts['none']} / {len(res['none'])}")]
-
-
-def _sd(v):
-    return float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
 
 
 def _mean_curve(runs, key):

@@ -183,13 +183,14 @@ class Soak:
         worst, never = self._recovery()
         err = np.array([b for _, b in self.errors]) if self.errors else np.zeros(0)
         return {"minutes": self.minutes, "serial": self.serial, "fast": self.fast, "wall_seconds": round(self.wall, 1),
-                "cycles": stats["cycles"], "overruns": stats.get("overruns", 0),
+                "cycles": stats["cycles"], "frames": stats["frames"], "overruns": stats.get("overruns", 0),
                 "late_cycles": stats.get("late_cycles", 0), "crashes": self.crashes,
                 "crash_messages": self.crash_messages[:5], "faults": self.log.counts(),
                 "faults_total": len(self.log.events), "worst_recovery_s": worst, "not_recovered": never,
                 "bad_records": stats["bad_records"], "hal_errors": stats["hal_errors"],
                 "rejected_observations": stats.get("rejected_observations", 0),
                 "unusable_distances": stats.get("unusable_distances", 0),
+                "telemetry_sent": stats.get("telemetry_sent", 0),
                 "telemetry_dropped": stats.get("telemetry_dropped", 0),
                 "records_handed": self.handed, "records_in_log": in_log, "records_dropped_counted": dropped,
                 "records_lost": self.handed - in_log - dropped, "log_warning": warning,

@@ -21,6 +21,7 @@ from onboard.distance_correction import IDENTITY
 from onboard.errors import LogError
 from onboard.log_replay import LogReplay, ScanLogReplay, field_from_header, recorded_settings
 from onboard.logformat import read_log
+from onboard.telemetry import as_number
 
 PARTICLES_SHOWN = 200  # per frame: an evenly strided subsample
 
@@ -61,7 +62,7 @@ def world_of_map(grid, path):
             "cells": base64.b64encode(cells.tobytes()).decode("ascii"), "markers": grid.markers.tolist()}
 
 
-def frame_of(t, estimate, pf, truth, observations, filter_ms, landmark_index=None):
+def frame_of(t, estimate, pf, truth, observations, filter_ms):
     """One frame's drawable state (plain numbers and lists)."""
     n = pf.n
     idx = np.linspace(0, n - 1, min(PARTICLES_SHOWN, n)).astype(int)
@@ -70,9 +71,8 @@ def frame_of(t, estimate, pf, truth, observations, filter_ms, landmark_index=Non
     for o in observations or ():
         if not isinstance(o, dict):
             continue
-        d = o.get("distance")
-        obs.append({"landmark": o.get("landmark"), "bearing": float(o.get("bearing", float("nan"))),
-                    "distance": float(d) if isinstance(d, (int, float)) else None})
+        obs.append({"landmark": o.get("landmark"), "bearing": as_number(o.get("bearing")),
+                    "distance": as_number(o.get("distance"), None)})
     return {"t": float(t), "x": estimate.x, "y": estimate.y, "theta": estimate.theta,
             "confidence": estimate.confidence, "ellipse": [a, b, angle], "n": int(n),
             "particles": {"x": np.round(pf.pose[0, idx], 4).tolist(), "y": np.round(pf.pose[1, idx], 4).tolist(),

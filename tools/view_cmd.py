@@ -13,7 +13,6 @@ is plain HTML and JavaScript with no build step. JSON endpoints:
 """
 
 import json
-import math
 import sys
 import threading
 from functools import partial
@@ -22,6 +21,8 @@ from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
 from onboard.errors import LeggedMclError
+
+from tools.common import for_json
 
 HELP = "view a log or a live robot in the browser (particles, estimate, observations, strip charts)"
 STATIC = Path(__file__).resolve().parent / "viewer_static"
@@ -187,17 +188,7 @@ class Handler(SimpleHTTPRequestHandler):
 
 def _dumps(body):
     """JSON with NaN and infinities as null (the page's JSON.parse rejects them)."""
-    return json.dumps(_clean(body), separators=(",", ":")).encode()
-
-
-def _clean(x):
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    return x
+    return json.dumps(for_json(body), separators=(",", ":")).encode()
 
 
 def open_source(source, map_path=None, seed=None):
