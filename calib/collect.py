@@ -26,7 +26,7 @@ class Measurement:
 
 def sightings(records, landmark, camera):
     """(distance, bearing) of `landmark` in the camera records among `records`
-    (`camera` an onboard.vision.CameraReader)."""
+    (`camera` an onboard.vision.detector.CameraReader)."""
     out = []
     for rec in records:
         out += [(o["distance"], o["bearing"]) for o in camera.observations(rec) or ()

@@ -1,4 +1,4 @@
-"""Learning a colour table (onboard.colour_table) from labelled frames.
+"""Learning a colour table (onboard.vision.colour_table) from labelled frames.
 
 A labelled frame is a YCbCr frame and a label image of the same size (an
 index per pixel into a list of names; a name that is not a colour class,
@@ -12,7 +12,7 @@ labelled frames.
 
 import numpy as np
 
-from onboard.colour_table import ColourTable
+from onboard.vision.colour_table import ColourTable
 
 NOT_COLOURS = ("hall", "unknown", "")  # label names that are not colour classes
 

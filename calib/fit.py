@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from onboard.distance_correction import DistanceCorrection
+from onboard.landmarks.distance_correction import DistanceCorrection
 from onboard.errors import LeggedMclError
 
 

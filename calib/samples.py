@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.errors import LeggedMclError
-from onboard.vision import CameraReader
+from onboard.vision.detector import CameraReader
 
 COLUMNS = ("landmark", "measured", "actual", "bearing", "count", "spread", "time")
 

@@ -12,12 +12,12 @@ from hal.base import UrlParams
 from onboard.errors import HalError
 
 BACKENDS = {
-    "sim": "hal.sim_backend:SimBackend",
+    "sim": "hal.sim.sim_backend:SimBackend",
     "replay": "hal.replay_backend:ReplayBackend",
-    "serial": "hal.serial_backend:SerialBackend",
-    "v4l2": "hal.v4l2_backend:V4L2Backend",
-    "sicks300": "hal.sicks300_backend:SickS300Backend",
-    "zmq": "hal.zmq_camera_backend:ZmqCameraBackend",
+    "serial": "hal.devices.serial_backend:SerialBackend",
+    "v4l2": "hal.devices.v4l2_backend:V4L2Backend",
+    "sicks300": "hal.devices.sicks300_backend:SickS300Backend",
+    "zmq": "hal.devices.zmq_camera_backend:ZmqCameraBackend",
 }
 
 

@@ -14,7 +14,7 @@ import time
 
 from hal.base import Backend
 from onboard.errors import HalError, LogError
-from onboard.logformat import read_log
+from onboard.logs.log_format import read_log
 
 
 SENSOR_RECORDS = ("landmarks", "frame", "scan")  # one camera frame or scan per poll: any of them ends a poll

@@ -1,7 +1,7 @@
-"""`python -m onboard`: the on-board runtime, for robots without pip (see onboard.launcher)."""
+"""`python -m onboard`: the on-board runtime, for robots without pip (see onboard.runtime.launcher)."""
 
 import sys
 
-from onboard.launcher import main
+from onboard.runtime.launcher import main
 
 sys.exit(main())

@@ -83,7 +83,7 @@ def _convert(value, hint, where: str):
 def from_table(cls, table: dict, where: str):
     """Build dataclass `cls` from a TOML table, defaults for missing keys.
 
-    `where` prefixes error messages, e.g. "configs/ers7.toml: [motion]".
+    `where` prefixes error messages, e.g. "ers7.toml: [motion]".
     """
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
@@ -102,3 +102,15 @@ def from_table(cls, table: dict, where: str):
         except ValueError as e:
             raise ConfigError(f"{where}: {e}") from None
     return obj
+
+
+def check_nonneg(obj, *names):
+    for n in names:
+        if getattr(obj, n) < 0:
+            raise ValueError(f"{n} must be >= 0, got {getattr(obj, n)}")
+
+
+def check_positive(obj, *names):
+    for n in names:
+        if getattr(obj, n) <= 0:
+            raise ValueError(f"{n} must be > 0, got {getattr(obj, n)}")

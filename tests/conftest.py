@@ -2,7 +2,7 @@ import functools
 
 import pytest
 
-from onboard.field import load_field
+from onboard.landmarks.field import load_field
 
 
 class FakeClock:
@@ -29,7 +29,7 @@ def field():
 
 @functools.lru_cache(maxsize=None)
 def _calibration():
-    from tools.sim_calibration import simulated_calibration
+    from tools.experiments.sim_calibration import simulated_calibration
 
     return simulated_calibration(load_field())
 
@@ -45,7 +45,7 @@ def record_run(argv, cycles, log):
     (the closed runtime, its stats); runtime.estimates holds its per-frame estimates."""
     import argparse
 
-    from onboard.launcher import add_arguments, build
+    from onboard.runtime.launcher import add_arguments, build
 
     p = argparse.ArgumentParser()
     add_arguments(p)
@@ -61,7 +61,7 @@ def replay_estimates(log):
     """The per-frame estimates of `replay://LOG` through the runtime, to its end."""
     import argparse
 
-    from onboard.launcher import add_arguments, build
+    from onboard.runtime.launcher import add_arguments, build
 
     p = argparse.ArgumentParser()
     add_arguments(p)

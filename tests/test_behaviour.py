@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from onboard.behaviour import BehaviourConfig, HeadScanner, go_to_point, walk_speed
+from onboard.behaviour.behaviour import BehaviourConfig, HeadScanner, go_to_point, walk_speed
 
 
 def test_extended_motion_model_slows_inside_300mm():
@@ -44,9 +44,9 @@ def test_head_scans_back_and_forth():
 
 
 def test_closed_loop_reaches_a_point_by_the_estimate(field, calibration):
-    from hal.simulator import SimConfig
-    from onboard.config import FilterConfig
-    from tools.experiments import ClosedLoop, Setup
+    from hal.sim.simulator import SimConfig
+    from onboard.landmarks.config import FilterConfig
+    from tools.experiments.paper import ClosedLoop, Setup
 
     setup = Setup(field, FilterConfig(), calibration, SimConfig(), BehaviourConfig())
     loop = ClosedLoop(setup, "all", 3, (0.0, 0.0, 0.0))

@@ -5,7 +5,7 @@ import pytest
 
 from calib.fit import CalibrationError, fit_polynomial
 from calib.samples import SamplesError, read_samples
-from onboard.distance_correction import load_calibration
+from onboard.landmarks.distance_correction import load_calibration
 from tools.cli import main
 
 

@@ -10,10 +10,10 @@ import pytest
 from calib.collect import measure
 from calib.fit import CalibrationError, check_monotonic, check_range, choose_degree, fit_polynomial
 from calib.samples import Sample, read_samples, write_samples
-from hal.sim_backend import SimBackend
-from hal.simulator import SimConfig, distance_bias
-from onboard.distance_correction import load_calibration
-from onboard.vision import CameraReader
+from hal.sim.sim_backend import SimBackend
+from hal.sim.simulator import SimConfig, distance_bias
+from onboard.landmarks.distance_correction import load_calibration
+from onboard.vision.detector import CameraReader
 from tools.cli import main
 
 

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import zmq
 
-from hal import v4l2_backend as v4l2
+from hal.devices import v4l2_backend as v4l2
 from hal.combined import CombinedBackend
 from hal.registry import open_backend
-from hal.render import Renderer
+from hal.sim.render import Renderer
 from onboard.errors import HalError
-from onboard.vision import frame_record
+from onboard.vision.detector import frame_record
 
 
 def test_v4l2_ioctl_numbers_and_layouts_match_the_kernel_abi():
@@ -88,10 +88,11 @@ def test_frames_from_a_vendor_process_over_zmq(field):
 
 def test_a_camera_beside_the_joint_backend(field):
     """Frames from the camera backend, head angles from the joints: the loop sees them together."""
-    from onboard.behaviour import BehaviourConfig
-    from onboard.config import FilterConfig, RuntimeConfig
-    from onboard.localizer import Localizer
-    from onboard.runtime import Runtime
+    from onboard.behaviour.behaviour import BehaviourConfig
+    from onboard.landmarks.config import FilterConfig
+    from onboard.runtime.config import RuntimeConfig
+    from onboard.landmarks.localizer import Localizer
+    from onboard.runtime.loop import Runtime
 
     class FrameOnly(CombinedBackend.__mro__[1]):  # a camera without head angles, like V4L2
         def __init__(self):

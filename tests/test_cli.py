@@ -7,7 +7,7 @@ import sys
 import msgpack
 import pytest
 
-from onboard.logformat import read_log
+from onboard.logs.log_format import read_log
 from tools.cli import main
 
 

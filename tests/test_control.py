@@ -9,9 +9,9 @@ import msgpack
 import pytest
 import zmq
 
-from onboard.control import request
+from onboard.runtime.control import request
 from onboard.errors import ConfigError
-from onboard.launcher import add_arguments, build
+from onboard.runtime.launcher import add_arguments, build
 from tools.cli import main
 
 
@@ -60,7 +60,7 @@ def test_closed_by_default():
 
 
 def test_an_open_channel_without_keys_is_refused(tmp_path):
-    from onboard.config import load_robot_config
+    from onboard.runtime.config import load_robot_config
 
     cfg = tmp_path / "r.toml"
     cfg.write_text('[runtime]\ncontrol = "tcp://*:5557"\n')

@@ -11,15 +11,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hal.corridor_sim import CorridorSim, CorridorSimConfig, simulate_corridor
+from hal.sim.corridor_sim import CorridorSim, CorridorSimConfig, simulate_corridor
 from hal.registry import open_backend
-from hal.scanner_sim import ScannerConfig
-from onboard.config import ScanFilterConfig
-from onboard.occupancy_map import load_map
-from onboard.scan_localizer import ScanLocalizer, scan_arrays
-from onboard.scan_model import ScanModelConfig, marker_beams, marker_fit, scan_log_likelihood, select_beams
+from hal.sim.scanner_sim import ScannerConfig
+from onboard.resources import shipped_path
+from onboard.laser.config import ScanFilterConfig
+from onboard.laser.occupancy_map import load_map
+from onboard.laser.scan_localizer import ScanLocalizer, scan_arrays
+from onboard.laser.scan_model import ScanModelConfig, marker_beams, marker_fit, scan_log_likelihood, select_beams
 
-CORRIDOR = Path(__file__).resolve().parents[1] / "maps" / "corridor.yaml"
+CORRIDOR = shipped_path("maps", "corridor.yaml")
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +29,7 @@ def grid():
 
 
 def _scan_from(grid, pose, **scanner):
-    from hal.scanner_sim import SimScanner
+    from hal.sim.scanner_sim import SimScanner
 
     rec = SimScanner(grid, ScannerConfig(max_range=4.0, range_sigma=0.0, **scanner), seed=3).scan(pose, 0.0)
     return scan_arrays(rec)
@@ -172,9 +173,9 @@ def test_the_runtime_localizes_by_laser_and_replays_exactly(tmp_path):
 
 
 def test_the_runtime_counts_bad_scans_and_goes_on(grid):
-    from onboard.behaviour import BehaviourConfig
-    from onboard.config import RuntimeConfig
-    from onboard.runtime import Runtime
+    from onboard.behaviour.behaviour import BehaviourConfig
+    from onboard.runtime.config import RuntimeConfig
+    from onboard.runtime.loop import Runtime
     from hal.base import Backend
 
     class Garbage(Backend):
@@ -195,9 +196,9 @@ def test_the_runtime_counts_bad_scans_and_goes_on(grid):
 
 
 def test_field_tasks_need_a_field(grid):
-    from onboard.behaviour import BehaviourConfig
-    from onboard.config import RuntimeConfig
-    from onboard.runtime import Runtime
+    from onboard.behaviour.behaviour import BehaviourConfig
+    from onboard.runtime.config import RuntimeConfig
+    from onboard.runtime.loop import Runtime
 
     loc = ScanLocalizer(grid, ScanFilterConfig(particles=50), seed=0)
     with pytest.raises(ValueError, match="needs a field"):
@@ -233,15 +234,15 @@ def test_marker_experiment_bad_options(tmp_path, capsys):
 
 
 def test_the_laser_robot_config_is_the_defaults():
-    from onboard.config import load_robot_config
+    from onboard.runtime.config import load_robot_config
 
-    robot = load_robot_config(Path(__file__).resolve().parents[1] / "configs" / "pma0.toml")
+    robot = load_robot_config("pma0")
     assert robot.scan == ScanFilterConfig()
     assert robot.runtime.task == "patrol" and robot.runtime.hal.startswith("sim://?map=")
 
 
 def test_offline_replay_of_a_laser_log(tmp_path, capsys):
-    from onboard.logformat import LogWriter
+    from onboard.logs.log_format import LogWriter
     from tools.cli import main
 
     log = tmp_path / "c.log"

@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from tools import experiments as ex
+from tools.experiments import paper as ex
 from tools.cli import main
-from tools.experiment_cmd import RECOVERY_CONDITIONS, plan
+from tools.commands.experiment_cmd import RECOVERY_CONDITIONS, plan
 
 
 def test_plan_sizes():
@@ -22,9 +22,9 @@ def test_plan_sizes():
 
 @pytest.fixture(scope="module")
 def setup(field, calibration):
-    from hal.simulator import SimConfig
-    from onboard.behaviour import BehaviourConfig
-    from onboard.config import FilterConfig
+    from hal.sim.simulator import SimConfig
+    from onboard.behaviour.behaviour import BehaviourConfig
+    from onboard.landmarks.config import FilterConfig
 
     return ex.Setup(field, FilterConfig(), calibration, SimConfig(), BehaviourConfig())
 
@@ -62,14 +62,14 @@ def test_experiment_bad_options(tmp_path, capsys):
 def paper_setups():
     from types import SimpleNamespace
 
-    from tools.experiment_cmd import make_setups
+    from tools.commands.experiment_cmd import make_setups
 
     return make_setups(SimpleNamespace(sim_config=None, config=None))
 
 
 def test_paper_conditions_reseed_as_the_paper_describes(paper_setups):
     """Two or three landmarks, distances only once corrected, 5 % every frame; `ours` the defaults."""
-    from onboard.config import FilterConfig
+    from onboard.landmarks.config import FilterConfig
 
     r = paper_setups["paper"].filter_cfg.reseed
     assert (r.single_landmark, r.distances, r.min_fraction, r.max_fraction) == (False, "corrected", 0.05, 0.05)

@@ -5,10 +5,11 @@ from pathlib import Path
 
 import pytest
 
-from onboard.config import CONDITIONS, FilterConfig, RobotConfig, apply_condition, load_config, load_robot_config
-from onboard.distance_correction import IDENTITY, DistanceCorrection, load_calibration
+from onboard.landmarks.config import CONDITIONS, FilterConfig, apply_condition
+from onboard.runtime.config import RobotConfig, load_config, load_robot_config
+from onboard.landmarks.distance_correction import IDENTITY, DistanceCorrection, load_calibration
 from onboard.errors import ConfigError
-from onboard.field import field_from_dict, load_field
+from onboard.landmarks.field import field_from_dict, load_field
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -63,8 +64,8 @@ def test_field_file_errors(tmp_path):
 
 def test_integer_landmark_ids(tmp_path, capsys):
     """Fields and logs may number their landmarks instead of naming them."""
-    from hal.scenarios import simulate
-    from onboard.logformat import LogWriter
+    from hal.sim.scenarios import simulate
+    from onboard.logs.log_format import LogWriter
     from tools.cli import main
 
     d = base()
@@ -92,9 +93,9 @@ def test_markers_are_not_unique_by_default():
 
 
 def test_shipped_config_is_the_defaults():
-    assert load_config(ROOT / "configs" / "ers7.toml") == FilterConfig()
+    assert load_config(ROOT / "onboard" / "data" / "configs" / "ers7.toml") == FilterConfig()
     assert load_config(None) == FilterConfig()
-    assert load_robot_config(ROOT / "configs" / "ers7.toml") == RobotConfig()
+    assert load_robot_config(ROOT / "onboard" / "data" / "configs" / "ers7.toml") == RobotConfig()
 
 
 def test_conditions_are_three_switches():
@@ -185,7 +186,7 @@ def test_sim_fitted_calibration_removes_the_bias(field, calibration):
     import numpy as np
 
     from calib.samples import as_arrays, samples_from_records
-    from hal.scenarios import simulate
+    from hal.sim.scenarios import simulate
 
     measured, actual = as_arrays(samples_from_records(simulate(field, "random-walk", 60, seed=99), field))
     inside = (measured > calibration.valid_range[0]) & (measured < calibration.valid_range[1])

@@ -45,15 +45,15 @@ def _scratch(name, data):
 
 
 @pytest.mark.parametrize("loader, source", [
-    ("robot", ROOT / "configs" / "ers7.toml"),
-    ("robot", ROOT / "configs" / "pma0.toml"),
-    ("field", ROOT / "fields" / "paper.toml"),
+    ("robot", ROOT / "onboard" / "data" / "configs" / "ers7.toml"),
+    ("robot", ROOT / "onboard" / "data" / "configs" / "pma0.toml"),
+    ("field", ROOT / "onboard" / "data" / "fields" / "paper.toml"),
 ])
 @FUZZ
 @given(edits=EDITS)
 def test_mutated_toml_files_are_config_errors(loader, source, edits):
-    from onboard.config import load_robot_config
-    from onboard.field import load_field
+    from onboard.runtime.config import load_robot_config
+    from onboard.landmarks.field import load_field
 
     d, p = _scratch("x.toml", _mutate(source.read_bytes(), edits))
     try:
@@ -67,7 +67,7 @@ def test_mutated_toml_files_are_config_errors(loader, source, edits):
 @FUZZ
 @given(text=st.text(max_size=300))
 def test_random_calibration_files_are_config_errors(text):
-    from onboard.distance_correction import load_calibration
+    from onboard.landmarks.distance_correction import load_calibration
 
     d, p = _scratch("cal.toml", text.encode("utf-8", "replace"))
     try:
@@ -81,12 +81,12 @@ def test_random_calibration_files_are_config_errors(text):
 @FUZZ
 @given(edits=EDITS)
 def test_mutated_maps_are_config_errors(edits):
-    from onboard.occupancy_map import load_map
+    from onboard.laser.occupancy_map import load_map
 
     d = Path(tempfile.mkdtemp(prefix="fuzz-"))
     try:
-        (d / "m.yaml").write_bytes(_mutate((ROOT / "maps" / "corridor.yaml").read_bytes(), edits))
-        (d / "corridor.pgm").write_bytes(_mutate((ROOT / "maps" / "corridor.pgm").read_bytes(), edits))
+        (d / "m.yaml").write_bytes(_mutate((ROOT / "onboard" / "data" / "maps" / "corridor.yaml").read_bytes(), edits))
+        (d / "corridor.pgm").write_bytes(_mutate((ROOT / "onboard" / "data" / "maps" / "corridor.pgm").read_bytes(), edits))
         try:
             load_map(d / "m.yaml", cache=False)
         except ConfigError:
@@ -96,8 +96,8 @@ def test_mutated_maps_are_config_errors(edits):
 
 
 def _good_log():
-    from hal.scenarios import simulate
-    from onboard.field import load_field
+    from hal.sim.scenarios import simulate
+    from onboard.landmarks.field import load_field
 
     packer = msgpack.Packer(use_bin_type=True)
     return b"".join(packer.pack(r) for r in simulate(load_field(), "figure-8", 1.0, seed=1))
@@ -109,7 +109,7 @@ GOOD_LOG = None
 @FUZZ
 @given(edits=EDITS)
 def test_mutated_logs_read_to_the_damage_then_stop_with_a_log_error(edits):
-    from onboard.logformat import read_log
+    from onboard.logs.log_format import read_log
 
     global GOOD_LOG
     GOOD_LOG = GOOD_LOG or _good_log()
@@ -125,7 +125,7 @@ def test_mutated_logs_read_to_the_damage_then_stop_with_a_log_error(edits):
 
 def test_a_hostile_length_field_is_refused_not_allocated(tmp_path):
     """A record claiming a 4 GiB string: refused by the size limit."""
-    from onboard.logformat import read_log
+    from onboard.logs.log_format import read_log
 
     header = msgpack.packb({"type": "header", "t": 0.0, "version": 1, "field": "paper"})
     (tmp_path / "h.log").write_bytes(header + b"\xdb\xff\xff\xff\xff" + b"x" * 100)
@@ -136,7 +136,7 @@ def test_a_hostile_length_field_is_refused_not_allocated(tmp_path):
 @FUZZ
 @given(frames=st.lists(st.binary(max_size=200), max_size=4))
 def test_telemetry_messages_decode_or_are_value_errors(frames):
-    from tools.listen_cmd import decode
+    from tools.commands.listen_cmd import decode
 
     try:
         decode(frames)
@@ -173,11 +173,12 @@ def test_safe_unpack_refuses_claims_beyond_its_limit():
                               max_size=8))
 def test_the_runtime_never_crashes_on_any_record(record):
     """Whatever a backend delivers, the loop counts it and goes on."""
-    from onboard.behaviour import BehaviourConfig
-    from onboard.config import FilterConfig, RuntimeConfig
-    from onboard.field import load_field
-    from onboard.localizer import Localizer
-    from onboard.runtime import Runtime
+    from onboard.behaviour.behaviour import BehaviourConfig
+    from onboard.landmarks.config import FilterConfig
+    from onboard.runtime.config import RuntimeConfig
+    from onboard.landmarks.field import load_field
+    from onboard.landmarks.localizer import Localizer
+    from onboard.runtime.loop import Runtime
     from hal.base import Backend
 
     class One(Backend):
@@ -201,12 +202,13 @@ def test_control_requests_are_answered_or_refused(request):
     """What the control channel's handler does with any request: a reply, or one
     of the errors the server turns into {"ok": false} (record_start is left out:
     it writes files)."""
-    from onboard.behaviour import BehaviourConfig
-    from onboard.config import FilterConfig, RuntimeConfig
-    from onboard.control import REFUSED
-    from onboard.field import load_field
-    from onboard.localizer import Localizer
-    from onboard.runtime import Runtime
+    from onboard.behaviour.behaviour import BehaviourConfig
+    from onboard.landmarks.config import FilterConfig
+    from onboard.runtime.config import RuntimeConfig
+    from onboard.runtime.control import REFUSED
+    from onboard.landmarks.field import load_field
+    from onboard.landmarks.localizer import Localizer
+    from onboard.runtime.loop import Runtime
     from hal.base import Backend
 
     class Idle(Backend):

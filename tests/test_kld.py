@@ -7,8 +7,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.config import FilterConfig, KldConfig
-from onboard.particle_filter import ParticleFilter, kld_bound, kld_resample
+from onboard.landmarks.config import FilterConfig
+from onboard.filter.config import KldConfig
+from onboard.filter.particle_filter import ParticleFilter, kld_bound, kld_resample
 
 CARPET = (-3.0, 3.0, -2.0, 2.0)
 
@@ -62,8 +63,8 @@ def test_filter_shrinks_while_tracking_and_grows_back_on_reset():
 def test_legged_filter_tracks_with_fewer_particles(field, calibration):
     """Condition all on a figure-8 with KLD-sampling at the defaults: fewer particles
     on average while tracking, error within a few cm of the fixed count."""
-    from hal.scenarios import simulate
-    from onboard.log_replay import LogReplay
+    from hal.sim.scenarios import simulate
+    from onboard.runtime.recorded import LogReplay
     from tools.metrics import pose_errors
 
     cfg = dataclasses.replace(FilterConfig(), kld=KldConfig(enabled=True))

@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 
-from onboard.config import HistoryConfig
-from onboard.landmark_history import LandmarkHistory, expired, merge_observations, shift_vectors
+from onboard.landmarks.config import HistoryConfig
+from onboard.landmarks.landmark_history import LandmarkHistory, expired, merge_observations, shift_vectors
 
 
 def test_eq7_8_translation_only_is_the_papers_subtraction():

@@ -6,13 +6,8 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from onboard.config import SensorModel
-from onboard.landmark_model import (
-    bearing_similarity,
-    distance_similarity,
-    expected_bearing_distance,
-    observation_likelihood,
-)
+from onboard.landmarks.config import SensorModel
+from onboard.landmarks.sensor_model import bearing_similarity, distance_similarity, expected_bearing_distance, observation_likelihood
 
 
 def test_eq4_hand_values():

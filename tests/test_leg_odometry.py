@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.leg_odometry import LEGS, LegGeometry, LegOdometry, foot_positions, leg_angles, rigid_motion_2d
-from tools.odometry_drift import dead_reckon
+from onboard.runtime.leg_odometry import LEGS, LegGeometry, LegOdometry, foot_positions, leg_angles, rigid_motion_2d
+from tools.experiments.odometry_drift import dead_reckon
 
 GEO = LegGeometry()
 
@@ -62,7 +62,7 @@ def test_joint_odometry_drift_against_truth_is_the_slip(field):
 
 
 def test_runtime_localizes_on_leg_odometry(field, calibration, tmp_path):
-    from onboard.launcher import add_arguments, build
+    from onboard.runtime.launcher import add_arguments, build
 
     cal = tmp_path / "cal.toml"
     cal.write_text(calibration.to_toml())

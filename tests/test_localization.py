@@ -6,10 +6,10 @@ The FA correction comes from a separate simulated calibration run (conftest).
 import numpy as np
 import pytest
 
-from hal.scenarios import simulate
-from onboard.config import FilterConfig, apply_condition
-from onboard.distance_correction import IDENTITY
-from onboard.log_replay import replay_records
+from hal.sim.scenarios import simulate
+from onboard.landmarks.config import FilterConfig, apply_condition
+from onboard.landmarks.distance_correction import IDENTITY
+from onboard.runtime.recorded import replay_records
 from tools.metrics import pose_errors, time_to_localize
 
 
@@ -60,7 +60,7 @@ def test_misread_landmarks_do_not_derail_tracking(field, calibration):
     """Robustness: 5 % of detections reported as another landmark of the same kind."""
     import dataclasses
 
-    from hal.simulator import SimConfig
+    from hal.sim.simulator import SimConfig
 
     sim = dataclasses.replace(SimConfig(), misread_rate=0.05)
     pos, _ = errors(field, FilterConfig(), calibration, "figure-8", 120.0, 41, sim_cfg=sim)
@@ -70,8 +70,8 @@ def test_misread_landmarks_do_not_derail_tracking(field, calibration):
 def test_other_field_with_look_alike_markers():
     """Nothing assumes the paper's field: a 9 x 6 m field with the beacons and goals
     moved out and two indistinguishable markers localizes too (calibrated on it)."""
-    from onboard.field import field_from_dict, load_field
-    from tools.sim_calibration import simulated_calibration
+    from onboard.landmarks.field import field_from_dict, load_field
+    from tools.experiments.sim_calibration import simulated_calibration
 
     d = load_field().to_dict()
     d.update(name="big", length=9.0, width=6.0)
@@ -89,8 +89,8 @@ def test_indistinguishable_markers_help_the_legged_filter():
     """Issue 7, item 4: on a field with only the two goals, three look-alike markers on
     the sidelines (each observation scored against its best marker per particle)
     cut the tracking error: 14 cm -> 8 cm here."""
-    from onboard.field import field_from_dict, load_field
-    from tools.sim_calibration import simulated_calibration
+    from onboard.landmarks.field import field_from_dict, load_field
+    from tools.experiments.sim_calibration import simulated_calibration
 
     base = load_field().to_dict()
 
@@ -114,7 +114,7 @@ def test_augmented_mcl_recovers_the_legged_filter_without_reseeding(field, calib
     injection is what brings a kidnapped filter back."""
     import dataclasses
 
-    from onboard.config import AugmentedMclConfig
+    from onboard.filter.config import AugmentedMclConfig
 
     base = FilterConfig()
     off = dataclasses.replace(base, reseed=dataclasses.replace(base.reseed, enabled=False))

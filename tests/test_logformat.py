@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from onboard.errors import LogError
-from onboard.logformat import LogWriter, read_log, validate_record
+from onboard.logs.log_format import LogWriter, read_log, validate_record
 
 HEADER = {"type": "header", "t": 0.0, "version": 1, "field": "paper", "source": "sim"}
 

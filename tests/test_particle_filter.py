@@ -8,10 +8,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from onboard.config import EstimateConfig, MotionNoise
-from onboard.estimate import best_cluster_estimate, weighted_estimate
-from onboard.motion_model import motion_sigmas, sample_motion
-from onboard.particle_filter import ParticleFilter, capped_step, low_variance_resample
+from onboard.filter.config import EstimateConfig, MotionNoise
+from onboard.filter.estimate import best_cluster_estimate, weighted_estimate
+from onboard.filter.motion_model import motion_sigmas, sample_motion
+from onboard.filter.particle_filter import ParticleFilter, capped_step, low_variance_resample
 
 CARPET = (-2.5, 2.5, -1.75, 1.75)
 
@@ -140,10 +140,10 @@ observation = st.one_of(st.integers(), st.none(), st.fixed_dictionaries({"landma
                           st.lists(observation, max_size=4)), min_size=1, max_size=6),
        st.sampled_from([(0.1, 1.1, 0.01, 0.001), (-2.0, 1.0, 0.3, -0.2)]))
 def test_localizer_stays_finite_under_extreme_inputs(steps, coefficients):
-    from onboard.config import FilterConfig
-    from onboard.distance_correction import DistanceCorrection
-    from onboard.field import load_field
-    from onboard.localizer import Localizer
+    from onboard.landmarks.config import FilterConfig
+    from onboard.landmarks.distance_correction import DistanceCorrection
+    from onboard.landmarks.field import load_field
+    from onboard.landmarks.localizer import Localizer
 
     # the second correction goes negative below its range (extrapolated: -2 m at 0 m)
     loc = Localizer(load_field(), FilterConfig(particles=64), DistanceCorrection(coefficients, (0.3, 4.0)))

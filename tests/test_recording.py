@@ -13,8 +13,8 @@ import time
 import pytest
 
 from onboard.errors import LogError
-from onboard.logformat import read_log
-from onboard.recorder import Recorder
+from onboard.logs.log_format import read_log
+from onboard.runtime.recorder import Recorder
 
 HEADER = {"type": "header", "t": 0.0, "version": 1, "field": "paper"}
 

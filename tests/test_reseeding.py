@@ -7,16 +7,11 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from onboard.angles import wrap_angle
-from onboard.config import ReseedConfig
-from onboard.distance_correction import IDENTITY as IDENTITY_CAL
-from onboard.field import load_field
-from onboard.reseeding import (
-    poses_from_range_bearing,
-    poses_from_three_bearings,
-    poses_from_two_ranges,
-    reseed_count,
-    triangulate,
-)
+from onboard.landmarks.config import ReseedConfig
+from onboard.landmarks.distance_correction import IDENTITY as IDENTITY_CAL
+from onboard.landmarks.field import load_field
+from onboard.landmarks.reseeding import poses_from_range_bearing, poses_from_three_bearings, poses_from_two_ranges, triangulate
+from onboard.filter.particle_filter import reseed_count
 
 XY = load_field().xy
 poses = st.tuples(st.floats(-2.1, 2.1), st.floats(-1.4, 1.4), st.floats(-math.pi, math.pi))
@@ -98,8 +93,8 @@ def _reseeded_after_one_frame(field, calibration, condition, distances, landmark
     """Particles reseeded by one frame that sees `landmarks` (indices) from a known pose."""
     import dataclasses
 
-    from onboard.config import FilterConfig, apply_condition
-    from onboard.localizer import Localizer
+    from onboard.landmarks.config import FilterConfig, apply_condition
+    from onboard.landmarks.localizer import Localizer
 
     cfg = apply_condition(FilterConfig(), condition)
     cfg = dataclasses.replace(cfg, reseed=dataclasses.replace(cfg.reseed, distances=distances, single_landmark=False))

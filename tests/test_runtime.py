@@ -10,16 +10,17 @@ from conftest import FakeClock
 
 from hal.base import Backend
 from hal.registry import open_backend
-from onboard.config import FilterConfig, RuntimeConfig
-from onboard.distance_correction import IDENTITY
-from onboard.behaviour import BehaviourConfig
+from onboard.landmarks.config import FilterConfig
+from onboard.runtime.config import RuntimeConfig
+from onboard.landmarks.distance_correction import IDENTITY
+from onboard.behaviour.behaviour import BehaviourConfig
 from onboard.errors import HalError
-from onboard.fixed_rate import FixedRate
-from onboard.launcher import add_arguments, build
-from onboard.localizer import Localizer
-from onboard.logformat import read_log
-from onboard.recorder import Recorder
-from onboard.runtime import Runtime
+from onboard.runtime.fixed_rate import FixedRate
+from onboard.runtime.launcher import add_arguments, build
+from onboard.landmarks.localizer import Localizer
+from onboard.logs.log_format import read_log
+from onboard.runtime.recorder import Recorder
+from onboard.runtime.loop import Runtime
 
 
 
@@ -216,7 +217,7 @@ def test_bad_urls_get_one_line_errors(field, url, message):
 
 
 def test_scheduling_that_is_not_permitted_is_a_warning(monkeypatch):
-    from onboard.runtime import apply_scheduling
+    from onboard.runtime.loop import apply_scheduling
 
     def refuse(*_):
         raise PermissionError("not permitted")

@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from conftest import FakeClock
-from onboard.safety import SafetyConfig, SafetyMonitor
+from onboard.runtime.safety import SafetyConfig, SafetyMonitor
 
 UP = {"acc_x": 0.0, "acc_y": 0.0, "acc_z": 9.81, "load_lf": 0.25, "load_rf": 0.25, "load_lh": 0.25, "load_rh": 0.25}
 SIDE = dict(UP, acc_y=9.81, acc_z=0.2, load_lf=0.0, load_rf=0.0, load_lh=0.0, load_rh=0.0)
@@ -73,9 +73,9 @@ def test_vision_cue_when_a_confident_estimate_is_contradicted():
 
 
 def _run(disturbance, safety, seed, cycles=1200):
-    from onboard.field import load_field
-    from onboard.launcher import add_arguments, build
-    from tools.sim_calibration import simulated_calibration
+    from onboard.landmarks.field import load_field
+    from onboard.runtime.launcher import add_arguments, build
+    from tools.experiments.sim_calibration import simulated_calibration
 
     import tempfile
 

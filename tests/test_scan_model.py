@@ -8,13 +8,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.distance_transform import distance_transform
+from onboard.resources import shipped_path
+from onboard.laser.distance_transform import distance_transform
 from onboard.errors import ConfigError
-from onboard.occupancy_map import load_map, read_pgm
-from onboard.scan_model import ScanModelConfig, scan_log_likelihood, select_beams
+from onboard.laser.occupancy_map import load_map, read_pgm
+from onboard.laser.scan_model import ScanModelConfig, scan_log_likelihood, select_beams
 from pathlib import Path
 
-CORRIDOR = Path(__file__).resolve().parents[1] / "maps" / "corridor.yaml"
+CORRIDOR = shipped_path("maps", "corridor.yaml")
 
 
 @given(st.integers(1, 12), st.integers(1, 12), st.integers(0, 2**31 - 1))
@@ -100,7 +101,7 @@ def test_likelihood_peaks_at_the_true_pose_and_markers_tell_where_along(combinat
 
 
 def test_simulated_scanner_sees_walls_markers_and_people():
-    from hal.scanner_sim import ScannerConfig, SimScanner, beam_angles
+    from hal.sim.scanner_sim import ScannerConfig, SimScanner, beam_angles
 
     m = load_map(CORRIDOR, cache=False)
     scan = SimScanner(m, ScannerConfig(range_sigma=0.0), seed=1).scan((6.0, 1.0, 0.0), 0.0)
@@ -124,9 +125,9 @@ def test_a_marker_rescues_a_wrong_initial_estimate():
     converges with markers in at least 9 of 10 runs, without in at most 1. (At 2000
     particles it is 18 of 20 runs: a cloud locks onto the pose 1.5 m back, where
     the marker at 7.5 m looks like the one at 6 m.)"""
-    from tools.marker_experiments import CorridorSetup, run_kidnap
-    from hal.corridor_sim import CorridorSimConfig
-    from onboard.config import ScanFilterConfig
+    from tools.experiments.marker_experiments import CorridorSetup, run_kidnap
+    from hal.sim.corridor_sim import CorridorSimConfig
+    from onboard.laser.config import ScanFilterConfig
 
     setup = CorridorSetup(str(CORRIDOR), CorridorSimConfig(), ScanFilterConfig(model=ScanModelConfig(max_range=4.0)))
     assert sum(run_kidnap(setup, True, seed)["converged"] for seed in range(10)) >= 9

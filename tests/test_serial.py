@@ -6,13 +6,14 @@ import time
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hal import serial_protocol as sp
+from hal.devices import serial_protocol as sp
 from hal.registry import open_backend
-from onboard.behaviour import BehaviourConfig
-from onboard.config import FilterConfig, RuntimeConfig
-from onboard.localizer import Localizer
-from onboard.runtime import Runtime
-from tools.fake_controller import FakeController
+from onboard.behaviour.behaviour import BehaviourConfig
+from onboard.landmarks.config import FilterConfig
+from onboard.runtime.config import RuntimeConfig
+from onboard.landmarks.localizer import Localizer
+from onboard.runtime.loop import Runtime
+from tools.commands.fake_controller import FakeController
 
 
 def test_crc_is_ccitt_false():

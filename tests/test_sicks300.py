@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hal import sicks300 as s3
+from hal.devices import sicks300 as s3
 from hal.registry import open_backend
 
 

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hal.scenarios import SCENARIOS, simulate
-from hal.simulator import SimConfig, Simulator, distance_bias
+from hal.sim.scenarios import SCENARIOS, simulate
+from hal.sim.simulator import SimConfig, Simulator, distance_bias
 from onboard.angles import wrap_angle
 from onboard.errors import ConfigError
 
@@ -51,7 +51,7 @@ def test_distance_bias_shape():
     assert distance_bias(1.0, cfg) < distance_bias(3.0, cfg) < distance_bias(5.0, cfg)
     # measured at the far end of the field: about 20 % short on average
     field_far = []
-    from onboard.field import load_field
+    from onboard.landmarks.field import load_field
 
     f = load_field()
     sim = Simulator(f, cfg, seed=3, pose=(-2.0, -1.3, 0.6))
@@ -134,7 +134,7 @@ def test_bad_scenario_and_disturbance(field):
                                                   max_size=6), max_size=3),
                        max_size=6))
 def test_field_parser_only_raises_config_error(data):
-    from onboard.field import field_from_dict
+    from onboard.landmarks.field import field_from_dict
 
     try:
         field_from_dict(data)
@@ -145,8 +145,8 @@ def test_field_parser_only_raises_config_error(data):
 @settings(max_examples=100, deadline=None)
 @given(st.text(max_size=200))
 def test_config_parser_only_raises_config_error(tmp_path_factory, text):
-    from onboard.config import load_config
-    from onboard.distance_correction import load_calibration
+    from onboard.runtime.config import load_config
+    from onboard.landmarks.distance_correction import load_calibration
 
     p = tmp_path_factory.mktemp("c") / "x.toml"
     p.write_text(text)
@@ -176,7 +176,7 @@ def _toml_value(v):
                        st.booleans() | st.integers(-10**6, 10**6) | st.floats() | st.text(max_size=4),
                        max_size=5))
 def test_structured_config_only_raises_config_error(tmp_path_factory, table, values):
-    from onboard.config import load_config
+    from onboard.runtime.config import load_config
 
     p = tmp_path_factory.mktemp("c") / "robot.toml"
     p.write_text(f"[{table}]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in values.items()))

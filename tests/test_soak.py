@@ -1,11 +1,11 @@
-"""Issue 9: every fault kind injected into the running loop (tools/faults.py via
-tools/soak.py): no crash, nothing lost from the recording, and the counter that
+"""Issue 9: every fault kind injected into the running loop (tools/commands/faults.py via
+tools/commands/soak.py): no crash, nothing lost from the recording, and the counter that
 should see the fault does."""
 
 import pytest
 
-from tools.faults import FAULTS, RECORD_FAULTS, parse_spec
-from tools.soak import Soak
+from tools.commands.faults import FAULTS, RECORD_FAULTS, parse_spec
+from tools.commands.soak import Soak
 
 
 def _soak(spec, minutes=0.5, **kw):
@@ -66,7 +66,7 @@ def test_bad_fault_specs(spec, message):
 
 
 def test_every_documented_kind_is_known():
-    import tools.faults
+    import tools.commands.faults
 
     for kind in FAULTS:
-        assert kind in tools.faults.__doc__
+        assert kind in tools.commands.faults.__doc__

@@ -9,12 +9,13 @@ import zmq
 from conftest import FakeClock
 
 from hal.registry import open_backend
-from onboard.behaviour import BehaviourConfig
-from onboard.config import FilterConfig, RuntimeConfig
-from onboard.localizer import Localizer
-from onboard.runtime import Runtime
-from onboard.telemetry import SCHEMA_VERSION, TOPICS, Telemetry
-from tools.listen_cmd import decode
+from onboard.behaviour.behaviour import BehaviourConfig
+from onboard.landmarks.config import FilterConfig
+from onboard.runtime.config import RuntimeConfig
+from onboard.landmarks.localizer import Localizer
+from onboard.runtime.loop import Runtime
+from onboard.runtime.telemetry import SCHEMA_VERSION, TOPICS, Telemetry
+from tools.commands.listen_cmd import decode
 
 
 def _runtime(field, telemetry):

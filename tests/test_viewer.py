@@ -12,13 +12,14 @@ import msgpack
 import pytest
 
 from conftest import record_run
-from onboard.launcher import add_arguments, build
-from onboard.logformat import read_log
-from tools.timeline import log_timeline
-from tools.view_cmd import open_source, serve
+from onboard.resources import shipped_path
+from onboard.runtime.launcher import add_arguments, build
+from onboard.logs.log_format import read_log
+from tools.viewer.timeline import log_timeline
+from tools.viewer.view_cmd import open_source, serve
 
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
-CORRIDOR = Path(__file__).resolve().parents[1] / "maps" / "corridor.yaml"
+CORRIDOR = shipped_path("maps", "corridor.yaml")
 
 
 @pytest.fixture(scope="module")
@@ -205,7 +206,7 @@ def test_the_page_keeps_up_with_a_live_robot():
 def test_export_to_mcap_reads_back(run_log, tmp_path, encoding):
     from mcap.reader import make_reader
 
-    from tools.export_cmd import export
+    from tools.commands.export_cmd import export
 
     out = tmp_path / f"run-{encoding}.mcap"
     counts, warning = export(run_log, out, encoding)

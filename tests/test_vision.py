@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from calib.fit import fit_polynomial
-from hal.render import POLE_HEIGHT, Renderer, sim_colour_table
-from onboard.blobs import blobs
-from onboard.camera import CameraModel, bearing_elevation, project
-from onboard.colour_table import ColourTable, load_colour_table
+from hal.sim.render import POLE_HEIGHT, Renderer, sim_colour_table
+from onboard.vision.blobs import blobs
+from onboard.vision.camera import CameraModel, bearing_elevation, project
+from onboard.vision.colour_table import ColourTable, load_colour_table
 from onboard.errors import ConfigError
-from onboard.vision import FrameError, Vision
+from onboard.vision.detector import SIM_COLOUR_TABLE, FrameError, Vision
 
 CAM = CameraModel()
 
@@ -52,7 +52,7 @@ def test_camera_model_round_trip():
         u, v, depth = project(CAM, pts, pan, tilt)
         assert np.all(depth > 0)
         b, e = bearing_elevation(CAM, u, v, pan, tilt)
-        from onboard.camera import camera_position
+        from onboard.vision.camera import camera_position
 
         rel = pts - camera_position(CAM, pan, tilt)[:, None]
         np.testing.assert_allclose(b, np.arctan2(rel[1], rel[0]), atol=1e-9)
@@ -168,7 +168,7 @@ def test_colour_table_file(tmp_path):
 def test_shipped_table_is_the_simulators():
     from pathlib import Path
 
-    shipped = load_colour_table(Path(__file__).resolve().parents[1] / "configs" / "colours-sim.msgpack")
+    shipped = load_colour_table(SIM_COLOUR_TABLE)
     table = sim_colour_table()
     assert shipped.classes == table.classes
     for a, b in zip(shipped.luts, table.luts):
@@ -178,11 +178,11 @@ def test_shipped_table_is_the_simulators():
 def test_localization_from_frames_within_1_5x_of_landmark_level(field, calibration):
     """Condition all on the same figure-8 trajectory, through rendered frames and
     vision versus the landmark-level simulator (each with its own calibration)."""
-    from hal.scenarios import simulate
-    from onboard.config import FilterConfig
-    from onboard.log_replay import replay_records
+    from hal.sim.scenarios import simulate
+    from onboard.landmarks.config import FilterConfig
+    from onboard.runtime.recorded import replay_records
     from tools.metrics import pose_errors
-    from tools.sim_calibration import simulated_calibration
+    from tools.experiments.sim_calibration import simulated_calibration
 
     vision_cal = simulated_calibration(field, camera="frames", seconds=60.0)
     errors = {}
@@ -195,7 +195,7 @@ def test_localization_from_frames_within_1_5x_of_landmark_level(field, calibrati
 
 def test_runtime_runs_vision_and_replays_frames_identically(field, tmp_path):
     from conftest import record_run, replay_estimates
-    from onboard.logformat import read_log
+    from onboard.logs.log_format import read_log
 
     log = tmp_path / "frames.log"
     live, stats = record_run(["--hal", "sim://?seed=5&camera=frames&scenario=figure-8"], 120, log)
@@ -207,10 +207,11 @@ def test_runtime_runs_vision_and_replays_frames_identically(field, tmp_path):
 
 def test_a_bad_frame_in_the_loop_is_counted(field):
     from hal.base import Backend
-    from onboard.behaviour import BehaviourConfig
-    from onboard.config import FilterConfig, RuntimeConfig
-    from onboard.localizer import Localizer
-    from onboard.runtime import Runtime
+    from onboard.behaviour.behaviour import BehaviourConfig
+    from onboard.landmarks.config import FilterConfig
+    from onboard.runtime.config import RuntimeConfig
+    from onboard.landmarks.localizer import Localizer
+    from onboard.runtime.loop import Runtime
 
     class Broken(Backend):
         def poll(self):

@@ -7,8 +7,21 @@ import sys
 from onboard import __version__
 from onboard.errors import LeggedMclError
 
-from tools import (bench, calib_cmd, control_cmd, demo, experiment_cmd, export_cmd, fake_controller, keys_cmd, listen_cmd,
-                   plot_cmd, replay_cmd, run_cmd, sim_cmd, soak, view_cmd)
+from tools.commands import bench
+from tools.commands import calib_cmd
+from tools.commands import control_cmd
+from tools.commands import demo
+from tools.commands import experiment_cmd
+from tools.commands import export_cmd
+from tools.commands import fake_controller
+from tools.commands import keys_cmd
+from tools.commands import listen_cmd
+from tools.commands import plot_cmd
+from tools.commands import replay_cmd
+from tools.commands import run_cmd
+from tools.commands import sim_cmd
+from tools.commands import soak
+from tools.viewer import view_cmd
 
 COMMANDS = {
     "demo": demo,

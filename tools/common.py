@@ -4,8 +4,9 @@ import base64
 import dataclasses
 import math
 
-from onboard.config import CONDITIONS, apply_condition, load_config
-from onboard.distance_correction import load_calibration
+from onboard.landmarks.config import CONDITIONS, apply_condition
+from onboard.runtime.config import load_config
+from onboard.landmarks.distance_correction import load_calibration
 from onboard.errors import ConfigError
 
 

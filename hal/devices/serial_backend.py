@@ -1,0 +1,179 @@
+"""`serial:///dev/ttyUSB0?baud=115200`: a joint controller over a serial line,
+speaking the protocol of docs/serial-protocol.md (framing in `serial_protocol`).
+
+Never blocks the loop: reads take what the port has (timeout 0), writes are
+non-blocking and a command that does not fit is dropped and counted. Bad
+frames are counted and skipped (the reader resynchronises at the next 0x00).
+When the port fails (unplugged, controller reset) the backend closes it and
+tries again with exponential backoff (0.1 s doubling to 2 s) on later polls,
+while the loop and the filter run on; outages are counted and timed.
+
+Parameters: `baud` (int, 115200), `timeout` (s without any good frame before
+the link is reported dead, default 1.0).
+"""
+
+import time
+
+import serial
+
+from hal.devices import serial_protocol as sp
+from hal.base import Backend
+from onboard.errors import HalError, LogError
+from onboard.logs.log_format import LOG_VERSION, validate_record
+
+BACKOFF_START, BACKOFF_MAX = 0.1, 2.0  # s between reconnection attempts
+READ_CHUNK = 4096  # bytes per read call; a poll reads until the port is empty
+
+_RECORD_TYPES = {sp.ODOMETRY: "odometry", sp.JOINT_STATE: "joints", sp.OBSERVATIONS: "landmarks", sp.TRUTH: "truth"}
+
+
+class SerialBackend(Backend):
+    def __init__(self, port, baud=115200, timeout=1.0, clock=time.monotonic, field="paper"):
+        self.port_name, self.baud, self.timeout, self.clock = port, baud, timeout, clock
+        self.header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": "robot", "field": field,
+                       "port": port, "baud": baud}
+        self.reader = sp.FrameReader()
+        self.seq = 0
+        self.port = None
+        self.reconnects = 0
+        self.outages = 0
+        self.outage_seconds = 0.0
+        self.dropped_commands = 0
+        self.bad_records = 0
+        self._down_since = None
+        self._backoff = BACKOFF_START
+        self._next_attempt = 0.0
+        self._last_frame = clock()
+        self._open(first=True)
+
+    @classmethod
+    def from_url(cls, params, field=None, **_):
+        port, baud, timeout = cls.port_parameters(params, 115200)
+        return cls(port, baud, timeout, field=field.name if field is not None else "paper")
+
+    @staticmethod
+    def port_parameters(params, default_baud):
+        """(device, baud, timeout) of a serial-device URL, checked (and params.done())."""
+        port = params.device(f"{params.scheme}:///dev/ttyUSB0")
+        baud = params.get("baud", int, default_baud)
+        timeout = params.get("timeout", float, 1.0)
+        if baud <= 0 or timeout <= 0:
+            raise HalError(f"{params.url}: 'baud' and 'timeout' must be > 0")
+        params.done()
+        return port, baud, timeout
+
+    # -- link management --------------------------------------------------------
+    def _open(self, first=False):
+        try:
+            self.port = serial.Serial(self.port_name, self.baud, timeout=0, write_timeout=0)
+        except (serial.SerialException, OSError, ValueError) as e:
+            if first:
+                raise HalError(f"{self.port_name}: cannot open: {e}") from None
+            self._schedule_retry()
+            return
+        if self._down_since is not None:
+            self.outage_seconds += self.clock() - self._down_since
+            self._down_since = None
+            self.reconnects += 1
+        self._backoff = BACKOFF_START
+        self.reader.resync()
+        self._last_frame = self.clock()
+
+    def _lost(self):
+        """The port failed: close it, start an outage, retry later."""
+        try:
+            self.port.close()
+        except (serial.SerialException, OSError):
+            pass
+        self.port = None
+        self.outages += 1
+        self._down_since = self.clock()
+        self._backoff = BACKOFF_START
+        self._schedule_retry()
+
+    def _schedule_retry(self):
+        self._next_attempt = self.clock() + self._backoff
+        self._backoff = min(2 * self._backoff, BACKOFF_MAX)
+
+    # -- Backend ----------------------------------------------------------------
+    def poll(self):
+        if self.port is None:
+            if self.clock() < self._next_attempt:
+                return []
+            self._open()
+            if self.port is None:
+                return []
+        out = []
+        try:
+            while True:
+                chunk = self.port.read(READ_CHUNK)
+                if not chunk:
+                    break
+                out += self._decode(chunk)
+        except (serial.SerialException, OSError):
+            self._lost()
+        return out
+
+    def _decode(self, chunk):
+        """Records from a chunk of the byte stream (the protocol's part; subclasses
+        for other devices replace it and `reader`)."""
+        out = []
+        for msg_type, _, payload in self.reader.feed(chunk):
+            rec = self._record(msg_type, payload)
+            if rec is not None:
+                out.append(rec)
+        return out
+
+    def _record(self, msg_type, payload):
+        self._last_frame = self.clock()
+        kind = _RECORD_TYPES.get(msg_type)
+        if kind is None:  # heartbeat, or a command echoed back: nothing for the filter
+            return None
+        rec = dict(payload, type=kind)
+        try:
+            return validate_record(rec, index=1)
+        except LogError:
+            self.bad_records += 1
+            return None
+
+    def _send(self, msg_type, payload):
+        if self.port is None:
+            self.dropped_commands += 1
+            return
+        frame = sp.encode_frame(msg_type, self.seq, payload)
+        self.seq = (self.seq + 1) & 0xFF
+        try:
+            if (self.port.write(frame) or 0) < len(frame):
+                self.dropped_commands += 1
+        except serial.SerialTimeoutException:
+            self.dropped_commands += 1
+        except (serial.SerialException, OSError):
+            self.dropped_commands += 1
+            self._lost()
+
+    def walk(self, vx, vy, vtheta):
+        self._send(sp.WALK_COMMAND, {"vx": float(vx), "vy": float(vy), "vtheta": float(vtheta)})
+
+    def head(self, pan, tilt=0.0):
+        self._send(sp.HEAD_COMMAND, {"pan": float(pan), "tilt": float(tilt)})
+
+    def status(self):
+        now = self.clock()
+        down = self.outage_seconds + (now - self._down_since if self._down_since is not None else 0.0)
+        return {
+            **{f"serial_{k}": v for k, v in self.reader.counters.as_dict().items()},
+            "serial_bad_records": self.bad_records,
+            "serial_link_alive": int(self.port is not None and now - self._last_frame < self.timeout),
+            "serial_outages": self.outages,
+            "serial_reconnects": self.reconnects,
+            "serial_outage_seconds": round(down, 3),
+            "serial_dropped_commands": self.dropped_commands,
+        }
+
+    def close(self):
+        if self.port is not None:
+            try:
+                self.port.close()
+            except (serial.SerialException, OSError):
+                pass
+            self.port = None

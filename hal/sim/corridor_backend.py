@@ -1,0 +1,80 @@
+"""`sim://?map=corridor&seed=N&x=1&y=1&theta=0&people=0&max_range=4`: a
+wheeled robot with a simulated laser scanner in an occupancy map
+(hal.sim.corridor_sim), as a backend driven by the loop's walk commands.
+
+Each `poll()` advances the robot by one scan period (1/10 s of simulated time)
+under the latest walk command and returns that period's odometry, scan and
+truth records; the first poll also gives the starting truth. Parameters:
+`map` (a map_server YAML, required), `seed` (int, 0), `x`, `y`, `theta` (start
+pose, map frame, m and rad; default 1 m into the free space's long axis, facing
+along it), `people` (moving occluders, 0), `max_range` (m, 4), `config` (a TOML
+file with a [corridor] table of CorridorSimConfig settings). The loop should
+run at the scan rate (`[runtime] rate = 10`); a faster loop simulates faster.
+"""
+
+import dataclasses
+import math
+
+from hal.base import Backend
+from hal.sim.corridor_sim import CorridorSim, CorridorSimConfig, corridor_header
+from onboard.behaviour.behaviour import patrol_waypoints
+from onboard.errors import ConfigError, HalError
+from onboard.laser.occupancy_map import load_map
+from onboard.tomlconf import from_table, read_toml
+
+
+class CorridorBackend(Backend):
+    def __init__(self, map_path, seed=0, pose=None, cfg=CorridorSimConfig()):
+        self.grid = load_map(map_path)
+        if pose is None:
+            pose = start_pose(self.grid)
+        self.sim = CorridorSim(self.grid, cfg, seed, pose)
+        self.command = (0.0, 0.0, 0.0)
+        self.header = corridor_header(map_path, seed, cfg)
+        self._started = False
+
+    @classmethod
+    def from_url(cls, params, **_):
+        map_path = params.get("map")
+        seed = params.get("seed", int, 0)
+        xyz = [params.get(k, float) for k in ("x", "y", "theta")]
+        if any(v is not None for v in xyz) and any(v is None for v in xyz):
+            raise HalError(f"{params.url}: give all of x, y and theta, or none")
+        people = params.get("people", int, 0)
+        max_range = params.get("max_range", float, 4.0)
+        config = params.get("config")
+        params.done()
+        if people < 0 or not max_range > 0:
+            raise HalError(f"{params.url}: 'people' must be >= 0 and 'max_range' > 0")
+        cfg = load_corridor_config(config)
+        cfg = dataclasses.replace(cfg, scanner=dataclasses.replace(cfg.scanner, people=people, max_range=max_range))
+        return cls(map_path, seed, None if xyz[0] is None else tuple(xyz), cfg)
+
+    def walk(self, vx, vy, vtheta):
+        self.command = (float(vx), float(vy), float(vtheta))
+
+    def poll(self):
+        out = []
+        if not self._started:
+            self._started = True
+            out.append(self.sim.truth_record())
+        return out + self.sim.step(self.command)
+
+    def status(self):
+        return {"sim_time": round(self.sim.t, 3)}
+
+
+def start_pose(grid, margin=1.0, clearance=0.2):
+    """`margin` m into the free space along its long axis, facing along it (map frame)."""
+    (x0, y0), (x1, y1) = patrol_waypoints(grid.free_bounds(clearance), margin)
+    return (x0, y0, math.atan2(y1 - y0, x1 - x0))
+
+
+def load_corridor_config(path):
+    """CorridorSimConfig from the [corridor] table of a TOML file (None: defaults)."""
+    if path is None:
+        return CorridorSimConfig()
+    data = read_toml(path)
+    if not isinstance(data.get("corridor", {}), dict):
+        raise ConfigError(f"{path}: [corridor] must be a table")
+    return from_table(CorridorSimConfig, data.get("corridor", {}), f"{path}: [corridor]")

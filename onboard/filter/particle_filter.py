@@ -1,0 +1,226 @@
+"""The particle machinery, independent of any sensor model.
+
+A particle set is `pose` (3, N) = x, y (m, field frame), theta (rad) and `p`
+(N,), each particle's probability in [0, 1]. A sensor model (landmarks here,
+laser scans later) only has to turn poses into likelihoods; this module does
+the capped-step update, resampling, replacement (the reseeding hook) and
+the estimate.
+"""
+
+import math
+
+import numpy as np
+
+from onboard.angles import wrap_angle
+from onboard.filter.estimate import best_cluster_estimate
+from onboard.filter.motion_model import sample_motion
+
+
+def capped_step(p_old, p_sensor, up=0.1, down=0.05):
+    """Eq. 6: move each probability towards the sensor's, by at most +up / -down."""
+    return np.minimum(np.maximum(p_sensor, p_old - down), p_old + up)
+
+
+def low_variance_resample(weights, rng, m=None):
+    """Eq. 3: indices of a new set of m (default: as many as now); particle i gets
+    m * p_i / sum p copies in expectation (within one), by one systematic pass
+    with a single random draw. Non-finite or all-zero weights keep every
+    particle in equal share."""
+    n = len(weights)
+    m = n if m is None else m
+    c = np.cumsum(weights)
+    total = c[-1]
+    if not np.isfinite(total) or total <= 0:
+        return np.arange(m) % n
+    u = (rng.random() + np.arange(m)) * (total / m)
+    return np.minimum(np.searchsorted(c, u, side="right"), n - 1)
+
+
+def log_mean_exp(log_values):
+    """log(mean(exp(a))) without overflow; -inf when no value is finite."""
+    top = float(np.max(log_values))
+    if not np.isfinite(top):
+        return -np.inf
+    return top + float(np.log(np.exp(log_values - top).mean()))
+
+
+def kld_bound(k, err, z):
+    """Fox (2003), KLD-sampling's bound: the sample size for which the KL divergence between the
+    sample-based and the true distribution stays below `err` with the confidence
+    of the normal quantile `z`, when the samples occupy k bins (Wilson-Hilferty):
+    n = (k - 1) / (2 err) * (1 - 2 / (9 (k - 1)) + sqrt(2 / (9 (k - 1))) z)^3."""
+    km1 = np.maximum(np.asarray(k, float) - 1.0, 1.0)
+    a = 2.0 / (9.0 * km1)
+    return np.where(np.asarray(k) > 1, km1 / (2.0 * err) * (1.0 - a + np.sqrt(a) * z) ** 3, 1.0)
+
+
+def histogram_bins(pose, bin_xy, bin_theta):
+    """An integer key per pose (3, N): its (x, y, theta) histogram cell."""
+    ix = np.floor(pose[0] / bin_xy).astype(np.int64)
+    iy = np.floor(pose[1] / bin_xy).astype(np.int64)
+    it = np.floor((wrap_angle(pose[2]) + np.pi) / bin_theta).astype(np.int64)
+    ix -= ix.min(initial=0)
+    iy -= iy.min(initial=0)
+    return (it * (iy.max(initial=0) + 1) + iy) * (ix.max(initial=0) + 1) + ix
+
+
+def kld_resample(pose, weights, rng, cfg, n_max):
+    """Indices of a KLD-sampled set (Fox 2003, table 1), between cfg.min_particles
+    and n_max: a low-variance resample of n_max in random order, cut at the first
+    n whose k occupied bins need no more than n particles. The cut is the
+    sequential algorithm's stopping rule evaluated for every prefix at once."""
+    idx = rng.permutation(low_variance_resample(weights, rng, n_max))
+    key = histogram_bins(pose[:, idx], cfg.bin_xy, cfg.bin_theta)
+    first = np.zeros(n_max, bool)
+    first[np.unique(key, return_index=True)[1]] = True
+    n = np.arange(1, n_max + 1)
+    enough = (n >= kld_bound(np.cumsum(first), cfg.err, cfg.z)) & (n >= cfg.min_particles)
+    return idx[: int(np.argmax(enough)) + 1] if enough.any() else idx
+
+
+class AugmentedMcl:
+    """Augmented MCL's recovery trigger (Probabilistic Robotics, table 8.3), in log
+    space: `injection_probability(log_w)` takes an update's per-measurement log
+    likelihood and returns max(0, 1 - w_fast / w_slow)."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.w_slow = self.w_fast = None
+
+    def injection_probability(self, log_w):
+        if not math.isfinite(log_w):
+            return 0.0
+        if self.w_slow is None:
+            self.w_slow = self.w_fast = log_w
+        self.w_slow += self.cfg.alpha_slow * (log_w - self.w_slow)
+        self.w_fast += self.cfg.alpha_fast * (log_w - self.w_fast)
+        return max(0.0, 1.0 - math.exp(min(self.w_fast - self.w_slow, 0.0)))
+
+
+class ParticleFilter:
+    """A particle set and the operations of one MCL cycle."""
+
+    def __init__(self, n, rng, carpet, initial_probability=0.5, kld=None):
+        self.rng = rng
+        self.max_particles = n  # the set's size, and KLD-sampling's maximum
+        self.kld = kld if kld is not None and kld.enabled else None  # a KldConfig: adaptive size
+        self.carpet = carpet  # (xmin, xmax, ymin, ymax): particles are kept on it
+        self._lo = np.array([[carpet[0]], [carpet[2]]])
+        self._hi = np.array([[carpet[1]], [carpet[3]]])
+        self.initial_probability = initial_probability
+        self.pose = np.zeros((3, n))
+        self.p = np.full(n, initial_probability)
+
+    @property
+    def n(self):
+        return self.p.shape[0]
+
+    def _full_size(self):
+        """A reset starts from the full set (KLD-sampling may have shrunk it)."""
+        if self.n != self.max_particles:
+            self.pose = np.zeros((3, self.max_particles))
+            self.p = np.full(self.max_particles, self.initial_probability)
+
+    def reset_uniform(self):
+        """Uniform prior over the carpet, every heading."""
+        self.reset_to(self.uniform_poses(self.max_particles))
+
+    def reset_to(self, poses):
+        """A fresh set: `poses` (3, n), each at the initial probability."""
+        self.pose = np.array(poses, dtype=float)
+        self.p = np.full(self.pose.shape[1], self.initial_probability)
+
+    def uniform_poses(self, k):
+        """k poses uniform over the carpet, every heading: (3, k)."""
+        xmin, xmax, ymin, ymax = self.carpet
+        u = self.rng.random((3, k))
+        return np.vstack([xmin + (xmax - xmin) * u[0], ymin + (ymax - ymin) * u[1], np.pi * (2.0 * u[2] - 1.0)])
+
+    def reset_gaussian(self, x, y, theta, sigma_xy, sigma_theta):
+        """A Gaussian cloud around a known pose."""
+        self._full_size()
+        e = self.rng.standard_normal((3, self.n))
+        self.pose[0] = x + sigma_xy * e[0]
+        self.pose[1] = y + sigma_xy * e[1]
+        self.pose[2] = wrap_angle(theta + sigma_theta * e[2])
+        self.p[:] = self.initial_probability
+        self.keep_on_carpet()
+
+    def spread(self, sigma_xy, sigma_theta):
+        """Widen the set: Gaussian noise on every particle (m, rad), kept on the carpet."""
+        e = self.rng.standard_normal((3, self.n))
+        self.pose[:2] += sigma_xy * e[:2]
+        self.pose[2] = wrap_angle(self.pose[2] + sigma_theta * e[2])
+        self.keep_on_carpet()
+
+    def predict(self, dx, dy, dtheta, dt, noise):
+        """Motion update (eq. 1) by a robot-frame increment."""
+        sample_motion(self.pose, dx, dy, dtheta, dt, noise, self.rng)
+        self.keep_on_carpet()
+
+    def keep_on_carpet(self):
+        """The robot cannot leave the carpet: clip particles back onto it."""
+        xy = self.pose[:2]
+        np.minimum(np.maximum(xy, self._lo, out=xy), self._hi, out=xy)
+
+    def on_carpet(self, poses):
+        """Mask of the poses (3, k) that lie on the carpet."""
+        xy = poses[:2]
+        return ((xy >= self._lo) & (xy <= self._hi)).all(axis=0)
+
+    def update(self, likelihood, step):
+        """Sensor update through the capped-step filter (eq. 6); `step` a CappedStep."""
+        self.p = capped_step(self.p, likelihood, step.up, step.down)
+
+    def replace_least_probable(self, poses, likelihood, step):
+        """The reseeding hook: the k = poses.shape[1] least probable particles become
+        `poses` (3, k). Each new particle starts from the probability of the one it
+        replaces and moves towards its own `likelihood` through the capped step
+        (eq. 6), so a single frame's triangulation cannot take over the set at once."""
+        k = min(poses.shape[1], self.n)
+        if k == 0:
+            return
+        idx = np.argpartition(self.p, k - 1)[:k] if k < self.n else np.arange(self.n)
+        self.pose[:, idx] = poses[:, :k]
+        self.p[idx] = capped_step(self.p[idx], likelihood[:k], step.up, step.down)
+
+    def resample(self):
+        """Resample in proportion to probability (eq. 3); copies keep their probability.
+        With KLD-sampling the new set's size adapts (`kld_resample`)."""
+        if self.kld is None:
+            idx = low_variance_resample(self.p, self.rng)
+        else:
+            idx = kld_resample(self.pose, self.p, self.rng, self.kld, self.max_particles)
+        self.pose = self.pose[:, idx]
+        self.p = self.p[idx]
+
+    def weight(self, log_likelihood):
+        """Importance weighting (AMCL style, beside the capped step): p *= likelihood,
+        normalised to sum 1, computed in log space."""
+        log_likelihood = np.where(np.isnan(log_likelihood), -np.inf, log_likelihood)
+        top = float(np.max(log_likelihood))
+        if not np.isfinite(top):  # no particle explains the scan at all: keep the weights
+            return
+        scaled = np.exp(log_likelihood - top)  # in (0, 1], the best particle at 1
+        w = self.p * scaled
+        total = float(w.sum())
+        self.p = w / total if total > 0 else np.full(self.n, 1.0 / self.n)
+
+    def resample_uniform(self):
+        """Resample in proportion to probability; copies start again at 1/n (AMCL)."""
+        self.resample()
+        self.p[:] = 1.0 / self.n
+
+    def estimate(self, cfg):
+        """Best-cluster pose estimate (see `onboard.filter.estimate`)."""
+        return best_cluster_estimate(self.pose, self.p, self.carpet, cfg)
+
+
+def reseed_count(fit, n_particles, cfg):
+    """How many particles to replace: cfg.min_fraction of the set while the smoothed
+    fit is at or above cfg.fit_threshold, rising linearly to cfg.max_fraction as it
+    falls to 0."""
+    if not cfg.enabled:
+        return 0
+    deficit = max(0.0, 1.0 - fit / cfg.fit_threshold) if cfg.fit_threshold > 0 and np.isfinite(fit) else 0.0
+    return int(round(max(cfg.min_fraction, cfg.max_fraction * deficit) * n_particles))

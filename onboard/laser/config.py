@@ -1,0 +1,55 @@
+"""The laser localizer's configuration ([scan] table)."""
+
+import math
+from dataclasses import dataclass, field
+
+from onboard.filter.config import AugmentedMclConfig, EstimateConfig, KldConfig, MotionNoise
+from onboard.laser.scan_model import ScanModelConfig
+from onboard.tomlconf import check_nonneg
+
+
+@dataclass(frozen=True)
+class ReflectionReseed:
+    """Sensor resetting from reflections: `fit` is `marker_fit` of the weighted set,
+    smoothed with weight `smoothing` over the scans that have reflections; while it
+    is below `fit_threshold`, a fraction max_fraction * (1 - fit / fit_threshold)
+    of the particles (at least min_fraction) is replaced by poses drawn from the
+    reflections (onboard.landmarks.reseeding.reseed_count)."""
+
+    enabled: bool = True
+    # a set near the truth scores > 0.6, one 1 m off < 0.1 (tests/test_corridor.py); one sighting of two ~0.5
+    fit_threshold: float = 0.5
+    min_fraction: float = 0.0
+    max_fraction: float = 0.25
+    smoothing: float = 0.5
+
+    def validate(self):
+        for name in ("fit_threshold", "min_fraction", "max_fraction", "smoothing"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"reseed.{name} must be in [0, 1]")
+
+
+@dataclass(frozen=True)
+class ScanFilterConfig:
+    """The laser localizer in a map (onboard.laser.scan_localizer; [scan] table)."""
+
+    particles: int = 10000
+    motion: MotionNoise = field(default_factory=MotionNoise)
+    model: ScanModelConfig = field(default_factory=ScanModelConfig)
+    augmented: AugmentedMclConfig = field(default_factory=lambda: AugmentedMclConfig(enabled=True))
+    estimate: EstimateConfig = field(default_factory=lambda: EstimateConfig(cluster_cell=0.5))
+    # AMCL's kld_err and kld_z when enabled; `particles` is then the maximum
+    kld: KldConfig = field(default_factory=lambda: KldConfig(err=0.01))
+    update_min_d: float = 0.2  # m: AMCL's; a scan updates the filter only after this much travel
+    update_min_a: float = math.pi / 6  # rad: or this much turn (AMCL's)
+    reseed: ReflectionReseed = field(default_factory=ReflectionReseed)
+    clearance: float = 0.2  # m: the robot's radius; recovery poses go where it can stand
+
+    def validate(self):
+        if self.particles < 1:
+            raise ValueError("particles must be >= 1")
+        check_nonneg(self, "clearance")
+        self.reseed.validate()
+        if self.update_min_d < 0 or self.update_min_a < 0:
+            raise ValueError("update_min_d and update_min_a must be >= 0")
+        self.model.validate()

@@ -1,0 +1,93 @@
+"""The robot's configuration: one TOML file per robot (`ers7`, shipped in
+onboard/data/configs/), its tables the packages' own dataclasses
+([filter] landmarks, [scan] laser, [behaviour], [legs], [camera], [safety])
+and the loop's [runtime]; validated on load.
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from onboard.behaviour.behaviour import BehaviourConfig
+from onboard.errors import ConfigError
+from onboard.resources import resolve
+from onboard.landmarks.config import FilterConfig
+from onboard.laser.config import ScanFilterConfig
+from onboard.runtime.leg_odometry import LegGeometry
+from onboard.runtime.safety import SafetyConfig
+from onboard.tomlconf import check_positive, from_table, read_toml
+from onboard.vision.camera import CameraModel
+
+
+TASKS = ("scan", "figure-8", "points", "patrol")  # what the runtime's behaviour does (onboard.behaviour.behaviour.make_task)
+ODOMETRY_SOURCES = ("walk-engine", "legs")  # odometry records from the HAL, or computed from joint angles
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """The on-board loop ([runtime] table). URLs choose HAL backends (hal.registry);
+    an empty `telemetry` endpoint disables telemetry; `calibration` is a
+    calibration TOML path ("" for none); `field` a shipped field name or TOML."""
+
+    rate: float = 30.0  # Hz: the camera's frame rate
+    hal: str = "sim://"
+    telemetry: str = "tcp://*:5556"
+    field: str = "paper"
+    calibration: str = ""
+    task: str = "scan"
+    particles_rate: float = 5.0  # Hz of `particles` telemetry
+    particles_count: int = 100  # particles per `particles` message (evenly strided)
+    stats_rate: float = 1.0  # Hz of `stats` telemetry
+    static_every: float = 5.0  # s between re-publications of `static` (late joiners)
+    record_queue: int = 4096  # records the recorder may hold before it drops
+    realtime_priority: int = 0  # SCHED_FIFO priority 1..99; 0 leaves the scheduler alone
+    cpu_affinity: tuple[int, ...] = ()  # CPUs to pin the loop to; empty: any
+    odometry: str = "walk-engine"  # or "legs": computed from leg joint angles ([legs] geometry)
+    colour_table: str = ""  # vision's colour table file (calib colors); "": the simulator's, onboard/data/configs/colours-sim.msgpack
+    thumbnail_rate: float = 1.0  # Hz of `thumbnail` telemetry (segmented frame, downsampled) when vision runs
+    control: str = ""  # the control channel's endpoint (e.g. tcp://*:5557); "": closed (onboard/runtime/control.py)
+    control_secret_key: str = ""  # the robot's CURVE secret key file (legged-mcl keys)
+    control_clients: str = ""  # a directory of the client public keys it accepts
+
+    def validate(self):
+        check_positive(self, "rate", "particles_rate", "stats_rate", "static_every", "thumbnail_rate")
+        if self.task not in TASKS:
+            raise ValueError(f"task must be one of {', '.join(TASKS)}, got '{self.task}'")
+        if self.particles_count < 1 or self.record_queue < 1:
+            raise ValueError("particles_count and record_queue must be >= 1")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ValueError("realtime_priority must be in 0..99")
+        if self.control and not (self.control_secret_key and self.control_clients):
+            raise ValueError("control needs control_secret_key and control_clients (CURVE keys: legged-mcl keys)")
+        if self.odometry not in ODOMETRY_SOURCES:
+            raise ValueError(f"odometry must be one of {', '.join(ODOMETRY_SOURCES)}, got '{self.odometry}'")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """One robot's TOML file: [filter], [runtime], [behaviour], [legs], [camera], [scan] and [safety] tables."""
+
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    behaviour: BehaviourConfig = field(default_factory=BehaviourConfig)
+    legs: LegGeometry = field(default_factory=LegGeometry)
+    camera: CameraModel = field(default_factory=CameraModel)
+    scan: ScanFilterConfig = field(default_factory=ScanFilterConfig)  # laser localization in a map
+    safety: SafetyConfig = field(default_factory=SafetyConfig)  # fallen / picked-up states (onboard/runtime/safety.py)
+
+
+def load_robot_config(path=None) -> RobotConfig:
+    """Load a robot config TOML (every table and key optional); None gives the defaults."""
+    if path is None:
+        return RobotConfig()
+    path = resolve("configs", path)
+    data = read_toml(path)
+    known = [f.name for f in dataclasses.fields(RobotConfig)]
+    for key in data:
+        if key not in known or not isinstance(data[key], dict):
+            raise ConfigError(f"{path}: unknown table '{key}' (known: {', '.join(known)})")
+    return from_table(RobotConfig, data, str(path))
+
+
+def load_config(path=None) -> FilterConfig:
+    """The [filter] part of a robot config TOML (defaults when None)."""
+    return load_robot_config(path).filter

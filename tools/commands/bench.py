@@ -1,0 +1,416 @@
+"""Cost of one filter cycle (odometry motion update + landmark sensor update +
+history + reseeding + resampling + estimate) on a fixed, seeded simulated input.
+
+`--cycles N` runs exactly N cycles at one particle count (count instructions
+with callgrind as the difference between N and 2N, so start-up cancels);
+`--instructions` does that count itself under valgrind.
+
+`--loop` measures the whole on-board cycle instead (`python -m onboard`: HAL
+read, filter, behaviour, telemetry, recording) on the simulator and on a
+replay of what that run recorded: per-stage median / p99 / max, overruns at
+30 Hz and the process's peak resident memory; with `--instructions`, the
+instructions per whole cycle on the replay."""
+
+import dataclasses
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hal.sim.scenarios import simulate
+from onboard.errors import LeggedMclError
+from onboard.landmarks.field import load_field
+from onboard.landmarks.localizer import Localizer
+
+from tools.common import add_filter_options, filter_config
+from tools.experiments.sim_calibration import simulated_calibration
+
+HELP = "measure the cost of a filter cycle"
+DEFAULT_COUNTS = (100, 400, 1000, 4000)
+INPUT_SECONDS = 60.0  # the fixed input: a 60 s figure-8 with kidnaps, cycled over
+INPUT_SEED = 12345
+
+
+def add_arguments(p):
+    p.add_argument("--counts", default=",".join(map(str, DEFAULT_COUNTS)), help="particle counts to time")
+    p.add_argument("--cycles", type=int, help="run exactly N cycles at --particles (default count) and exit")
+    p.add_argument("--repeat", type=int, default=1500, help="cycles timed per particle count")
+    p.add_argument("--instructions", action="store_true", help="count x86-64 instructions per cycle with callgrind")
+    p.add_argument("--loop", action="store_true", help="the whole on-board cycle (python -m onboard) instead of the filter")
+    p.add_argument("--loop-cycles", type=int, default=1800, help="cycles per --loop run (default 1800: 60 s at 30 Hz)")
+    p.add_argument("--legs", action="store_true", help="drift per metre of odometry from leg joint angles (simulator)")
+    p.add_argument("--scan", action="store_true", help="one laser likelihood-field update (with markers) at "
+                                                      "10000 particles x 60 beams, and its scaling")
+    p.add_argument("--vision", action="store_true", help="vision on one 208x160 frame (fixed rendered input); "
+                                                         "with --cycles N exactly N frames, with --instructions counted")
+    p.add_argument("--kld", action="store_true", help="the legged filter with KLD-sampling off and on: particles, "
+                                                     "error and time per frame on 120 s figure-8 runs")
+    add_filter_options(p, seed_help="seed of the filter")
+
+
+def bench_input():
+    """Fixed seeded input: a list of (odometry record, landmarks record) pairs."""
+    field = load_field()
+    cycles, odo = [], None
+    for rec in simulate(field, "figure-8", INPUT_SECONDS, seed=INPUT_SEED, disturbance="kidnap", every=15.0):
+        if rec["type"] == "odometry":
+            odo = rec
+        elif rec["type"] == "landmarks" and odo is not None:
+            cycles.append((odo, rec))
+    return field, cycles
+
+
+def run_cycles(loc, cycles, n, timer=None):
+    """Run n filter cycles over the input (wrapping around); per-cycle seconds if timed."""
+    times = np.empty(n) if timer else None
+    for k in range(n):
+        odo, lm = cycles[k % len(cycles)]
+        t0 = timer() if timer else 0.0
+        loc.odometry(odo["t"], odo["dx"], odo["dy"], odo["dtheta"])
+        loc.landmarks(lm["t"], lm["observations"])
+        if timer:
+            times[k] = timer() - t0
+    return times
+
+
+def run(args):
+    cfg = filter_config(args)
+    if args.loop:
+        return bench_loop(args, cfg)
+    if args.legs:
+        return bench_legs(args)
+    if args.vision:
+        return bench_vision(args)
+    if args.scan:
+        return bench_scan(args)
+    if args.kld:
+        return bench_kld(args, cfg)
+    if args.instructions and args.cycles is None:
+        return count_instructions(args, cfg)  # the counted child processes build their own input
+    field, cycles = bench_input()
+    cal = simulated_calibration(field)
+    if args.cycles is not None:
+        if args.cycles < 0:
+            raise LeggedMclError(f"--cycles must be >= 0, got {args.cycles}")
+        run_cycles(Localizer(field, cfg, cal, seed=args.seed), cycles, args.cycles)
+        return 0
+    try:
+        counts = [int(c) for c in args.counts.split(",")]
+    except ValueError:
+        raise LeggedMclError(f"--counts must be comma-separated integers, got {args.counts!r}") from None
+    print(f"filter cycle cost, condition {cfg.condition}, {args.repeat} cycles each "
+          f"(input: {INPUT_SECONDS:g} s figure-8 with kidnaps, {len(cycles)} frames)")
+    print(f"{'particles':>9} {'median us':>10} {'p99 us':>9} {'mean us':>9}")
+    medians = []
+    for n in counts:
+        loc = Localizer(field, dataclasses.replace(cfg, particles=n), cal, seed=args.seed)
+        run_cycles(loc, cycles, 60)  # warm up
+        t = run_cycles(loc, cycles, args.repeat, time.perf_counter) * 1e6
+        medians.append(np.median(t))
+        print(f"{n:>9} {np.median(t):>10.0f} {np.percentile(t, 99):>9.0f} {t.mean():>9.0f}")
+    if len(counts) >= 2:
+        slope, intercept = np.polyfit(counts, medians, 1)
+        print(f"growth: median ~ {intercept:.0f} us + {1000 * slope:.1f} us per 1000 particles (linear fit)")
+    return 0
+
+
+def _callgrind_total(cmd):
+    """Instructions callgrind counts for a whole command (one-line error if it fails)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        full = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg.out"] + cmd
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        res = subprocess.run(full, capture_output=True, text=True, env=env)
+        m = re.search(r"Collected\s*:\s*(\d+)", res.stderr)
+        if res.returncode != 0 or not m:
+            raise LeggedMclError(f"callgrind run failed: {res.stderr.strip().splitlines()[-1:]}")
+        return int(m.group(1))
+
+
+def _differenced(make_cmd, n):
+    """(I(2n) - I(n)) / n for a command taking a cycle count: start-up cancels."""
+    if shutil.which("valgrind") is None:
+        raise LeggedMclError("valgrind not found (apt-get install valgrind)")
+    totals = []
+    for cycles in (n, 2 * n):
+        totals.append(_callgrind_total(make_cmd(cycles)))
+        print(f"  {cycles} cycles: {totals[-1]:,} instructions", flush=True)
+    return (totals[1] - totals[0]) / n
+
+
+def count_instructions(args, cfg, n=150):
+    """Instructions per filter cycle: callgrind totals of `bench --cycles 2n` minus `--cycles n`, over n."""
+    def cmd(cycles):
+        c = [sys.executable, "-m", "tools.cli", "bench", "--cycles", str(cycles),
+             "--particles", str(cfg.particles), "--seed", str(args.seed)]
+        c += ["--condition", args.condition] if args.condition else []
+        c += ["--config", args.config] if args.config else []
+        return c
+
+    per_cycle = _differenced(cmd, n)
+    print(f"{per_cycle / 1e6:.2f} M instructions per cycle at {cfg.particles} particles "
+          f"(condition {cfg.condition}; budget 2.40 M)")
+    return 0
+
+
+LOOP_SIM_URL = f"sim://?seed={INPUT_SEED}&disturbance=kidnap&every=15"
+LOOP_BUDGET = 4.8e6  # instructions per whole cycle without vision
+MEMORY_BUDGET_MB = 64.0  # the ERS-7's RAM
+
+
+def _onboard(hal, cycles, tmp, name, extra=()):
+    """Run `python -m onboard` fast on `hal`; returns its final stats."""
+    stats = os.path.join(tmp, f"{name}.json")
+    cmd = [sys.executable, "-m", "onboard", "--hal", hal, "--fast", "--quiet", "--telemetry", "tcp://127.0.0.1:*",
+           "--record", os.path.join(tmp, f"{name}.log"), "--stats-json", stats, *extra]
+    if cycles is not None:
+        cmd += ["--cycles", str(cycles)]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise LeggedMclError(f"python -m onboard failed: {res.stderr.strip().splitlines()[-1:]}")
+    with open(stats) as f:
+        return json.load(f)
+
+
+def bench_loop(args, cfg):
+    if args.loop_cycles < 10:
+        raise LeggedMclError(f"--loop-cycles must be >= 10, got {args.loop_cycles}")
+    field = load_field()
+    with tempfile.TemporaryDirectory() as tmp:
+        cal = os.path.join(tmp, "cal.toml")
+        with open(cal, "w") as f:
+            f.write(simulated_calibration(field).to_toml())
+        robot = os.path.join(tmp, "robot.toml")
+        with open(robot, "w") as f:
+            f.write(f"[filter]\nparticles = {cfg.particles}\n")
+        extra = ("--calibration", cal, "--config", robot, "--task", "figure-8")
+        sim = _onboard(LOOP_SIM_URL, args.loop_cycles, tmp, "sim", extra)
+        replay = _onboard(f"replay://{os.path.join(tmp, 'sim.log')}", None, tmp, "replay", ("--config", robot))
+        print(f"whole on-board cycle at {cfg.particles} particles, {args.loop_cycles} cycles "
+              f"(python -m onboard --fast; telemetry to a socket with no subscriber; recording on)")
+        print(f"{'stage':>10} | {'sim median':>10} {'p99':>7} {'max':>7} | {'replay median':>13} {'p99':>7} {'max':>7}  (ms)")
+        for stage in ("hal", "vision", "filter", "behaviour", "telemetry", "recording", "total", "gc"):
+            row = [f"{st.get(f'{stage}_ms_{q}', float('nan')):.3f}" for st in (sim, replay) for q in ("median", "p99", "max")]
+            print(f"{stage:>10} | {row[0]:>10} {row[1]:>7} {row[2]:>7} | {row[3]:>13} {row[4]:>7} {row[5]:>7}")
+        for name, st in (("sim", sim), ("replay", replay)):
+            print(f"{name}: {st['cycles']} cycles, overruns at 30 Hz {st['overruns']}, "
+                  f"peak resident memory {st['peak_memory_mb']:.1f} MB (budget {MEMORY_BUDGET_MB:.0f} MB)")
+        if args.instructions:
+            log = os.path.join(tmp, "sim.log")
+            n = min(300, args.loop_cycles // 2)
+
+            def cmd(cycles):
+                return [sys.executable, "-m", "onboard", "--hal", f"replay://{log}", "--fast", "--quiet",
+                        "--telemetry", "tcp://127.0.0.1:*", "--record", os.path.join(tmp, "cg.log"),
+                        "--config", robot, "--cycles", str(cycles)]
+
+            per_cycle = _differenced(cmd, n)
+            print(f"{per_cycle / 1e6:.2f} M instructions per whole cycle (replay, telemetry and recording on; "
+                  f"budget {LOOP_BUDGET / 1e6:.1f} M)")
+    return 0
+
+
+def bench_legs(args, seconds=120.0):
+    """Dead-reckoning drift of joint-angle odometry on the simulator's trot."""
+    from tools.experiments.odometry_drift import COURSE, LEG_SECONDS, dead_reckon
+
+    field = load_field()
+    print(f"odometry drift per metre walked: {seconds:g} s of the simulated trot, repeating "
+          f"{len(COURSE)} legs of {LEG_SECONDS:g} s (forward, turning, sideways, standing); seed {args.seed}")
+    print(f"{'source':>30} | {'vs the legs':>18} | {'vs truth':>18}")
+    for contacts in (True, False):
+        r = dead_reckon(field, seconds=seconds, seed=args.seed, use_contacts=contacts)
+        rows = [("joints", "joints + paw contacts" if contacts else "joints, stance from heights")]
+        if contacts:
+            rows.append(("walk_engine", "walk engine (commands)"))
+        for source, name in rows:
+            cells = []
+            for ref in ("legs", "truth"):
+                pos, head = r.per_metre(source, ref)
+                cells.append(f"{100 * pos:5.1f} cm {np.degrees(head):5.2f} deg")
+            print(f"{name:>30} | {cells[0]:>18} | {cells[1]:>18}")
+        if contacts:
+            print(f"{'':>30}   ({r.walked:.1f} m walked; unusable joint samples {r.unusable})")
+    return 0
+
+
+VISION_BUDGET = 4.8e6  # instructions per 208x160 frame
+VISION_FRAMES = 60  # the fixed input: frames rendered at seeded random poses
+
+
+BIAS_FRAMES = 300  # rendered frames for the raw-distance bias report
+
+
+def vision_input(n=VISION_FRAMES, seed=INPUT_SEED):
+    """(field, vision, [(frame, pan, pose)]): a fixed, seeded set of rendered frames."""
+    from hal.sim.render import Renderer
+    from onboard.vision.detector import default_vision
+
+    field = load_field()
+    renderer, rng = Renderer(field), np.random.default_rng(seed)
+    frames = []
+    for _ in range(n):
+        pose = (rng.uniform(-2.0, 2.0), rng.uniform(-1.3, 1.3), rng.uniform(-np.pi, np.pi))
+        pan = float(rng.uniform(-1.3, 1.3))
+        frames.append((renderer.frame(pose, pan, 0.0, rng), pan, pose))
+    return field, default_vision(field), frames
+
+
+def vision_bias(field, vision, frames):
+    """{(kind, band lo m): median relative raw-distance error} of vision's distances against truth."""
+    rows = []
+    for frame, pan, (x, y, _) in frames:
+        for o in vision.observe(frame, pan, 0.0):
+            if o["distance"] is not None:
+                lm = field.landmarks[field.index[o["landmark"]]]
+                actual = float(np.hypot(lm.x - x, lm.y - y))
+                rows.append((lm.kind, int(actual), o["distance"] / actual - 1))
+    out = {}
+    for kind, band in sorted({(k, b) for k, b, _ in rows}):
+        errs = [e for k, b, e in rows if (k, b) == (kind, band)]
+        out[(kind, band)] = (float(np.median(errs)), len(errs))
+    return out
+
+
+def bench_vision(args):
+    if args.instructions:
+        def cmd(cycles):
+            return [sys.executable, "-m", "tools.cli", "bench", "--vision", "--cycles", str(cycles)]
+
+        per_frame = _differenced(cmd, 150)
+        print(f"{per_frame / 1e6:.2f} M instructions per 208x160 frame (budget {VISION_BUDGET / 1e6:.1f} M)")
+        return 0
+    n = args.cycles if args.cycles is not None else args.repeat
+    if n < 0:
+        raise LeggedMclError(f"--cycles must be >= 0, got {n}")
+    field, vision, frames = vision_input()
+    times = np.empty(n)
+    detections = 0
+    for k in range(n):
+        frame, pan, _ = frames[k % len(frames)]
+        t0 = time.perf_counter()
+        detections += len(vision.observe(frame, pan, 0.0))
+        times[k] = time.perf_counter() - t0
+    if args.cycles is None:
+        t = times * 1e3
+        print(f"vision on a 208x160 frame ({len(frames)} rendered frames cycled over, {n} timed; "
+              f"{detections / max(n, 1):.2f} detections per frame)")
+        print(f"median {np.median(t):.3f} ms, p99 {np.percentile(t, 99):.3f} ms, max {t.max():.3f} ms")
+        bias = vision_bias(*vision_input(BIAS_FRAMES, seed=INPUT_SEED + 1))
+        print(f"raw distance (uncorrected) against truth, {BIAS_FRAMES} other rendered frames: median relative error")
+        for (kind, band), (err, count) in bias.items():
+            print(f"  {kind:>6} {band}-{band + 1} m: {100 * err:+6.1f} %  ({count} detections)")
+    return 0
+
+
+KLD_SEEDS = (11, 12, 13)
+SETTLE_FRAMES = 300  # the first 10 s (global localization) are left out
+
+
+def bench_kld(args, cfg):
+    """The legged filter on 120 s figure-8 runs with KLD-sampling off and on (at its
+    configured settings): mean particles, position error and time per frame, after
+    the first 10 s of global localization."""
+    from onboard.runtime.recorded import LogReplay
+    from tools.metrics import pose_errors
+
+    field = load_field()
+    cal = simulated_calibration(field)
+    print(f"legged filter, figure-8 120 s, seeds {', '.join(map(str, KLD_SEEDS))}, after the first 10 s")
+    print(f"{'kld':>4} {'mean particles':>15} {'error cm':>9} {'ms per frame update':>20}")
+    for enabled in (False, True):
+        c = dataclasses.replace(cfg, kld=dataclasses.replace(cfg.kld, enabled=enabled))
+        counts, errors, times = [], [], []
+        for seed in KLD_SEEDS:
+            records = simulate(field, "figure-8", 120.0, seed=seed)
+            replay = LogReplay(next(records), c, cal, seed)
+            steps, n, dt = [], [], []
+            for rec in records:
+                t0 = time.perf_counter()
+                step = replay.feed(rec)
+                if step is not None:  # a camera frame: its update, and the odometry before it is cheap
+                    dt.append(time.perf_counter() - t0)
+                    steps.append(step)
+                    n.append(replay.localizer.pf.n)
+            errors.extend(pose_errors(steps)[0][SETTLE_FRAMES:])
+            counts.extend(n[SETTLE_FRAMES:])
+            times.extend(dt[SETTLE_FRAMES:])
+        print(f"{'on' if enabled else 'off':>4} {np.mean(counts):>15.0f} {100 * np.mean(errors):>9.2f} "
+              f"{1e3 * np.median(times):>20.3f}")
+    return 0
+
+
+SCAN_BUDGET_MS = 20.0  # one update at 10000 particles x 60 beams
+
+
+def _median_ms(fn, repeats):
+    """Median wall clock of fn() in ms, after one warm-up call."""
+    fn()
+    t = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        t.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(t))
+
+
+def _scan_update_ms(grid, kld):
+    """Median ms of ScanLocalizer.scan on a simulated drive along the corridor, after
+    its first 20 updates, and the particle count then."""
+    from hal.sim.corridor_sim import CorridorSimConfig, simulate_corridor
+    from onboard.laser.config import ScanFilterConfig
+    from onboard.laser.scan_localizer import ScanLocalizer
+
+    cfg = ScanFilterConfig()
+    cfg = dataclasses.replace(cfg, kld=dataclasses.replace(cfg.kld, enabled=kld),
+                              model=dataclasses.replace(cfg.model, max_range=4.0))
+    loc = ScanLocalizer(grid, cfg, seed=INPUT_SEED)
+    loc.reset_gaussian((2.0, 1.0, 0.0), 0.2, 0.1)
+    times = []
+    for rec in simulate_corridor(grid, "corridor", [(2.0, 1.0), (10.0, 1.0)], seed=INPUT_SEED, cfg=CorridorSimConfig()):
+        if rec["type"] == "odometry":
+            loc.odometry(rec["t"], rec["dx"], rec["dy"], rec["dtheta"])
+        elif rec["type"] == "scan":
+            before = loc.updates
+            t0 = time.perf_counter()
+            loc.scan(rec)
+            if loc.updates > before:
+                times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times[20:])), loc.pf.n
+
+
+def bench_scan(args):
+    """Wall clock of the laser sensor model on the corridor map, particles x beams,
+    and of one whole scan update of the localizer at 10000 x 60."""
+    from onboard.laser.occupancy_map import load_map
+    from onboard.laser.scan_model import ScanModelConfig, scan_log_likelihood, select_beams
+
+    grid = load_map("corridor")
+    rng = np.random.default_rng(INPUT_SEED)
+    angles = np.radians(np.arange(-135.0, 135.5, 0.5))  # the S300's 541 beams
+    ranges = rng.uniform(0.3, 6.0, angles.size)
+    reflector = np.zeros(angles.size, bool)
+    reflector[100:120] = reflector[400:415] = True  # two markers in view, ~20 beams each: 2 marker beams
+    print("laser likelihood field with the marker correction, corridor map (median of 15 updates);")
+    print("beams: the evenly spaced ones, plus one per marker seen (2 here)")
+    print(f"{'particles':>9} {'beams':>5} {'ms':>8} {'ns per particle-beam':>21}")
+    rows = []
+    for n, beams in ((1000, 60), (10000, 30), (10000, 60), (10000, 120), (20000, 60)):
+        poses = np.stack([rng.uniform(0.5, 11.5, n), rng.uniform(0.3, 1.7, n), rng.uniform(-np.pi, np.pi, n)])
+        cfg = ScanModelConfig(max_beams=beams)
+        ms = _median_ms(lambda: scan_log_likelihood(poses, select_beams(angles, ranges, reflector, cfg), grid, cfg), 15)
+        rows.append((n, beams, ms))
+        print(f"{n:>9} {beams:>5} {ms:>8.2f} {1e6 * ms / (n * (beams + 2)):>21.1f}")
+    at = next(ms for n, b, ms in rows if (n, b) == (10000, 60))
+    print(f"10000 x 60: {at:.2f} ms (budget {SCAN_BUDGET_MS:g} ms)")
+    print("one whole scan update (model, weights, resampling, recovery, estimate), tracking in the corridor:")
+    for kld in (False, True):
+        ms, n = _scan_update_ms(grid, kld)
+        print(f"  KLD-sampling {'on ' if kld else 'off'}: {ms:.2f} ms at {n} particles (of at most 10000)")
+    return 0

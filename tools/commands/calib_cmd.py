@@ -1,0 +1,289 @@
+"""Distance calibration (eq. 11): samples from logs with ground truth, and a
+least-squares polynomial fit written as a calibration file."""
+
+import datetime
+import time
+
+from calib.fit import (CalibrationError, calibration_toml, check_monotonic, check_range, choose_degree,
+                       fit_polynomial, fit_statistics, range_bins)
+from calib.samples import as_arrays, read_samples, samples_from_records, write_samples
+from onboard.landmarks.distance_correction import load_calibration
+from onboard.errors import LeggedMclError
+from onboard.landmarks.field import load_field
+from onboard.runtime.recorded import field_from_header
+from onboard.logs.log_format import read_log
+
+HELP = "distance calibration: samples from logs, polynomial fit"
+
+
+def add_arguments(p):
+    sub = p.add_subparsers(dest="calib_command", metavar="STEP")
+    sub.required = True
+    q = sub.add_parser("from-log", help="(measured, actual) samples from logs with ground truth")
+    q.add_argument("logs", nargs="+", metavar="LOG")
+    q.add_argument("--out", metavar="SAMPLES.csv", required=True)
+    q.add_argument("--field", help="use this field instead of the logs'")
+    q.set_defaults(step=from_log)
+    q = sub.add_parser("collect", help="on the robot: measure a landmark at tape-measured distances, sample by sample")
+    q.add_argument("--robot", metavar="URL", required=True, help="HAL backend giving camera data, e.g. sim://?x=-1")
+    q.add_argument("--landmark", metavar="ID", required=True)
+    q.add_argument("--out", metavar="SAMPLES.csv", required=True, help="appended to, one sample at a time")
+    q.add_argument("--frames", type=int, default=30, help="sightings averaged per sample")
+    q.add_argument("--field", help="field name or TOML (default: the paper's)")
+    q.set_defaults(step=collect)
+    q = sub.add_parser("fit", help="fit actual = a0 + a1 X + a2 X^2 + a3 X^3 to samples")
+    q.add_argument("samples", metavar="SAMPLES.csv")
+    q.add_argument("--degree", default="3", choices=("1", "2", "3", "auto"), help="or auto: by cross-validation")
+    q.add_argument("--out", metavar="CAL.toml", required=True)
+    q.add_argument("--robot", default="unknown", help="robot id recorded in the file")
+    q.add_argument("--plot", metavar="FIT.png", help="samples, fit and residuals (needs the tools extra)")
+    q.set_defaults(step=fit)
+    q = sub.add_parser("check", help="does a calibration still hold on other samples?")
+    q.add_argument("calibration", metavar="CAL.toml")
+    q.add_argument("samples", metavar="SAMPLES.csv")
+    q.add_argument("--tolerance", type=float, default=0.05, help="largest median relative error allowed per 0.5 m band")
+    q.set_defaults(step=check)
+    q = sub.add_parser("colors", help="learn a colour table from labelled frames; confusion on held-out ones")
+    q.add_argument("samples", nargs="*", metavar="LABELLED.npz",
+                   help="frames with labels: .npz with 'frame' (HxWx3 uint8 YCbCr), 'labels' (HxW indices), "
+                        "'names' (the label names)")
+    q.add_argument("--from-sim", type=int, metavar="N", help="render N labelled frames with the simulator instead")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--holdout", type=float, default=0.3, help="share of the frames kept for the confusion report")
+    q.add_argument("--margin", type=int, default=8, help="grey levels added around each class's range")
+    q.add_argument("--out", metavar="TABLE.msgpack", required=True)
+    q.set_defaults(step=colors)
+
+
+def run(args):
+    return args.step(args)
+
+
+def from_log(args):
+    fixed = load_field(args.field) if args.field else None
+    total = 0
+    for k, path in enumerate(args.logs):
+        records = read_log(path)
+        header = next(records)
+        field = fixed or field_from_header(header, where=f"{path}: header")
+        samples = samples_from_records(records, field)
+        write_samples(args.out, samples, append=k > 0)
+        total += len(samples)
+        print(f"{path}: {len(samples)} samples")
+    print(f"wrote {total} samples to {args.out}")
+
+
+def fit(args):
+    samples = read_samples(args.samples)
+    measured, actual = as_arrays(samples)
+    if len(samples) < 10:
+        raise CalibrationError(f"{args.samples}: too few samples ({len(samples)}; need at least 10)")
+    check_range(measured)
+    if args.degree == "auto":
+        degree, rms = choose_degree(measured, actual)
+        print("degree by 5-fold cross-validation: " + ", ".join(f"{d}: robust RMS {100 * r:.2f} cm" for d, r in rms.items())
+              + f" -> {degree}")
+    else:
+        degree = int(args.degree)
+    cal, kept = fit_polynomial(measured, actual, degree=degree)
+    check_monotonic(cal)
+    lo, hi = cal.valid_range
+    before, after = fit_statistics(cal, measured[kept], actual[kept])
+    provenance = {"robot": args.robot, "date": datetime.date.today().isoformat(), "samples": len(samples),
+                  "outliers": int((~kept).sum()), "degree": degree, "source": args.samples}
+    try:
+        with open(args.out, "w") as f:
+            f.write(calibration_toml(cal, int(kept.sum()), before, after, provenance))
+    except OSError as e:
+        raise LeggedMclError(f"{args.out}: cannot write: {e.strerror}") from None
+    print(f"actual = {' + '.join(f'{c:.5g} X^{k}' for k, c in enumerate(cal.coefficients))}  "
+          f"(valid for measured {lo:.2f}..{hi:.2f} m; {int(kept.sum())} samples, {int((~kept).sum())} outliers left out)")
+    for name, s in (("before", before), ("after", after)):
+        print(f"  {name:6s} RMS {100 * s['rms']:.1f} cm, max {100 * s['max_abs']:.1f} cm, max relative {100 * s['max_rel']:.1f} %")
+    print_bins(measured[kept], actual[kept], cal)
+    if args.plot:
+        plot_fit(args.plot, measured, actual, kept, cal)
+        print(f"wrote {args.plot}")
+    print(f"wrote {args.out}")
+
+
+def print_bins(measured, actual, cal):
+    print("  per actual-distance band: n, median / max relative error before -> after")
+    for (lo, hi, n, med0, max0), (_, _, _, med1, max1) in zip(range_bins(measured, actual),
+                                                             range_bins(measured, actual, cal)):
+        print(f"    {lo:.1f}-{hi:.1f} m  {n:4d}  {100 * med0:+6.1f} % / {100 * max0:5.1f} %  ->  "
+              f"{100 * med1:+6.1f} % / {100 * max1:5.1f} %")
+
+
+def plot_fit(path, measured, actual, kept, cal):
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise LeggedMclError("--plot needs matplotlib: pip install -e '.[tools]'") from None
+    import numpy as np
+
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 6), sharex=True)
+    x = np.linspace(cal.valid_range[0], cal.valid_range[1], 200)
+    top.plot(measured[kept], actual[kept], ".", ms=3, label="samples")
+    top.plot(measured[~kept], actual[~kept], "x", ms=4, label="outliers left out")
+    top.plot(x, cal.correct(x)[0], "-", label="fit (eq. 11)")
+    top.plot(x, x, ":", label="no correction")
+    top.set_ylabel("actual (m)")
+    top.legend()
+    bottom.plot(measured[kept], 100 * (cal.correct(measured[kept])[0] - actual[kept]) / actual[kept], ".", ms=3)
+    bottom.axhline(0, color="k", lw=0.5)
+    bottom.set_xlabel("measured (m)")
+    bottom.set_ylabel("residual (%)")
+    try:
+        fig.savefig(path, dpi=100, bbox_inches="tight")
+    except OSError as e:
+        raise LeggedMclError(f"{path}: cannot write: {e.strerror}") from None
+    finally:
+        plt.close(fig)
+
+
+def check(args):
+    """Exit 0 when the calibration holds on the samples, 1 when it does not."""
+    import numpy as np
+
+    cal = load_calibration(args.calibration)
+    samples = read_samples(args.samples)
+    measured, actual = as_arrays(samples)
+    lo, hi = cal.valid_range
+    inside = (measured >= lo) & (measured <= hi)
+    if inside.sum() < 5:
+        raise CalibrationError(f"{args.samples}: only {int(inside.sum())} samples inside the calibration's valid "
+                               f"range {lo:.2f}..{hi:.2f} m (need 5)")
+    m, a = measured[inside], actual[inside]
+    bins = [b for b in range_bins(m, a, cal) if b[2] >= 5]
+    print(f"{args.calibration} on {args.samples}: {int(inside.sum())} samples inside {lo:.2f}..{hi:.2f} m "
+          f"({int((~inside).sum())} outside, not judged)")
+    print_bins(m, a, cal)
+    worst = max((abs(b[3]) for b in bins), default=0.0)
+    rel = np.abs(cal.correct(m)[0] - a) / a
+    holds = bool(bins) and worst <= args.tolerance
+    print(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: worst band median error {100 * worst:.1f} % "
+          f"(tolerance {100 * args.tolerance:.0f} %), individual errors median {100 * np.median(rel):.1f} %, "
+          f"max {100 * rel.max():.1f} %")
+    return 0 if holds else 1
+
+
+def collect(args):
+    from calib.collect import measure
+    from calib.samples import Sample
+    from hal.registry import open_backend
+    from onboard.vision.detector import CameraReader
+
+    if args.frames < 3:
+        raise LeggedMclError(f"--frames must be >= 3, got {args.frames}")
+    field = load_field(args.field)
+    if args.landmark not in field.index:
+        raise LeggedMclError(f"unknown landmark '{args.landmark}' (known: {', '.join(map(str, field.index))})")
+    backend = open_backend(args.robot, field=field)
+    camera = CameraReader(field)
+    taken = []
+    print(f"collecting {args.landmark}: place the robot, type the tape-measured distance in metres "
+          f"(u: undo the last sample, q: quit)", flush=True)
+    try:
+        while True:
+            try:
+                line = input("actual distance (m)> ").strip()
+            except EOFError:
+                break
+            if line in ("q", "quit"):
+                break
+            if line in ("u", "undo"):
+                if not taken:
+                    print("nothing to undo")
+                    continue
+                taken.pop()
+                kept = [s for s in read_samples(args.out)][:-1]
+                write_samples(args.out, kept)
+                print(f"undone; {len(taken)} samples this session")
+                continue
+            try:
+                actual = float(line)
+                if not 0 < actual < 20:
+                    raise ValueError
+            except ValueError:
+                print(f"not a distance: {line!r} (metres, e.g. 1.5; u undo; q quit)")
+                continue
+            m = measure(backend, args.landmark, camera, frames=args.frames)
+            if m is None:
+                print(f"{args.landmark} is not in view (seen in too few frames): turn the robot towards it")
+                continue
+            sample = Sample(str(args.landmark), m.distance, actual, m.bearing, m.count, m.spread, time.time())
+            write_samples(args.out, [sample], append=True)  # on disk before the next prompt
+            taken.append(sample)
+            print(f"measured {m.distance:.3f} m (spread {100 * m.spread:.1f} cm over {m.count} frames) for actual "
+                  f"{actual:.3f} m: {100 * (m.distance / actual - 1):+.1f} %; {len(taken)} samples this session",
+                  flush=True)
+    finally:
+        backend.close()
+    print(f"{len(taken)} samples appended to {args.out}")
+    return 0
+
+
+def _labelled_npz(path):
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            frame, labels, names = z["frame"], z["labels"], [str(n) for n in z["names"]]
+    except (OSError, ValueError, KeyError) as e:
+        raise LeggedMclError(f"{path}: not a labelled frame (.npz with frame, labels, names): {e}") from None
+    if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3 or labels.shape != frame.shape[:2]:
+        raise LeggedMclError(f"{path}: 'frame' must be HxWx3 uint8 and 'labels' HxW, got {frame.shape} and {labels.shape}")
+    return frame, labels, names
+
+
+def colors(args):
+    import math
+
+    import numpy as np
+
+    from calib.colours import ColourSamplesError, confusion, learn_table
+
+    if (args.from_sim is None) == (not args.samples):
+        raise LeggedMclError("give labelled .npz frames or --from-sim N (one of the two)")
+    if not 0 < args.holdout < 1:
+        raise LeggedMclError(f"--holdout must be in (0, 1), got {args.holdout}")
+    if args.from_sim is not None:
+        from hal.sim.render import LABELS, Renderer
+
+        if args.from_sim < 2:
+            raise LeggedMclError("--from-sim needs at least 2 frames")
+        field, rng = load_field(), np.random.default_rng(args.seed)
+        renderer, names, samples = Renderer(field), list(LABELS), []
+        for _ in range(args.from_sim):
+            pose = (rng.uniform(-2.0, 2.0), rng.uniform(-1.3, 1.3), rng.uniform(-math.pi, math.pi))
+            samples.append(renderer.frame_and_labels(pose, float(rng.uniform(-1.3, 1.3)), 0.0, rng))
+    else:
+        loaded = [_labelled_npz(p) for p in args.samples]
+        names = loaded[0][2]
+        if any(n != names for _, _, n in loaded):
+            raise LeggedMclError("all labelled frames must use the same label names")
+        samples = [(f, lab) for f, lab, _ in loaded]
+    n_test = max(1, int(round(args.holdout * len(samples))))
+    train, test = samples[:-n_test], samples[-n_test:]
+    if not train:
+        raise LeggedMclError("no frames left to train on (fewer frames than the holdout needs)")
+    try:
+        table = learn_table(train, names, margin=args.margin)
+    except ColourSamplesError as e:
+        raise LeggedMclError(str(e)) from None
+    try:
+        table.save(args.out)
+    except OSError as e:
+        raise LeggedMclError(f"{args.out}: cannot write: {e.strerror}") from None
+    print(f"wrote {args.out}: classes {', '.join(table.classes[1:])} from {len(train)} frames; "
+          f"confusion on {len(test)} held-out frames (interior pixels):")
+    for true, row in confusion(table, test, names).items():
+        total = sum(row.values())
+        right = row.get(true, 0) if true in table.classes else row.get("unknown", 0)
+        top = ", ".join(f"{k} {v / total:.1%}" for k, v in sorted(row.items(), key=lambda kv: -kv[1])[:3])
+        print(f"  {true:>8}: {right / total:6.1%} right ({top})")
+    return 0

@@ -1,0 +1,123 @@
+"""`legged-mcl export LOG --mcap OUT.mcap [--encoding json|msgpack]`: a log as MCAP.
+
+One channel per record type (`/odometry`, `/landmarks`, `/truth`, `/scan`,
+`/joints`, `/frame`, `/stats`, ...) carrying the records as they are, plus
+`/estimate`: the filter's estimate per camera frame or scan, replayed with the
+log's recorded settings (tools.viewer.timeline; `--no-estimate` leaves it out). Every
+channel has a JSON Schema record (schema encoding `jsonschema`) describing its
+messages. `json` messages are for Foxglove (raw bytes, a camera frame's
+pixels, become base64 strings under `<key>_base64`); `msgpack` messages are for
+PlotJuggler and keep bytes as msgpack bin. Log time is the record's `t` in ns.
+The header goes into a metadata record named `legged-mcl header`.
+"""
+
+import json
+
+from onboard.errors import LeggedMclError, LogError
+from onboard.logs.log_format import read_log
+
+from tools.common import for_json
+
+HELP = "convert a log to MCAP (Foxglove: json; PlotJuggler: msgpack)"
+ENCODINGS = ("json", "msgpack")
+
+
+def add_arguments(p):
+    p.add_argument("log", metavar="LOG")
+    p.add_argument("--mcap", metavar="OUT.mcap", required=True, help="the MCAP file to write")
+    p.add_argument("--encoding", choices=ENCODINGS, default="json", help="message encoding (default json)")
+    p.add_argument("--no-estimate", action="store_true", help="do not replay the filter for an /estimate channel")
+
+
+def json_schema(value):
+    """A JSON Schema for a message like `value` (types from the value itself)."""
+    if isinstance(value, bool):
+        return {"type": "boolean"}
+    if isinstance(value, int):
+        return {"type": "integer"}
+    if isinstance(value, float):
+        return {"type": "number"}
+    if isinstance(value, str):
+        return {"type": "string"}
+    if isinstance(value, (bytes, bytearray)):
+        return {"type": "string", "contentEncoding": "base64"}
+    if isinstance(value, list):
+        return {"type": "array", "items": json_schema(value[0]) if value else {}}
+    if isinstance(value, dict):
+        return {"type": "object", "properties": {str(k): json_schema(v) for k, v in value.items()}}
+    return {}
+
+
+class McapOut:
+    """Channels registered on first use, one per topic."""
+
+    def __init__(self, stream, encoding):
+        import msgpack
+        from mcap.writer import Writer
+
+        self.writer = Writer(stream)
+        self.writer.start(profile="", library="legged-mcl")
+        self.encoding = encoding
+        self.channels = {}
+        self.counts = {}
+        self._pack = msgpack.Packer(use_bin_type=True).pack
+
+    def write(self, topic, message, t):
+        body = for_json(message) if self.encoding == "json" else message
+        if topic not in self.channels:
+            schema = self.writer.register_schema(name=topic.strip("/"), encoding="jsonschema",
+                                                 data=json.dumps(json_schema(body)).encode())
+            self.channels[topic] = self.writer.register_channel(topic=topic, message_encoding=self.encoding,
+                                                                schema_id=schema)
+        data = json.dumps(body, separators=(",", ":")).encode() if self.encoding == "json" else self._pack(body)
+        ns = max(int(round(float(t) * 1e9)), 0)
+        self.writer.add_message(channel_id=self.channels[topic], log_time=ns, publish_time=ns, data=data)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def finish(self):
+        self.writer.finish()
+
+
+def export(log, out_path, encoding="json", estimate=True):
+    """Write the MCAP; returns (message counts per topic, warning or None). A log
+    whose header cannot be read is an error before anything is written."""
+    records = read_log(log)
+    try:
+        header = next(records)
+    except StopIteration:
+        raise LogError(f"{log}: empty log (no header)") from None
+    try:
+        stream = open(out_path, "wb")
+    except OSError as e:
+        raise LeggedMclError(f"{out_path}: cannot write: {e.strerror}") from None
+    warning = None
+    with stream:
+        out = McapOut(stream, encoding)
+        out.writer.add_metadata("legged-mcl header", {k: v if isinstance(v, str) else json.dumps(for_json(v))
+                                                      for k, v in header.items()})
+        try:
+            for rec in records:
+                out.write(f"/{rec['type']}", {k: v for k, v in rec.items() if k != "type"}, rec["t"])
+        except LogError as e:
+            warning = str(e)  # the records before the bad one are written
+        if estimate:
+            from tools.viewer.timeline import log_timeline
+
+            for f in log_timeline(log).frames:
+                out.write("/estimate", {k: f[k] for k in ("x", "y", "theta", "confidence", "n", "ellipse")}
+                          | {"error": f["error"], "truth": f["truth"]}, f["t"])
+        out.finish()
+    return out.counts, warning
+
+
+def run(args):
+    import importlib.util
+
+    if importlib.util.find_spec("mcap") is None:
+        raise LeggedMclError("export needs the mcap package: pip install -e '.[tools]'")
+    counts, warning = export(args.log, args.mcap, args.encoding, not args.no_estimate)
+    summary = ", ".join(f"{topic} {n}" for topic, n in sorted(counts.items()))
+    print(f"wrote {args.mcap} ({args.encoding}): {summary}")
+    if warning:
+        raise LogError(f"{warning}; the records before it were written to {args.mcap}")
+    return 0

@@ -1,5 +1,0 @@
-"""Run the on-board localization loop (the same as `python -m onboard`)."""
-
-from onboard.launcher import HELP, add_arguments, run
-
-__all__ = ["HELP", "add_arguments", "run"]  # the subcommand interface tools/cli.py expects

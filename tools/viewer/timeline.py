@@ -1,0 +1,153 @@
+"""A log replayed through its filter into what viewers, plots and exports show:
+per camera frame (or scan) the estimate with its covariance ellipse, a
+subsample of the particles, the observations, the truth, the particle count
+and the filter's time; the loop's own `stats` records; and the world (the
+field, or the occupancy map and its markers).
+
+The filter runs with the settings the log's header records (a runtime
+recording carries its config, calibration and seed), so the estimates are the
+ones the robot had; a log without them gets the defaults.
+"""
+
+import base64
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onboard.landmarks.config import FilterConfig
+from onboard.laser.config import ScanFilterConfig
+from onboard.landmarks.distance_correction import IDENTITY
+from onboard.errors import LogError
+from onboard.runtime.recorded import LogReplay, ScanLogReplay, field_from_header, recorded_settings
+from onboard.logs.log_format import read_log
+from onboard.runtime.telemetry import as_number
+
+PARTICLES_SHOWN = 200  # per frame: an evenly strided subsample
+
+
+@dataclass
+class Timeline:
+    world: dict  # world_of_field or world_of_map
+    frames: list = field(default_factory=list)  # frame dicts, in time order
+    stats: list = field(default_factory=list)  # (t, stats map) from the log's `stats` records
+    warning: str | None = None  # why the log ended early, if it did
+
+
+def ellipse(cov, k=2.0):
+    """The k-sigma ellipse of a 2x2 position covariance: (semi-axis a, semi-axis b,
+    angle of a from the x axis) in m, m, rad."""
+    vals, vecs = np.linalg.eigh(np.asarray(cov)[:2, :2])
+    vals = np.maximum(vals, 0.0)
+    return k * math.sqrt(vals[1]), k * math.sqrt(vals[0]), math.atan2(vecs[1, 1], vecs[0, 1])
+
+
+def world_of_field(f):
+    """The field for drawing: its carpet, lines and landmarks."""
+    return {"kind": "field", "name": f.name, "length": f.length, "width": f.width, "carpet": list(f.carpet),
+            "landmarks": [{"id": lm.id, "kind": lm.kind, "x": lm.x, "y": lm.y, "unique": lm.unique}
+                          for lm in f.landmarks]}
+
+
+def world_of_map(grid, path):
+    """The occupancy map for drawing: cells row by row from the bottom (0 free,
+    1 obstacle, 2 unknown) as base64 bytes, and the markers."""
+    cells = np.where(grid.obstacle, 1, 0).astype(np.uint8)
+    if grid.known_free is not None:
+        cells[~grid.obstacle & ~grid.known_free] = 2
+    h, w = cells.shape
+    x0, y0 = grid.origin
+    return {"kind": "map", "name": str(path), "width": w, "height": h, "resolution": grid.resolution,
+            "origin": [x0, y0], "bounds": [x0, x0 + w * grid.resolution, y0, y0 + h * grid.resolution],
+            "cells": base64.b64encode(cells.tobytes()).decode("ascii"), "markers": grid.markers.tolist()}
+
+
+def frame_of(t, estimate, pf, truth, observations, filter_ms):
+    """One frame's drawable state (plain numbers and lists)."""
+    n = pf.n
+    idx = np.linspace(0, n - 1, min(PARTICLES_SHOWN, n)).astype(int)
+    a, b, angle = ellipse(estimate.cov)
+    obs = []
+    for o in observations or ():
+        if not isinstance(o, dict):
+            continue
+        obs.append({"landmark": o.get("landmark"), "bearing": as_number(o.get("bearing")),
+                    "distance": as_number(o.get("distance"), None)})
+    return {"t": float(t), "x": estimate.x, "y": estimate.y, "theta": estimate.theta,
+            "confidence": estimate.confidence, "ellipse": [a, b, angle], "n": int(n),
+            "particles": {"x": np.round(pf.pose[0, idx], 4).tolist(), "y": np.round(pf.pose[1, idx], 4).tolist(),
+                          "theta": np.round(pf.pose[2, idx], 4).tolist()},
+            "truth": list(truth) if truth is not None else None, "observations": obs,
+            "error": math.hypot(estimate.x - truth[0], estimate.y - truth[1]) if truth is not None else None,
+            "filter_ms": filter_ms}
+
+
+def log_timeline(path, map_path=None, seed=None):
+    """Replay the log at `path` into a Timeline. A bad record ends it there, with
+    `warning` saying why (the frames before it are kept)."""
+    records = read_log(path)
+    try:
+        header = next(records)
+    except StopIteration:
+        raise LogError(f"{path}: empty log (no header)") from None
+    settings = recorded_settings(header)
+    seed = seed if seed is not None else (settings["seed"] or 0)
+    if map_path or "map" in header:
+        from onboard.laser.occupancy_map import load_map
+
+        map_path = map_path or header["map"]
+        grid = load_map(map_path)
+        replay = ScanLogReplay(grid, settings["scan_config"] or ScanFilterConfig(), seed)
+        timeline = Timeline(world_of_map(grid, map_path))
+    else:
+        f = field_from_header(header, where=f"{path}: header")
+        replay = LogReplay(header, settings["config"] or FilterConfig(), settings["calibration"] or IDENTITY, seed, f)
+        timeline = Timeline(world_of_field(f))
+    pending_ms = 0.0
+    try:
+        for rec in records:
+            if rec["type"] == "stats" and isinstance(rec.get("stats"), dict):
+                timeline.stats.append((rec["t"], rec["stats"]))
+                continue
+            t0 = time.perf_counter()
+            step = replay.feed(rec)
+            pending_ms += 1e3 * (time.perf_counter() - t0)
+            if step is not None:
+                _append(timeline, replay, step, pending_ms)
+                pending_ms = 0.0
+    except LogError as e:
+        timeline.warning = str(e)
+    step = replay.finish()
+    if step is not None:
+        _append(timeline, replay, step, pending_ms)
+    return timeline
+
+
+SCAN_POINTS = 90  # beams of a scan drawn as endpoints
+
+
+def scan_view(rec, model):
+    """A scan for drawing: the markers seen as observations (bearing, distance) and
+    an evenly strided set of endpoints (`scan`: bearing and range lists)."""
+    from onboard.laser.scan_localizer import scan_arrays
+    from onboard.laser.scan_model import select_beams, subsample
+
+    angles, ranges, reflector = scan_arrays(rec)
+    beams = select_beams(angles, ranges, reflector, model)
+    seen = zip(beams.angles[beams.marker], beams.ranges[beams.marker])
+    keep = subsample(len(ranges), SCAN_POINTS)
+    keep = keep[np.isfinite(ranges[keep]) & (ranges[keep] > 0)]
+    return ([{"landmark": "marker", "bearing": float(b), "distance": float(r)} for b, r in seen],
+            {"bearing": np.round(angles[keep], 4).tolist(), "range": np.round(ranges[keep], 3).tolist()})
+
+
+def _append(timeline, replay, step, filter_ms):
+    scan = None
+    if isinstance(replay, ScanLogReplay):
+        observations, scan = scan_view(replay.last_scan, replay.localizer.cfg.model) if replay.last_scan else ([], None)
+    else:
+        observations = replay.observations
+    frame = frame_of(step.t, step.estimate, replay.localizer.pf, step.truth, observations, round(filter_ms, 4))
+    frame["scan"] = scan
+    timeline.frames.append(frame)
