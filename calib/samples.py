@@ -33,26 +33,40 @@ class Sample:
     time: float = 0.0
 
 
-def samples_from_records(records, field):
+def samples_from_steps(steps, field):
     """One Sample per observation with a distance, paired with the true distance
-    from the latest truth pose to the landmark it names. Camera frames go
-    through vision (the simulator's colour table) first."""
-    truth = None
-    out = []
-    camera = CameraReader(field)  # for logs of camera frames: what vision measures in them
+    from the step's truth pose to the landmark it names. The steps are a
+    log's camera frames through the runtime's driver (onboard.runtime.driver),
+    so frames are seen by vision as the robot saw them."""
+    return [s for step in steps for s in _samples(step.t, step.truth, step.observations, field)]
+
+
+def samples_from_records(records, field):
+    """The same from a simulator's records, without a filter: camera frames go
+    through vision (the simulator's colour table); the truth is the latest before
+    each frame."""
+    truth, out = None, []
+    camera = CameraReader(field)
     for rec in records:
         if rec["type"] == "truth":
             truth = (rec["x"], rec["y"])
+        elif truth is not None:
+            out.extend(_samples(rec["t"], truth, camera.observations(rec) or (), field))
+    return out
+
+
+def _samples(t, truth, observations, field):
+    """The Samples of one frame's observations against the truth (x, y, ...) at its time."""
+    if truth is None:
+        return []
+    out = []
+    for o in observations:
+        i = field.index.get(o.get("landmark"))
+        if i is None or o.get("distance") is None:
             continue
-        observations = camera.observations(rec) if truth is not None else None
-        if observations:
-            for o in observations:
-                i = field.index.get(o["landmark"])
-                if i is None or o.get("distance") is None:
-                    continue
-                lm = field.landmarks[i]
-                out.append(Sample(lm.id, float(o["distance"]), math.hypot(lm.x - truth[0], lm.y - truth[1]),
-                                  float(o["bearing"]), 1, 0.0, float(rec["t"])))
+        lm = field.landmarks[i]
+        out.append(Sample(lm.id, float(o["distance"]), math.hypot(lm.x - truth[0], lm.y - truth[1]),
+                          float(o["bearing"]), 1, 0.0, float(t)))
     return out
 
 

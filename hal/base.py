@@ -10,6 +10,8 @@ log-format records (docs/log-format.md) and takes the loop's commands.
   (rad): commands, latest wins.
 - `status()`: a flat map of counters (frames, errors, reconnects...) for telemetry.
 - `header`: the log header describing the source (field, seed, rate...).
+- `replays_a_log`: True when `header` is a recording's (replay://): the run then
+  takes the recorded settings (onboard.runtime.settings) so that it is the recorded run.
 - `finished`: True once a finite source (a log) has nothing more to give;
   `warning`: a one-line message the loop should print once (e.g. a truncated log).
 
@@ -24,6 +26,7 @@ from onboard.errors import HalError
 
 class Backend:
     header: dict = {}
+    replays_a_log: bool = False
     finished: bool = False
     warning: str | None = None
 

@@ -12,6 +12,10 @@ class CombinedBackend(Backend):
         self.header = dict(camera.header, **joints.header)
 
     @property
+    def replays_a_log(self):
+        return self.joints.replays_a_log or self.camera.replays_a_log
+
+    @property
     def finished(self):
         return self.joints.finished or self.camera.finished
 

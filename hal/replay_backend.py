@@ -21,6 +21,7 @@ SENSOR_RECORDS = ("landmarks", "frame", "scan")  # one camera frame or scan per 
 
 
 class ReplayBackend(Backend):
+    replays_a_log = True
     def __init__(self, path, speed=0.0, clock=time.monotonic):
         self.path, self.speed, self.clock = path, speed, clock
         self._records = read_log(path)

@@ -37,3 +37,12 @@ def resolve(kind, name_or_path) -> Path:
     singular = kind.rstrip("s")
     raise ConfigError(f"unknown {singular} '{name_or_path}' (shipped: {', '.join(shipped_names(kind))}; "
                       f"or give a {suffix} path)")
+
+
+def portable(kind, name_or_path) -> str:
+    """How a log names a data file: a shipped name as it is (found again wherever
+    the package is installed), anything else as an absolute path."""
+    path = resolve(kind, name_or_path)
+    if path == shipped_path(kind, f"{name_or_path}{KINDS[kind]}"):
+        return str(name_or_path)
+    return str(path.absolute())

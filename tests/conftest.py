@@ -45,11 +45,11 @@ def record_run(argv, cycles, log):
     (the closed runtime, its stats); runtime.estimates holds its per-frame estimates."""
     import argparse
 
-    from onboard.runtime.launcher import add_arguments, build
+    from onboard.runtime.launcher import add_arguments, build, parse_launch
 
     p = argparse.ArgumentParser()
     add_arguments(p)
-    runtime, _ = build(p.parse_args([*argv, "--record", str(log), "--fast", "--telemetry", "none"]))
+    runtime, _ = build(parse_launch([*argv, "--record", str(log), "--fast", "--telemetry", "none"]))
     runtime.estimates = []
     stats = runtime.run(cycles=cycles)
     runtime.backend.close()
@@ -61,12 +61,35 @@ def replay_estimates(log):
     """The per-frame estimates of `replay://LOG` through the runtime, to its end."""
     import argparse
 
-    from onboard.runtime.launcher import add_arguments, build
+    from onboard.runtime.launcher import add_arguments, build, parse_launch
 
     p = argparse.ArgumentParser()
     add_arguments(p)
-    replay, _ = build(p.parse_args(["--hal", f"replay://{log}", "--fast", "--telemetry", "none"]))
+    replay, _ = build(parse_launch(["--hal", f"replay://{log}", "--fast", "--telemetry", "none"]))
     replay.estimates = []
     replay.run()
     assert replay.backend.finished and replay.backend.warning is None
     return replay.estimates
+
+
+def driver_of(localizer):
+    """A runtime driver around a localizer built by hand (tests): a landmark
+    localizer's field and the simulator's colour table for camera frames."""
+    from onboard.runtime.driver import Driver
+    from onboard.vision.detector import CameraReader
+
+    if localizer.sensor == "landmarks":
+        return Driver(localizer, field=localizer.field, camera=CameraReader(localizer.field))
+    return Driver(localizer)
+
+
+def replay_records(records, cfg, calibration, seed, field=None):
+    """The Steps of a simulated run's records (header first) through the landmark
+    filter alone (no safety monitor), as `legged-mcl replay` feeds them."""
+    from onboard.runtime.driver import sensor_steps
+    from onboard.runtime.settings import build_driver, field_from_header, landmark_settings
+
+    it = iter(records)
+    header = next(it)
+    driver = build_driver(landmark_settings(field or field_from_header(header), cfg, calibration, seed))
+    return sensor_steps(driver, it)

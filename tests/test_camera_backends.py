@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import zmq
 
+from conftest import driver_of
 from hal.devices import v4l2_backend as v4l2
 from hal.combined import CombinedBackend
 from hal.registry import open_backend
@@ -107,8 +108,8 @@ def test_a_camera_beside_the_joint_backend(field):
     joints = open_backend("sim://?seed=1", field=field)
     joints.head(0.4)
     both = CombinedBackend(joints, FrameOnly())
-    rt = Runtime(both, Localizer(field, FilterConfig()), RuntimeConfig(telemetry=""), BehaviourConfig())
+    rt = Runtime(both, driver_of(Localizer(field, FilterConfig())), RuntimeConfig(telemetry=""), BehaviourConfig())
     for _ in range(30):
         rt.cycle()
-    assert rt.frames >= 30 and rt.bad_records == 0
-    assert rt.head_angles[0] == pytest.approx(joints.sim.pan, abs=1e-5)  # from the joints records
+    assert rt.driver.frames >= 30 and rt.driver.bad_records == 0
+    assert rt.driver.head_angles[0] == pytest.approx(joints.sim.pan, abs=1e-5)  # from the joints records

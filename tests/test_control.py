@@ -11,7 +11,7 @@ import zmq
 
 from onboard.runtime.control import request
 from onboard.errors import ConfigError
-from onboard.runtime.launcher import add_arguments, build
+from onboard.runtime.launcher import add_arguments, build, parse_launch
 from tools.cli import main
 
 
@@ -38,7 +38,7 @@ def robot(tmp_path, keys):
     """A runtime with the control channel open, looping in a thread."""
     p = argparse.ArgumentParser()
     add_arguments(p)
-    rt, _ = build(p.parse_args(["--config", str(_config(tmp_path, keys)), "--hal", "sim://?seed=2",
+    rt, _ = build(parse_launch(["--config", str(_config(tmp_path, keys)), "--hal", "sim://?seed=2",
                                 "--telemetry", "none", "--fast"]))
     loop = threading.Thread(target=rt.run, daemon=True)
     loop.start()
@@ -54,7 +54,7 @@ def robot(tmp_path, keys):
 def test_closed_by_default():
     p = argparse.ArgumentParser()
     add_arguments(p)
-    rt, _ = build(p.parse_args(["--hal", "sim://?seed=1", "--telemetry", "none"]))
+    rt, _ = build(parse_launch(["--hal", "sim://?seed=1", "--telemetry", "none"]))
     assert rt.control is None and rt.cfg.control == ""
     rt.backend.close()
 

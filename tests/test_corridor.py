@@ -4,6 +4,7 @@ its sim:// backend, the runtime localizing by laser, and the experiments' report
 
 import json
 import math
+from conftest import driver_of
 from pathlib import Path
 
 import numpy as np
@@ -186,13 +187,13 @@ def test_the_runtime_counts_bad_scans_and_goes_on(grid):
             return [{"type": "scan", "t": self.k, "ranges": "far"},
                     {"type": "scan", "t": self.k, "angle_min": 0, "angle_increment": 0.1, "ranges": [1.0],
                      "reflector": [0, 1]},
-                    {"type": "landmarks", "t": self.k, "observations": []}]  # no field: ignored
+                    {"type": "landmarks", "t": self.k, "observations": []}]  # no field: not this localizer's
 
     loc = ScanLocalizer(grid, ScanFilterConfig(particles=200), seed=0)
-    rt = Runtime(Garbage(), loc, RuntimeConfig(task="scan", telemetry=""), BehaviourConfig(),
+    rt = Runtime(Garbage(), driver_of(loc), RuntimeConfig(task="scan", telemetry=""), BehaviourConfig(),
                  clock=lambda: 0.0, sleep=lambda s: None)
     stats = rt.run(cycles=20)
-    assert stats["cycles"] == 20 and stats["bad_records"] == 40 and stats["scans_used"] == 0
+    assert stats["cycles"] == 20 and stats["bad_records"] == 60 and stats["scans_used"] == 0
 
 
 def test_field_tasks_need_a_field(grid):
@@ -202,7 +203,7 @@ def test_field_tasks_need_a_field(grid):
 
     loc = ScanLocalizer(grid, ScanFilterConfig(particles=50), seed=0)
     with pytest.raises(ValueError, match="needs a field"):
-        Runtime(open_backend(f"sim://?map={CORRIDOR}"), loc, RuntimeConfig(task="figure-8"), BehaviourConfig())
+        Runtime(open_backend(f"sim://?map={CORRIDOR}"), driver_of(loc), RuntimeConfig(task="figure-8"), BehaviourConfig())
 
 
 def test_quick_marker_experiments_write_their_report(tmp_path, capsys):

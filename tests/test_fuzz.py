@@ -6,6 +6,7 @@ are fuzzed in test_serial.py and test_sicks300.py.)"""
 
 import shutil
 import tempfile
+from conftest import driver_of
 from pathlib import Path
 
 import msgpack
@@ -186,7 +187,7 @@ def test_the_runtime_never_crashes_on_any_record(record):
             return [record, {**record, "type": "landmarks"}, {**record, "type": "scan"}]
 
     field = load_field()
-    rt = Runtime(One(), Localizer(field, FilterConfig(particles=50), seed=0), RuntimeConfig(telemetry=""),
+    rt = Runtime(One(), driver_of(Localizer(field, FilterConfig(particles=50), seed=0)), RuntimeConfig(telemetry=""),
                  BehaviourConfig(), clock=lambda: 0.0, sleep=lambda s: None)
     rt.run(cycles=2)
     assert rt.cycles == 2
@@ -215,7 +216,7 @@ def test_control_requests_are_answered_or_refused(request):
         def poll(self):
             return []
 
-    rt = Runtime(Idle(), Localizer(load_field(), FilterConfig(particles=20), seed=0), RuntimeConfig(telemetry=""),
+    rt = Runtime(Idle(), driver_of(Localizer(load_field(), FilterConfig(particles=20), seed=0)), RuntimeConfig(telemetry=""),
                  BehaviourConfig(), clock=lambda: 0.0, sleep=lambda s: None)
     if request.get("cmd") == "record_start":
         return

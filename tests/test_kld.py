@@ -64,18 +64,18 @@ def test_legged_filter_tracks_with_fewer_particles(field, calibration):
     """Condition all on a figure-8 with KLD-sampling at the defaults: fewer particles
     on average while tracking, error within a few cm of the fixed count."""
     from hal.sim.scenarios import simulate
-    from onboard.runtime.recorded import LogReplay
+    from onboard.runtime.settings import build_driver, field_from_header, landmark_settings
     from tools.metrics import pose_errors
 
     cfg = dataclasses.replace(FilterConfig(), kld=KldConfig(enabled=True))
     records = simulate(field, "figure-8", 120.0, seed=11)
-    replay = LogReplay(next(records), cfg, calibration, 11)
+    driver = build_driver(landmark_settings(field_from_header(next(records)), cfg, calibration, 11))
     steps, counts = [], []
     for rec in records:
-        step = replay.feed(rec)
+        step = driver.feed(rec)
         if step is not None:
             steps.append(step)
-            counts.append(replay.localizer.pf.n)
+            counts.append(driver.loc.pf.n)
     pos, _ = pose_errors(steps)
     assert np.mean(counts[300:]) < 0.8 * cfg.particles
     assert pos[300:].mean() < 0.14

@@ -62,7 +62,7 @@ def test_joint_odometry_drift_against_truth_is_the_slip(field):
 
 
 def test_runtime_localizes_on_leg_odometry(field, calibration, tmp_path):
-    from onboard.runtime.launcher import add_arguments, build
+    from onboard.runtime.launcher import add_arguments, build, parse_launch
 
     cal = tmp_path / "cal.toml"
     cal.write_text(calibration.to_toml())
@@ -70,14 +70,14 @@ def test_runtime_localizes_on_leg_odometry(field, calibration, tmp_path):
     robot.write_text('[runtime]\nodometry = "legs"\n')
     p = argparse.ArgumentParser()
     add_arguments(p)
-    runtime, _ = build(p.parse_args(["--config", str(robot), "--hal", "sim://?seed=6", "--task", "figure-8",
+    runtime, _ = build(parse_launch(["--config", str(robot), "--hal", "sim://?seed=6", "--task", "figure-8",
                                      "--telemetry", "none", "--calibration", str(cal), "--fast"]))
     errors = []
     for _ in range(600):
         runtime.run(cycles=runtime.cycles + 1)
         tx, ty, _ = runtime.truth
         errors.append(math.hypot(runtime.estimate.x - tx, runtime.estimate.y - ty))
-    assert runtime.leg_odometry is not None and runtime.leg_odometry.unusable == 0
+    assert runtime.driver.leg_odometry is not None and runtime.driver.leg_odometry.unusable == 0
     assert np.mean(errors[300:]) < 0.2
 
 

@@ -6,10 +6,10 @@ The FA correction comes from a separate simulated calibration run (conftest).
 import numpy as np
 import pytest
 
+from conftest import replay_records
 from hal.sim.scenarios import simulate
 from onboard.landmarks.config import FilterConfig, apply_condition
 from onboard.landmarks.distance_correction import IDENTITY
-from onboard.runtime.recorded import replay_records
 from tools.metrics import pose_errors, time_to_localize
 
 

@@ -6,7 +6,7 @@ import signal
 import threading
 
 import pytest
-from conftest import FakeClock
+from conftest import driver_of, FakeClock
 
 from hal.base import Backend
 from hal.registry import open_backend
@@ -16,11 +16,11 @@ from onboard.landmarks.distance_correction import IDENTITY
 from onboard.behaviour.behaviour import BehaviourConfig
 from onboard.errors import HalError
 from onboard.runtime.fixed_rate import FixedRate
-from onboard.runtime.launcher import add_arguments, build
+from onboard.runtime.launcher import add_arguments, build, parse_launch
 from onboard.landmarks.localizer import Localizer
 from onboard.logs.log_format import read_log
 from onboard.runtime.recorder import Recorder
-from onboard.runtime.loop import Runtime
+from onboard.runtime.loop import Outputs, Runtime
 
 
 
@@ -52,8 +52,8 @@ def _runtime(field, backend, clock=None, recorder=None, telemetry=None, seed=3, 
              calibration=IDENTITY):
     clock = clock or FakeClock()
     rt = RuntimeConfig(task=task, telemetry="")
-    return Runtime(backend, Localizer(field, cfg, calibration, seed=seed), rt, BehaviourConfig(), telemetry=telemetry,
-                   recorder=recorder, clock=clock, sleep=clock.sleep)
+    return Runtime(backend, driver_of(Localizer(field, cfg, calibration, seed=seed)), rt, BehaviourConfig(),
+                   Outputs(telemetry=telemetry, recorder=recorder), clock=clock, sleep=clock.sleep)
 
 
 def test_sim_backend_is_driven_by_the_loop(field, calibration):
@@ -91,8 +91,8 @@ class GarbageBackend(Backend):
             {"type": "odometry", "t": t, "dx": float("nan"), "dy": 0.0, "dtheta": 0.0},
             {"type": "odometry", "t": t, "dx": "fast"},
             {"type": "landmarks", "t": t, "observations": "none"},
-            {"type": "landmarks", "t": t, "observations": [{"landmark": "nope", "bearing": 1.0},
-                                                           {"landmark": "goal-yellow", "bearing": "left"}]},
+            {"type": "landmarks", "t": t, "observations": [{"landmark": "goal-yellow", "bearing": "left"}]},
+            {"type": "landmarks", "t": t, "observations": [{"landmark": "nope", "bearing": 1.0}]},
             {"type": "odometry"},
             "not a record",
             {"type": "odometry", "t": t, "dx": 0.01, "dy": 0.0, "dtheta": 0.0},
@@ -104,8 +104,9 @@ def test_bad_sensor_data_is_counted_never_fatal(field):
     stats = runtime.run(cycles=50)
     assert stats["cycles"] == 50
     assert stats["hal_errors"] == 10  # every fifth poll raised
-    assert stats["bad_records"] == 40 * 5  # 40 good polls x 5 unusable records each
-    assert stats["rejected_observations"] == 40 * 2
+    assert stats["bad_records"] == 40 * 6  # 40 good polls x 6 records that fail validation at the boundary
+    assert stats["rejected_observations"] == 40  # a valid record naming a landmark this field does not have
+    assert stats["internal_errors"] == 0
     assert all(map(lambda v: v == v, (runtime.estimate.x, runtime.estimate.y)))  # no NaN got in
 
 
@@ -113,7 +114,7 @@ def test_record_then_replay_gives_identical_estimates(field, tmp_path):
     log = tmp_path / "run.log"
     args = argparse.ArgumentParser()
     add_arguments(args)
-    live, _ = build(args.parse_args(["--hal", "sim://?seed=11&scenario=figure-8&disturbance=kidnap&every=5",
+    live, _ = build(parse_launch(["--hal", "sim://?seed=11&scenario=figure-8&disturbance=kidnap&every=5",
                                      "--telemetry", "none", "--record", str(log), "--seed", "4"]))
     assert live.cfg.task == "figure-8"  # from the URL's scenario
     live.clock = live.sleep = None  # pace with a fake clock: this test is about content, not time
@@ -125,7 +126,7 @@ def test_record_then_replay_gives_identical_estimates(field, tmp_path):
     live.recorder.close(t=live.sensor_t)
     assert live.recorder.dropped == 0
 
-    replay, _ = build(args.parse_args(["--hal", f"replay://{log}", "--telemetry", "none"]))
+    replay, _ = build(parse_launch(["--hal", f"replay://{log}", "--telemetry", "none"]))
     clock = FakeClock()
     replay.clock, replay.sleep = clock, clock.sleep
     replay.estimates = []
@@ -151,7 +152,7 @@ def test_truncated_log_replays_up_to_the_cut(field, tmp_path):
     replay.run()
     assert replay.backend.finished
     assert "truncated" in replay.backend.warning and "\n" not in replay.backend.warning
-    assert 0.5 * complete < replay.frames < complete
+    assert 0.5 * complete < replay.driver.frames < complete
 
 
 def test_recorder_drops_rather_than_blocks(tmp_path):
@@ -172,7 +173,7 @@ def test_sigterm_stops_the_loop_and_flushes_the_recording(field, tmp_path):
     log = tmp_path / "run.log"
     args = argparse.ArgumentParser()
     add_arguments(args)
-    runtime, _ = build(args.parse_args(["--hal", "sim://?seed=1", "--telemetry", "none", "--record", str(log)]))
+    runtime, _ = build(parse_launch(["--hal", "sim://?seed=1", "--telemetry", "none", "--record", str(log)]))
     clock = FakeClock()
     runtime.clock, runtime.sleep = clock, clock.sleep
     runtime.install_signal_handlers()
@@ -194,7 +195,7 @@ def test_sigterm_stops_the_loop_and_flushes_the_recording(field, tmp_path):
     runtime.recorder.close(t=runtime.sensor_t)
     recs = list(read_log(log))
     assert recs[-1]["type"] == "recording"
-    assert sum(r["type"] == "landmarks" for r in recs) == runtime.frames
+    assert sum(r["type"] == "landmarks" for r in recs) == runtime.driver.frames
 
 
 @pytest.mark.parametrize("url, message", [

@@ -3,6 +3,7 @@ accelerometer and foot loads, the vision cue, and what the runtime does about
 them, in the simulator."""
 
 import argparse
+import dataclasses
 import math
 
 import numpy as np
@@ -74,21 +75,19 @@ def test_vision_cue_when_a_confident_estimate_is_contradicted():
 
 def _run(disturbance, safety, seed, cycles=1200):
     from onboard.landmarks.field import load_field
-    from onboard.runtime.launcher import add_arguments, build
+    from onboard.runtime.launcher import add_arguments, build, parse_launch
     from tools.experiments.sim_calibration import simulated_calibration
 
     import tempfile
 
-    p = argparse.ArgumentParser()
-    add_arguments(p)
     with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as f:
         f.write(f"[safety]\nenabled = {'true' if safety else 'false'}\n")
-    rt, _ = build(p.parse_args(["--config", f.name, "--hal",
-                                f"sim://?seed={seed}&scenario=figure-8&disturbance={disturbance}&every=15&hold=4",
-                                "--telemetry", "none"]))
+    launch = parse_launch(["--config", f.name, "--hal",
+                           f"sim://?seed={seed}&scenario=figure-8&disturbance={disturbance}&every=15&hold=4",
+                           "--telemetry", "none"])
+    rt, _ = build(dataclasses.replace(launch, calibration=simulated_calibration(load_field())))
     clock = FakeClock()  # deterministic: --fast's virtual clock lets wall time into the head's pan
     rt.clock, rt.sleep, rt._t0 = clock, clock.sleep, clock()
-    rt.loc.calibration = simulated_calibration(load_field())
     errors = []
     rt.run(cycles, after_cycle=lambda r: errors.append(math.hypot(r.estimate.x - r.truth[0], r.estimate.y - r.truth[1])))
     rt.backend.close()

@@ -3,6 +3,7 @@ path end to end over a pseudo-terminal with the fake controller."""
 
 import time
 
+from conftest import driver_of
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -89,7 +90,7 @@ def test_oversize_and_unknown_frames_are_counted():
 def _serial_runtime(field, calibration, url, task="figure-8"):
     backend = open_backend(url, field=field)
     rt = RuntimeConfig(task=task, telemetry="")
-    return Runtime(backend, Localizer(field, FilterConfig(), calibration, seed=1), rt, BehaviourConfig())
+    return Runtime(backend, driver_of(Localizer(field, FilterConfig(), calibration, seed=1)), rt, BehaviourConfig())
 
 
 def test_end_to_end_over_a_pty(field, calibration):
@@ -114,7 +115,7 @@ def test_yanked_link_recovers(field, calibration, tmp_path):
     with FakeController(field, seed=4, link=str(link)) as fake:
         runtime = _serial_runtime(field, calibration, f"serial://{link}?timeout=0.3", task="scan")
         runtime.run(cycles=60)
-        frames_before = runtime.frames
+        frames_before = runtime.driver.frames
         fake.yank()
         runtime.run(cycles=runtime.cycles + 60)  # 2 s unplugged: the loop runs on
         during = runtime.stats()
@@ -122,12 +123,12 @@ def test_yanked_link_recovers(field, calibration, tmp_path):
         deadline = time.monotonic() + 10
         while runtime.stats()["serial_reconnects"] == 0 and time.monotonic() < deadline:
             runtime.run(cycles=runtime.cycles + 15)
-        frames_at_reconnect = runtime.frames
+        frames_at_reconnect = runtime.driver.frames
         runtime.run(cycles=runtime.cycles + 60)
         after = runtime.stats()
         runtime.backend.close()
     assert frames_before > 30
     assert during["serial_outages"] == 1 and during["serial_link_alive"] == 0 and during["cycles"] == 120
     assert after["serial_reconnects"] == 1 and after["serial_outage_seconds"] >= 1.5
-    assert runtime.frames > frames_at_reconnect + 30  # data flows again
+    assert runtime.driver.frames > frames_at_reconnect + 30  # data flows again
     assert after["hal_errors"] == 0

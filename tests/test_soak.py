@@ -21,7 +21,7 @@ EFFECT = {  # the simulator gives one camera frame per cycle
     "bad-odometry": lambda r: r["bad_records"] > 0,
     "unknown-landmark": lambda r: r["rejected_observations"] > 0,
     "bad-bearing": lambda r: r["rejected_observations"] > 0,
-    "negative-distance": lambda r: r["unusable_distances"] > 0,
+    "negative-distance": lambda r: r["bad_records"] > 0,  # fails validation at the boundary: the frame is skipped
     "garbage-record": lambda r: r["bad_records"] > 0,
     "hal-exception": lambda r: r["hal_errors"] > 0,
     "stalled-subscriber": lambda r: r["telemetry_sent"] >= r["cycles"],  # a pose every cycle: it never waited

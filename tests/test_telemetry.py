@@ -6,14 +6,14 @@ import time
 import msgpack
 import numpy as np
 import zmq
-from conftest import FakeClock
+from conftest import driver_of, FakeClock
 
 from hal.registry import open_backend
 from onboard.behaviour.behaviour import BehaviourConfig
 from onboard.landmarks.config import FilterConfig
 from onboard.runtime.config import RuntimeConfig
 from onboard.landmarks.localizer import Localizer
-from onboard.runtime.loop import Runtime
+from onboard.runtime.loop import Outputs, Runtime
 from onboard.runtime.telemetry import SCHEMA_VERSION, TOPICS, Telemetry
 from tools.commands.listen_cmd import decode
 
@@ -21,9 +21,9 @@ from tools.commands.listen_cmd import decode
 def _runtime(field, telemetry):
     clock = FakeClock()
     rt = RuntimeConfig(telemetry="", particles_rate=5.0, stats_rate=2.0, static_every=1.0)
-    return Runtime(open_backend("sim://?seed=2", field=field), Localizer(field, FilterConfig(), seed=1), rt,
-                   BehaviourConfig(), telemetry=telemetry, clock=clock, sleep=clock.sleep,
-                   static={"field": field.to_dict()})
+    return Runtime(open_backend("sim://?seed=2", field=field), driver_of(Localizer(field, FilterConfig(), seed=1)), rt,
+                   BehaviourConfig(), Outputs(telemetry=telemetry, static={"field": field.to_dict()}), clock=clock,
+                   sleep=clock.sleep)
 
 
 def _publisher_and_subscriber():
@@ -126,8 +126,9 @@ def test_vision_publishes_a_thumbnail(field):
     time.sleep(0.3)
     clock = FakeClock()
     rt = RuntimeConfig(telemetry="", thumbnail_rate=2.0)
-    runtime = Runtime(open_backend("sim://?seed=2&camera=frames", field=field), Localizer(field, FilterConfig(), seed=1),
-                      rt, BehaviourConfig(), telemetry=tel, clock=clock, sleep=clock.sleep)
+    runtime = Runtime(open_backend("sim://?seed=2&camera=frames", field=field),
+                      driver_of(Localizer(field, FilterConfig(), seed=1)), rt, BehaviourConfig(), Outputs(telemetry=tel),
+                      clock=clock, sleep=clock.sleep)
     runtime.run(cycles=60)
     got = []
     while sub.poll(300):

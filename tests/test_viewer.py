@@ -13,7 +13,7 @@ import pytest
 
 from conftest import record_run
 from onboard.resources import shipped_path
-from onboard.runtime.launcher import add_arguments, build
+from onboard.runtime.launcher import add_arguments, build, parse_launch
 from onboard.logs.log_format import read_log
 from tools.viewer.timeline import log_timeline
 from tools.viewer.view_cmd import open_source, serve
@@ -177,7 +177,7 @@ def test_the_page_keeps_up_with_a_live_robot():
         port = s.getsockname()[1]
     p = argparse.ArgumentParser()
     add_arguments(p)
-    runtime, _ = build(p.parse_args(["--hal", "sim://?seed=4&scenario=figure-8", "--telemetry",
+    runtime, _ = build(parse_launch(["--hal", "sim://?seed=4&scenario=figure-8", "--telemetry",
                                      f"tcp://127.0.0.1:{port}"]))
     loop = threading.Thread(target=runtime.run, kwargs={"cycles": 240}, daemon=True)  # 8 s
     loop.start()
@@ -222,7 +222,7 @@ def test_export_to_mcap_reads_back(run_log, tmp_path, encoding):
             body = json.loads(message.data) if encoding == "json" else msgpack.unpackb(message.data, raw=False)
             got.setdefault(channel.topic, []).append((message.log_time, body))
         meta = list(reader.iter_metadata())
-    assert meta[0].name == "legged-mcl header" and "config" in meta[0].metadata
+    assert meta[0].name == "legged-mcl header" and "robot" in meta[0].metadata
     for kind in ("odometry", "landmarks", "truth", "stats"):
         mine = [r for r in records if r["type"] == kind]
         assert len(got[f"/{kind}"]) == len(mine) > 0

@@ -180,7 +180,7 @@ def test_localization_from_frames_within_1_5x_of_landmark_level(field, calibrati
     vision versus the landmark-level simulator (each with its own calibration)."""
     from hal.sim.scenarios import simulate
     from onboard.landmarks.config import FilterConfig
-    from onboard.runtime.recorded import replay_records
+    from conftest import replay_records
     from tools.metrics import pose_errors
     from tools.experiments.sim_calibration import simulated_calibration
 
@@ -211,6 +211,7 @@ def test_a_bad_frame_in_the_loop_is_counted(field):
     from onboard.landmarks.config import FilterConfig
     from onboard.runtime.config import RuntimeConfig
     from onboard.landmarks.localizer import Localizer
+    from conftest import driver_of
     from onboard.runtime.loop import Runtime
 
     class Broken(Backend):
@@ -218,9 +219,9 @@ def test_a_bad_frame_in_the_loop_is_counted(field):
             return [{"type": "frame", "t": 0.1, "width": 208, "height": 160, "data": b"\x00" * 10},
                     {"type": "frame", "t": 0.2, "width": "wide"}]
 
-    rt = Runtime(Broken(), Localizer(field, FilterConfig()), RuntimeConfig(telemetry=""), BehaviourConfig())
+    rt = Runtime(Broken(), driver_of(Localizer(field, FilterConfig())), RuntimeConfig(telemetry=""), BehaviourConfig())
     rt.cycle()
-    assert rt.bad_records == 2 and rt.frames == 0
+    assert rt.driver.bad_records == 2 and rt.driver.frames == 0
 
 
 def test_calib_colors_learns_a_table_that_finds_the_landmarks(field, rendered, tmp_path, capsys):

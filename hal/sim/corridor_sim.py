@@ -11,12 +11,12 @@ diameter), plus per-step slip proportional to distance and turn. One
 """
 
 import math
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hal.sim.scanner_sim import ScannerConfig, SimScanner
+from onboard.resources import portable
 from onboard.angles import wrap_angle
 from onboard.logs.log_format import LOG_VERSION
 from onboard.filter.motion_model import compose
@@ -85,7 +85,7 @@ def drive_command(pose, target, speed, turn_gain=2.0):
 def corridor_header(map_path, seed, cfg: CorridorSimConfig, scenario=None):
     """The log header of a corridor run; the map's path made absolute so a replay
     from another directory finds it."""
-    header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": "sim", "map": os.path.abspath(map_path),
+    header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": "sim", "map": portable("maps", map_path),
               "seed": seed, "rate": cfg.scan_rate, "scanner_max_range": cfg.scanner.max_range}
     return header if scenario is None else dict(header, scenario=scenario)
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from onboard.errors import ConfigError
+from onboard.logs.records import is_landmark_id
 from onboard.resources import resolve
 from onboard.tomlconf import check_number, read_toml
 
@@ -85,11 +86,6 @@ class Field:
                 for lm in self.landmarks
             ],
         }
-
-
-def is_landmark_id(value) -> bool:
-    """Landmark ids are non-empty strings or integers (not booleans)."""
-    return (isinstance(value, str) and value != "") or (isinstance(value, int) and not isinstance(value, bool))
 
 
 def _require(table: dict, key: str, where: str):

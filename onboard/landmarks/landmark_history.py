@@ -70,10 +70,15 @@ class LandmarkHistory:
         self.turn += abs(dtheta)
 
     def add(self, t, index, distance, bearing, confidence):
-        """Store observations (arrays) with a distance; overwrite the oldest when full."""
+        """Store observations (arrays) with a distance; overwrite the oldest when full.
+        A frame with more than the capacity keeps its most confident ones."""
         k = len(index)
         if k == 0:
             return
+        if k > len(self.valid):
+            keep = np.sort(np.argsort(-np.asarray(confidence), kind="stable")[: len(self.valid)])
+            index, distance, bearing, confidence = (np.asarray(a)[keep] for a in (index, distance, bearing, confidence))
+            k = len(keep)
         free = np.flatnonzero(~self.valid)
         if len(free) < k:
             oldest = np.argsort(np.where(self.valid, self.t, -np.inf))

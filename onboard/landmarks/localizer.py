@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.landmarks.distance_correction import IDENTITY
-from onboard.landmarks.field import is_landmark_id
+from onboard.logs.records import LANDMARKS, is_landmark_id
 from onboard.landmarks.landmark_history import LandmarkHistory
 from onboard.landmarks.sensor_model import observation_likelihood
 from onboard.filter.particle_filter import AugmentedMcl, ParticleFilter
@@ -50,7 +50,10 @@ class LocalizerStats:
 
 class Localizer:
     """The on-board localizer: `odometry(...)` and `landmarks(...)` as inputs arrive,
-    `estimate()` any time. Deterministic for a given seed and input sequence."""
+    `estimate()` any time. Deterministic for a given seed and input sequence.
+    Implements onboard.filter.interface.Localizer (`sense` reads `landmarks` records)."""
+
+    sensor = LANDMARKS
 
     def __init__(self, field, cfg, calibration=IDENTITY, seed=0):
         self.field = field
@@ -61,7 +64,7 @@ class Localizer:
         self.history = LandmarkHistory(cfg.landmark_history, len(field.landmarks)) if cfg.history else None
         self.unique = np.array([lm.unique for lm in field.landmarks])
         self.look_alikes = [field.look_alikes(i) for i in range(len(field.landmarks))]
-        self.fit = 1.0  # smoothed per-observation likelihood of the particle set
+        self.fit = 1.0  # smoothed per-observation likelihood of the particle set (the interface's fit)
         self.augmented = AugmentedMcl(cfg.augmented) if cfg.augmented.enabled else None
         self.last_odometry_t = None
         self.stats = LocalizerStats()
@@ -126,6 +129,10 @@ class Localizer:
                 self._inject(obs, self.augmented.injection_probability(math.log(max(frame_fit, 1e-300))))
             self.pf.resample()
         return self.estimate()
+
+    def sense(self, t, record):
+        """A `landmarks` record (the interface's sensor update)."""
+        return self.landmarks(t, record["observations"])
 
     def estimate(self):
         return self.pf.estimate(self.cfg.estimate)

@@ -17,6 +17,7 @@ cached next to the map as `<map>.fields.npz`, rebuilt when the map changes.
 """
 
 import ast
+import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -177,6 +178,19 @@ def _number(meta, key, default, where):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
         raise ConfigError(f"{where}: '{key}' must be a number, got {v!r}")
     return float(v)
+
+
+def map_digest(yaml_path):
+    """SHA-256 (hex) of a map: its YAML and its image, so a log can say which map it ran on."""
+    yaml_path = resolve("maps", yaml_path)
+    meta = read_map_yaml(yaml_path)
+    h = hashlib.sha256()
+    for path in (Path(yaml_path), Path(yaml_path).parent / str(meta.get("image", ""))):
+        try:
+            h.update(path.read_bytes())
+        except OSError as e:
+            raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    return h.hexdigest()
 
 
 def load_map(yaml_path, cache=True):

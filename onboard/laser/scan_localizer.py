@@ -23,7 +23,9 @@ import math
 import numpy as np
 
 from onboard.angles import wrap_angle
+from onboard.errors import ConfigError, LogError
 from onboard.laser.config import ScanFilterConfig
+from onboard.logs.records import SCAN
 from onboard.filter.estimate import best_cluster_estimate
 from onboard.filter.motion_model import compose
 from onboard.filter.particle_filter import AugmentedMcl, ParticleFilter, log_mean_exp
@@ -55,7 +57,7 @@ class ScanLocalizer:
     """Laser localization in an occupancy map: `odometry(...)` and `scan(record)` as
     inputs arrive, `estimate()` any time (the runtime's localizer interface)."""
 
-    field = None  # no soccer field: the runtime offers the map's tasks (scan, patrol)
+    sensor = SCAN  # onboard.filter.interface.Localizer: `sense` reads `scan` records
 
     def __init__(self, grid, cfg=ScanFilterConfig(), seed=0):
         self.grid, self.cfg = grid, cfg
@@ -118,6 +120,21 @@ class ScanLocalizer:
         x, y, theta = compose(e.x, e.y, e.theta, dx, dy, dtheta)
         self._estimate = dataclasses.replace(e, x=float(x), y=float(y), theta=float(theta))
         self.pf.predict(dx, dy, dtheta, dt, self.cfg.motion)
+
+    @property
+    def fit(self):
+        """No measure for the safety monitor: the marker fit only speaks of the reflections."""
+        return None
+
+    def set_condition(self, condition):
+        raise ConfigError("conditions are the landmark filter's; a laser robot has none")
+
+    def sense(self, t, record):
+        """A `scan` record (the interface's sensor update); LogError for a scan it cannot read."""
+        try:
+            return self.scan(record)
+        except ValueError as e:
+            raise LogError(f"scan at t={t:.3f}: {e}") from None
 
     def scan(self, rec):
         """One `scan` record (log format). Returns the estimate. As AMCL, a scan

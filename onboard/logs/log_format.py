@@ -12,7 +12,7 @@ import os
 import msgpack
 
 from onboard.errors import LogError
-from onboard.landmarks.field import is_landmark_id
+from onboard.logs.records import is_landmark_id
 
 LOG_VERSION = 1
 MAX_RECORD_BYTES = 16 * 1024 * 1024  # no single record may claim more (hostile length fields)

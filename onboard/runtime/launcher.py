@@ -18,16 +18,23 @@ import json
 import math
 import os
 import sys
+from dataclasses import dataclass, field
+from pathlib import Path
 
+from hal.combined import CombinedBackend
 from hal.registry import open_backend
 from onboard import __version__
-from onboard.runtime.config import ODOMETRY_SOURCES, TASKS, load_robot_config
-from onboard.landmarks.distance_correction import load_calibration
-from onboard.errors import LeggedMclError
+from onboard.errors import ConfigError, LeggedMclError
+from onboard.landmarks.distance_correction import DistanceCorrection, load_calibration
 from onboard.landmarks.field import load_field
-from onboard.landmarks.localizer import Localizer
-from onboard.runtime.recorded import field_from_header, recorded, recorded_seed
+from onboard.laser.occupancy_map import map_digest
 from onboard.logs.log_format import LOG_VERSION
+from onboard.resources import portable
+from onboard.runtime.config import TASKS, RobotConfig, load_robot_config
+from onboard.runtime.recorder import Recorder
+from onboard.runtime.settings import (RunSettings, build_driver, settings_from_header, settings_header, with_overrides,
+                                      world_of_header)
+from onboard.vision.detector import SIM_COLOUR_TABLE
 
 MAP_TASKS = ("scan", "patrol")  # what a robot localizing in a map (no field) can do
 HELP = "run the on-board localization loop (HAL backend by URL, telemetry, recording)"
@@ -55,138 +62,151 @@ def add_arguments(p):
     p.add_argument("--stats-json", metavar="PATH", help="write the final stats (timing, counters, memory) as JSON")
 
 
-def _runtime_config(robot, args):
-    rt = robot.runtime
-    changes = {k: v for k, v in (("hal", args.hal), ("task", args.task), ("calibration", args.calibration),
-                                 ("telemetry", args.telemetry)) if v is not None}
+@dataclass(frozen=True)
+class Launch:
+    """What to start: the robot config, the backends by URL, the outputs, and what
+    overrides a replayed log's recorded settings. None takes the robot config's
+    [runtime] value (for a replay: the recorded one)."""
+
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    robot_given: bool = False  # a replay runs with `robot` instead of its recorded config
+    hal: str | None = None
+    camera: str | None = None
+    scanner: str | None = None
+    map: str | None = None
+    telemetry: str | None = None  # "" or "none": no telemetry
+    record: str | None = None
+    seed: int | None = None
+    task: str | None = None
+    calibration: DistanceCorrection | str | None = None  # a calibration, or its TOML path
+    fast: bool = False  # a virtual clock: as fast as the CPU allows
+
+
+def launch_from_args(args) -> Launch:
+    """The Launch the command line asks for."""
+    return Launch(robot=load_robot_config(args.config), robot_given=args.config is not None, hal=args.hal,
+                  camera=args.camera, scanner=args.scanner, map=args.map, telemetry=args.telemetry,
+                  record=args.record, seed=args.seed, task=args.task, calibration=args.calibration, fast=args.fast)
+
+
+def parse_launch(argv) -> Launch:
+    """The Launch of `legged-mcl run ARGV`: tools and tests start the runtime as the command line would."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="legged-mcl run")
+    add_arguments(p)
+    return launch_from_args(p.parse_args(argv))
+
+
+def build(launch: Launch, backend=None):
+    """The Runtime with its backend, driver, telemetry, recorder and control channel
+    opened, and the one-line warnings to print: (runtime, warnings). `backend`, when
+    given, is used instead of opening `hal` (a tool's wrapped backend). Whatever
+    fails, everything opened is closed again and no log is left behind."""
+    robot = launch.robot
+    rt = _runtime_config(robot.runtime, launch)
+    field = load_field(rt.field)
+    opened = []
+    try:
+        if backend is None:
+            backend = open_backend(rt.hal, field=field)
+        opened.append(backend)
+        for extra in (launch.camera, launch.scanner):
+            if extra:
+                backend = CombinedBackend(backend, open_backend(extra, field=field))
+                opened.append(backend)
+        settings, rt = _settings(launch, robot, rt, backend, field)
+        runtime, warnings = _runtime(launch, settings, rt, backend, opened)
+    except BaseException:
+        for thing in reversed(opened):
+            if thing is not None:
+                thing.close()
+        raise
+    return runtime, warnings
+
+
+def _runtime_config(rt, launch):
+    changes = {k: v for k, v in (("hal", launch.hal), ("task", launch.task), ("telemetry", launch.telemetry))
+               if v is not None}
+    if isinstance(launch.calibration, str):
+        changes["calibration"] = launch.calibration
     if changes.get("telemetry") == "none":
         changes["telemetry"] = ""
     return dataclasses.replace(rt, **changes)
 
 
-def build(args):
-    """The Runtime with its backend, telemetry and recorder opened, and the one-line
-    warnings to print: (runtime, warnings). On an error the backend is closed again."""
-    robot = load_robot_config(args.config)
-    rt = _runtime_config(robot, args)
-    field = load_field(rt.field)
-    backend = open_backend(rt.hal, field=field)
-    try:
-        for extra in (getattr(args, "camera", None), getattr(args, "scanner", None)):
-            if extra:
-                from hal.combined import CombinedBackend
-
-                backend = CombinedBackend(backend, open_backend(extra, field=field))
-        map_path = getattr(args, "map", None) or backend.header.get("map")
-        if map_path:
-            return _build_scan(args, robot, rt, backend, map_path)
-        return _build_field(args, robot, rt, backend, field)
-    except LeggedMclError:
-        backend.close()
-        raise
-
-
-def _record_header(rt, header, seed, world, copied, **settings):
-    """The header of a runtime recording: what a replay needs to run the same filter
-    (`world`: the field or the map; `settings`), plus the `copied` keys of the backend's header."""
-    return {"type": "header", "t": 0.0, "version": LOG_VERSION, **world, "source": header.get("source", "robot"),
-            "hal": rt.hal, "localizer_seed": seed, **settings, **{k: v for k, v in header.items() if k in copied}}
-
-
-def _build_field(args, robot, rt, backend, field):
-    """The Runtime of a legged robot localizing on the field (onboard.landmarks.localizer)."""
-    from onboard.runtime.loop import Runtime, apply_scheduling
-    from onboard.vision.detector import default_vision
-
+def _settings(launch, robot, rt, backend, field):
+    """The run's settings: a replayed log's as recorded (what the launch gives
+    instead applied over them), a live source's from the robot config."""
     header = backend.header
-    if args.task is None and header.get("scenario") in TASKS:  # sim://?scenario=... says what to do
+    if launch.task is None and header.get("scenario") in TASKS:  # sim://?scenario=... says what to do
         rt = dataclasses.replace(rt, task=header["scenario"])
-    cfg, cal, seed, legs = robot.filter, load_calibration(rt.calibration or None), args.seed, robot.legs
-    if rt.hal.startswith("replay:"):  # the recorded run's field, and its settings unless given here
-        field = field_from_header(header, where=f"{rt.hal}: header")
-        if args.config is None:
-            cfg = recorded(header, "config") or cfg
-        if args.calibration is None and not rt.calibration:
-            cal = recorded(header, "calibration") or cal
-        if seed is None:
-            seed = recorded_seed(header)
-        if args.config is None and header.get("odometry") in ODOMETRY_SOURCES:  # as the recorded run did
-            rt = dataclasses.replace(rt, odometry=header["odometry"])
-            legs = recorded(header, "legs") or legs
-    seed = seed or 0
-    localizer = Localizer(field, cfg, cal, seed=seed)
-    calibration = None if cal.is_identity else dataclasses.asdict(cal)
-    static = {"field": field.to_dict(), "config": dataclasses.asdict(cfg), "runtime": dataclasses.asdict(rt),
-              "calibration": calibration, "seed": seed, "version": __version__}
-    rec_header = _record_header(rt, header, seed, {"field": field.to_dict()}, ("seed", "rate", "disturbance"),
-                                config=dataclasses.asdict(cfg), calibration=calibration, odometry=rt.odometry,
-                                legs=dataclasses.asdict(legs))
-    telemetry, recorder, control = _open_outputs(args, rt, rec_header)
-    vision = default_vision(field, rt.colour_table or None, robot.camera)  # used when the camera gives frames
-    runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static, legs=legs,
-                      vision=vision, control=control, record_header=rec_header, safety=_safety(robot), **_clock(args))
-    warnings = apply_scheduling(rt)
-    if cfg.distance_updates and cfg.distance_correction and cal.is_identity:
-        warnings.append("no distance calibration: distances are used uncorrected, which the paper found worse "
-                        "than bearings alone; fit one with `legged-mcl calib` and set [runtime] calibration")
-    return runtime, warnings
-
-
-def _build_scan(args, robot, rt, backend, map_path):
-    """The Runtime of a laser robot localizing in a map (onboard.laser.scan_localizer)."""
-    from onboard.laser.occupancy_map import load_map
-    from onboard.runtime.loop import Runtime, apply_scheduling
-    from onboard.laser.scan_localizer import ScanLocalizer
-
-    header = backend.header
-    cfg, seed = robot.scan, args.seed
-    if rt.hal.startswith("replay:"):  # the recorded run's settings unless given here
-        if args.config is None:
-            cfg = recorded(header, "scan_config") or cfg
-        if seed is None:
-            seed = recorded_seed(header)
-    seed = seed or 0
-    if rt.task not in MAP_TASKS:
-        raise LeggedMclError(f"task '{rt.task}' needs a field; in a map the tasks are {', '.join(MAP_TASKS)}")
-    if isinstance(header.get("rate"), (int, float)) and header["rate"] > 0:  # the scan rate of the sim or log
-        rt = dataclasses.replace(rt, rate=float(header["rate"]))
-    localizer = ScanLocalizer(load_map(map_path), cfg, seed=seed)
-    map_path = os.path.abspath(map_path)  # recorded so that a replay from elsewhere finds it
-    static = {"map": str(map_path), "scan_config": dataclasses.asdict(cfg), "runtime": dataclasses.asdict(rt),
-              "seed": seed, "version": __version__}
-    rec_header = _record_header(rt, header, seed, {"map": str(map_path)}, ("seed", "rate", "scanner_max_range"),
-                                scan_config=dataclasses.asdict(cfg))
-    telemetry, recorder, control = _open_outputs(args, rt, rec_header)
-    runtime = Runtime(backend, localizer, rt, robot.behaviour, telemetry, recorder, static=static, control=control,
-                      record_header=rec_header, safety=_safety(robot), **_clock(args))
-    return runtime, apply_scheduling(rt)
-
-
-def _safety(robot):
-    from onboard.runtime.safety import SafetyMonitor
-
-    return SafetyMonitor(robot.safety) if robot.safety.enabled else None
-
-
-def _open_outputs(args, rt, rec_header):
-    """Telemetry, the recorder (with --record) and the control channel (when
-    configured), as the runtime config says; closes what it opened when one of
-    them fails."""
-    telemetry = recorder = control = None
+    calibration = launch.calibration if isinstance(launch.calibration, DistanceCorrection) else None
+    if backend.replays_a_log:
+        s = settings_from_header(header, where=f"{rt.hal}: header")
+        if calibration is None and rt.calibration:
+            calibration = load_calibration(rt.calibration)
+        s = with_overrides(s, robot=robot if launch.robot_given else None, calibration=calibration, seed=launch.seed,
+                           map=launch.map)
+        if launch.robot_given:
+            s = dataclasses.replace(s, robot=dataclasses.replace(s.robot, runtime=rt))
+        else:  # the recorded loop, with this launch's outputs and task
+            rt = dataclasses.replace(s.robot.runtime, hal=rt.hal, telemetry=rt.telemetry, task=rt.task)
+            s = dataclasses.replace(s, robot=dataclasses.replace(s.robot, runtime=rt))
+        return s, rt
+    world = {"map": launch.map, "map_sha256": None} if launch.map else world_of_header(header, default_field=field)
+    if world.get("map"):  # recorded so that a replay from elsewhere finds it, and knows if it changed
+        world.update(map=portable("maps", world["map"]), map_sha256=map_digest(world["map"]))
+    if calibration is None:
+        calibration = load_calibration(rt.calibration or None)
+    table = Path(rt.colour_table) if rt.colour_table else SIM_COLOUR_TABLE
     try:
-        telemetry = _open_telemetry(rt)
-        if args.record:
-            recorder = _open_recorder(args.record, rec_header, rt)
-        if rt.control:
-            from onboard.runtime.control import ControlServer
+        colour_table = table.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{table}: cannot read the colour table: {e.strerror}") from None
+    robot = dataclasses.replace(robot, runtime=rt)
+    return RunSettings(robot=robot, seed=launch.seed or 0, calibration=calibration, colour_table=colour_table,
+                       **world), rt
 
-            control = ControlServer(rt.control, rt.control_secret_key, rt.control_clients)
-    except LeggedMclError:
-        for opened in (telemetry, recorder, control):
-            if opened is not None:
-                opened.close()
-        raise
-    return telemetry, recorder, control
+
+def _runtime(launch, s, rt, backend, opened):
+    """The Runtime for settings `s`; appends what it opens to `opened`."""
+    from onboard.runtime.loop import Outputs, Runtime, apply_scheduling
+
+    warnings = []
+    if s.kind == "laser":
+        if rt.task not in MAP_TASKS:
+            raise LeggedMclError(f"task '{rt.task}' needs a field; in a map the tasks are {', '.join(MAP_TASKS)}")
+        rate = backend.header.get("rate")
+        if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0:  # the scan rate of the sim or log
+            rt = dataclasses.replace(rt, rate=float(rate))
+    else:
+        f = s.robot.filter
+        if f.distance_updates and f.distance_correction and s.calibration.is_identity:
+            warnings.append("no distance calibration: distances are used uncorrected, which the paper found worse "
+                            "than bearings alone; fit one with `legged-mcl calib` and set [runtime] calibration")
+    driver = build_driver(s)
+    settings = settings_header(s)
+    static = {**settings, "runtime": dataclasses.asdict(rt), "version": __version__}
+    static.pop("colour_table", None)  # telemetry carries numbers and names, not files
+    rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": backend.header.get("source", "robot"),
+                  "hal": rt.hal, **settings,
+                  **{k: v for k, v in backend.header.items() if k in COPIED_HEADER_KEYS}}
+    outputs = Outputs(static=static, record_header=rec_header)
+    outputs.telemetry = _open_telemetry(rt)
+    opened.append(outputs.telemetry)
+    if rt.control:
+        from onboard.runtime.control import ControlServer
+
+        outputs.control = ControlServer(rt.control, rt.control_secret_key, rt.control_clients)
+        opened.append(outputs.control)
+    runtime = Runtime(backend, driver, rt, s.robot.behaviour, outputs, **_clock(launch.fast))
+    if launch.record:  # last: nothing after it can fail and leave an empty log
+        outputs.recorder = _open_recorder(launch.record, rec_header, rt)
+    return runtime, apply_scheduling(rt) + warnings
+
+
+COPIED_HEADER_KEYS = ("seed", "rate", "disturbance", "scanner_max_range", "scenario", "camera")  # the source's own
 
 
 def _open_telemetry(rt):
@@ -198,17 +218,15 @@ def _open_telemetry(rt):
 
 
 def _open_recorder(path, rec_header, rt):
-    from onboard.runtime.recorder import Recorder
-
     try:
         return Recorder(path, rec_header, max_queue=rt.record_queue)
     except OSError as e:
         raise LeggedMclError(f"{path}: cannot record: {e.strerror}") from None
 
 
-def _clock(args):
+def _clock(fast):
     """A virtual clock for --fast; the real one otherwise."""
-    if not getattr(args, "fast", False):
+    if not fast:
         return {}
     from onboard.runtime.fixed_rate import VirtualClock
 
@@ -219,7 +237,7 @@ def _clock(args):
 def run(args):
     if args.cycles is not None and args.cycles < 1 or args.seconds is not None and args.seconds <= 0:
         raise LeggedMclError("--cycles must be >= 1 and --seconds > 0")
-    runtime, warnings = build(args)
+    runtime, warnings = build(launch_from_args(args))
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
     runtime.install_signal_handlers()
@@ -231,13 +249,7 @@ def run(args):
     try:
         stats = runtime.run(cycles, report=report, report_every=max(1, int(round(runtime.cfg.rate))))
     finally:
-        runtime.backend.close()
-        if runtime.recorder is not None:
-            runtime.recorder.close(t=runtime.sensor_t)
-        if runtime.telemetry is not None:
-            runtime.telemetry.close()
-        if runtime.control is not None:
-            runtime.control.close()
+        runtime.close()
     if runtime.backend.warning:
         print(f"warning: {runtime.backend.warning}", file=sys.stderr)
     if runtime.recorder is not None and runtime.recorder.error:

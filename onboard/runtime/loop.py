@@ -1,37 +1,43 @@
 """The on-board loop: read the HAL, localize, act, publish, record; at a fixed rate.
 
 One `cycle()`:
-  hal        backend.poll(): the records that arrived (odometry, joints, landmarks, frames...)
-  vision     camera frames -> landmark observations (onboard.vision.detector), when the camera gives frames
-  filter     odometry -> localizer.odometry, landmarks -> localizer.landmarks,
-             scans -> localizer.scan (a ScanLocalizer: laser localization in a map)
-  behaviour  the task's walk command and the head scanner's pan -> backend
+  hal        backend.poll(): the records that arrived (odometry, joints, landmarks, frames, scans...)
+  vision     (timed inside the driver: camera frames -> observations)
+  filter     each record through the driver (onboard.runtime.driver): validation, vision,
+             odometry, the safety pause, the localizer; the same code every replay runs
+  behaviour  control-channel requests; the task's walk command and the head scanner's pan -> backend
   telemetry  pose (and truth when known) every cycle; particles, stats and static at their rates
-  recording  every HAL record into the recorder's queue (never blocks), and a
-             `stats` record at the stats rate
+  recording  every HAL record into the recorder's queue (never blocks), the estimate after
+             each sensor record, control changes, and a `stats` record at the stats rate
 `run()` paces cycles with `FixedRate` (absolute deadlines, overruns skipped),
 runs the garbage collector in the slack after a cycle instead of inside one,
 and stops on `stop()`, SIGINT/SIGTERM (see `install_signal_handlers`) or when
 a finite backend (a replay) is finished. Nothing a sensor sends can stop it:
 a record the filter cannot use is counted (`bad_records`) and skipped; an
 exception from the backend is counted (`hal_errors`) and the cycle goes on.
+A bug in our own code (any other exception) is caught by the last-resort
+handler: counted in `internal_errors`, its traceback written once as an
+`error` record in the log and on telemetry, and the loop keeps its rate.
 """
 
 import gc
-import math
 import os
 import resource
 import signal
+import sys
 import time
+import traceback
 from collections import deque
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from onboard.behaviour.behaviour import HeadScanner, make_task
+from onboard.logs import records as R
+from onboard.runtime.driver import estimate_record
 from onboard.runtime.fixed_rate import FixedRate
-from onboard.runtime.leg_odometry import LegGeometry, LegOdometry
 from onboard.runtime.telemetry import observations_payload, particles_payload, pose_payload, thumbnail_payload
-from onboard.vision.detector import CameraReader, frame_from_record
+from onboard.vision.detector import frame_from_record
 
 STAGES = ("hal", "vision", "filter", "behaviour", "telemetry", "recording")
 TIMING_WINDOW = 1024  # cycles of per-stage timings kept for percentiles
@@ -39,44 +45,50 @@ GC_SLACK = 0.004  # s: collect the young generation after a cycle only with this
 GC_FULL_EVERY = 900  # cycles between full collections (each also needs GC_FULL_SLACK)
 GC_FULL_SLACK = 0.015  # s
 THUMBNAIL_STEP = 4  # the `thumbnail` telemetry keeps every 4th pixel each way (52 x 40)
+ERRORS_REPORTED = 32  # distinct internal errors written out in full; more are only counted
+
+
+@dataclass
+class Outputs:
+    """What the loop writes to: telemetry (onboard.runtime.telemetry), the recorder,
+    the control channel (onboard.runtime.control), the `static` telemetry payload,
+    and the header for recordings started over the control channel."""
+
+    telemetry: object = None
+    recorder: object = None
+    control: object = None
+    static: dict = field(default_factory=dict)
+    record_header: dict | None = None
 
 
 class Runtime:
-    def __init__(self, backend, localizer, runtime_cfg, behaviour_cfg, telemetry=None, recorder=None,
-                 clock=time.monotonic, sleep=time.sleep, static=None, legs=None, vision=None, control=None,
-                 record_header=None, safety=None):
-        self.backend, self.loc = backend, localizer
-        self.cfg, self.behaviour_cfg = runtime_cfg, behaviour_cfg
-        self.telemetry, self.recorder = telemetry, recorder
-        self.control = control  # an onboard.runtime.control.ControlServer, or None (closed)
-        self.safety = safety  # an onboard.runtime.safety.SafetyMonitor, or None
-        self.paused_records = 0  # sensor records not used while fallen or lifted
-        self.record_header = record_header  # for recordings started over the control channel
+    def __init__(self, backend, driver, runtime_cfg, behaviour_cfg, outputs=None, clock=time.monotonic,
+                 sleep=time.sleep):
+        self.backend, self.driver = backend, driver
+        self.cfg = runtime_cfg
+        self.out = outputs or Outputs()
         self.clock, self.sleep = clock, sleep
-        self.static = static or {}
-        self.field = getattr(localizer, "field", None)  # None for laser localization in a map
-        self.task = make_task(runtime_cfg.task, self.field, behaviour_cfg, bounds=localizer.bounds)
+        self.task = make_task(runtime_cfg.task, driver.field, behaviour_cfg, bounds=driver.loc.bounds)
         self.head = HeadScanner(behaviour_cfg)
-        # camera frames -> observations (vision); only on a field
-        self.camera = CameraReader(self.field, vision) if self.field is not None else None
-        self.last_frame = None  # the latest camera frame record vision read (for the thumbnail)
-        self.head_angles = (0.0, 0.0)  # the latest joints' head pan and tilt: for frames that carry none
-        # odometry from leg joints instead of the walk engine's records (legs: a LegGeometry)
-        self.leg_odometry = LegOdometry(legs or LegGeometry()) if runtime_cfg.odometry == "legs" else None
-        self.estimate = localizer.estimate()
-        self.estimates = None  # set to a list to collect (t, x, y, theta) per camera frame (tests, bench)
-        self.truth = None
-        self.cycles = 0
-        self.frames = 0
-        self.bad_records = 0
-        self.hal_errors = 0
-        self.telemetry_errors = 0
+        self.estimates = None  # set to a list to collect (t, x, y, theta) per sensor record (tests, bench)
+        self.cycles = self.hal_errors = self.telemetry_errors = self.internal_errors = 0
+        self.last_internal_error = None  # one line: where and what
+        self._reported = set()  # the internal errors already written out in full
+        self._control_records = []  # this cycle's control changes, recorded after its HAL records
         self.timings = {s: deque(maxlen=TIMING_WINDOW) for s in STAGES + ("total", "gc")}
         self.rate = None  # the FixedRate of `run`
         self._stop = False
         self._t0 = clock()
         self._next_particles = self._next_stats = self._next_static = self._next_thumbnail = 0.0
-        self.sensor_t = 0.0
+
+    # the driver's state, as the loop's users read it
+    loc = property(lambda self: self.driver.loc)
+    estimate = property(lambda self: self.driver.estimate)
+    truth = property(lambda self: self.driver.truth)
+    sensor_t = property(lambda self: self.driver.sensor_t)
+    telemetry = property(lambda self: self.out.telemetry)
+    recorder = property(lambda self: self.out.recorder)
+    control = property(lambda self: self.out.control)
 
     # -- one cycle ---------------------------------------------------------------
     def cycle(self):
@@ -89,21 +101,29 @@ class Runtime:
             self.hal_errors += 1
         marks.append(time.perf_counter())
 
-        inputs = [self._see(rec) if isinstance(rec, dict) and rec.get("type") == "frame" else rec for rec in records]
+        fed, step = [], None  # (record, step) in the order fed
+        vision_before = self.driver.vision_seconds
+        for rec in records:
+            s = self.driver.feed_safely(rec)  # a bug in our code is the driver's last resort's
+            fed.append((rec, s))
+            step = s or step
+            if s is not None and self.estimates is not None:
+                self.estimates.append((s.t, s.estimate.x, s.estimate.y, s.estimate.theta))
+        marks.append(marks[-1] + self.driver.vision_seconds - vision_before)  # vision ran inside the driver
         marks.append(time.perf_counter())
+        for line, text in self.driver.new_errors:
+            self._report_error("filter", line, text)
+        self.driver.new_errors.clear()
 
-        frame = None
-        for rec in inputs:
-            if rec is None:  # a camera frame vision could not read (counted)
-                continue
-            obs = self._feed(rec)
-            frame = obs if obs is not None else frame
-        marks.append(time.perf_counter())
-
-        if self.control is not None:
-            self.control.serve(self._command)
         now = self.clock() - self._t0
-        command = self.task.command((self.estimate.x, self.estimate.y, self.estimate.theta))
+        try:
+            if self.control is not None:
+                self.control.serve(self._command)
+            e = self.estimate
+            command = self.task.command((e.x, e.y, e.theta))
+        except Exception as e:
+            command = (0.0, 0.0, 0.0)  # no trustworthy command: stand
+            self._internal_error("behaviour", e)
         self.backend.walk(*command)
         self.backend.head(self.head.pan(now))
         marks.append(time.perf_counter())
@@ -114,17 +134,12 @@ class Runtime:
             stats = self.stats()
         if self.telemetry is not None:
             try:
-                self._publish(now, frame, stats)
+                self._publish(now, step, stats)
             except Exception:  # telemetry must never stop the robot: counted
                 self.telemetry_errors += 1
         marks.append(time.perf_counter())
 
-        if self.recorder is not None:
-            for rec in records:  # what the HAL delivered, frames included (a replayed log's stats are not ours)
-                if not (isinstance(rec, dict) and rec.get("type") == "stats"):
-                    self.recorder.put(rec)
-            if stats is not None:  # the loop's own timing, for viewers and plots of the log
-                self.recorder.put({"type": "stats", "t": self.sensor_t, "stats": stats})
+        self._record(fed, stats)
         marks.append(time.perf_counter())
 
         for stage, a, b in zip(STAGES, marks, marks[1:]):
@@ -132,139 +147,98 @@ class Runtime:
         self.timings["total"].append(marks[-1] - t_start)
         self.cycles += 1
 
-    def _see(self, rec):
-        """Vision on a camera `frame` record: a `landmarks` record for the filter, or None
-        for a malformed frame (counted as a bad record)."""
-        if self.camera is None:  # no field to see landmarks on
-            self.bad_records += 1
-            return None
-        if "pan" not in rec:  # a camera-only backend: the head angles come from the joints
-            rec = dict(rec, pan=self.head_angles[0], tilt=self.head_angles[1])
-        observations = self.camera.observations(rec)
-        if observations is None:
-            self.bad_records += 1
-            return None
-        self.last_frame = rec
-        return {"type": "landmarks", "t": rec["t"], "observations": observations}
+    def _record(self, fed, stats):
+        """What the HAL delivered (frames included; a replayed log's own outputs are
+        not ours), the estimate after each sensor record, this cycle's control changes
+        and the loop's stats."""
+        controls, self._control_records = self._control_records, []
+        if self.recorder is None:
+            return
+        for rec, step in fed:
+            if not (isinstance(rec, dict) and rec.get("type") in R.OUTPUT_RECORDS):
+                self.recorder.put(rec)
+            if step is not None:
+                self.recorder.put(estimate_record(step))
+        for rec in controls:
+            self.recorder.put(rec)
+        if stats is not None:  # the loop's own timing, for viewers and plots of the log
+            self.recorder.put({"type": R.STATS, "t": self.sensor_t, "stats": stats})
 
-    def _feed(self, rec):
-        """Give one HAL record to the filter; returns the observations of a camera frame."""
-        kind = rec.get("type") if isinstance(rec, dict) else None
-        try:
-            t = float(rec["t"])
-            if not math.isfinite(t):
-                raise ValueError("non-finite time")
-            if kind in ("odometry", "landmarks", "scan") and self.safety is not None and self.safety.paused:
-                self.paused_records += 1  # fallen or lifted: what it senses now is not where it is
-                return None
-            if kind == "odometry" and self.leg_odometry is None:
-                d = [float(rec[k]) for k in ("dx", "dy", "dtheta")]
-                if not all(map(math.isfinite, d)):
-                    raise ValueError("non-finite odometry")
-                self.loc.odometry(t, *d)
-            elif kind == "landmarks" and self.field is not None:
-                obs = rec["observations"]
-                if not isinstance(obs, list):
-                    raise ValueError("observations is not a list")
-                self._estimated(t, self.loc.landmarks(t, obs))
-                if self.safety is not None:
-                    self._safety_event(self.safety.vision(t, self.loc.fit, self.estimate.confidence))
-                return obs
-            elif kind == "scan" and self.field is None:  # a ScanLocalizer
-                self._estimated(t, self.loc.scan(rec))
-            elif kind == "joints":
-                joints = rec["joints"]
-                if self.safety is not None:
-                    self._safety_event(self.safety.update(t, joints))
-                self.head_angles = (float(joints.get("head_pan", self.head_angles[0])),
-                                    float(joints.get("head_tilt", self.head_angles[1])))
-                if self.leg_odometry is not None:
-                    d = self.leg_odometry.update(joints)
-                    if d is not None:
-                        self.loc.odometry(t, *d)
-            elif kind == "truth":
-                self.truth = (float(rec["x"]), float(rec["y"]), float(rec["theta"]))
-        except (KeyError, TypeError, ValueError):
-            self.bad_records += 1
-        return None
+    def _internal_error(self, stage, exc):
+        """The last resort for the loop's own stages (behaviour, control): counted,
+        reported once per kind and place, and the cycle goes on."""
+        self.internal_errors += 1
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f"{tb[-1].filename}:{tb[-1].lineno}" if tb else "?"
+        self.last_internal_error = f"{type(exc).__name__} at {where}: {exc}"
+        key = (type(exc).__name__, where)
+        if key not in self._reported and len(self._reported) < ERRORS_REPORTED:
+            self._reported.add(key)
+            self._report_error(stage, self.last_internal_error, "".join(traceback.format_exception(exc)))
 
-    def _safety_event(self, event):
-        """Act on a safety state change (onboard.runtime.safety)."""
-        if event == "got-up":
-            self.loc.spread(0.05, self.safety.cfg.getup_heading_sigma)  # getting up turns the body
-        elif event in ("put-down", "lost"):
-            self._reset(None)  # put down (or moved) somewhere else: particles over the whole field
-
-    def _reset(self, pose):
-        """The localizer reset (None: global localization), and its estimate at once."""
-        self.loc.reset(pose)
-        self.estimate = self.loc.estimate()
+    def _report_error(self, stage, line, text):
+        """An internal error's traceback, once: an `error` record in the log, the
+        `error` telemetry topic, and stderr."""
+        if self.recorder is not None:
+            self.recorder.put({"type": R.ERROR, "t": self.sensor_t, "stage": stage, "error": line, "traceback": text})
+        if self.telemetry is not None:
+            try:
+                self.telemetry.publish("error", {"stage": stage, "error": line, "traceback": text}, self.sensor_t)
+            except Exception:
+                self.telemetry_errors += 1
+        print(f"onboard: internal error in {stage} (the loop goes on): {line}", file=sys.stderr)
 
     def _command(self, req):
         """One control-channel request (onboard.runtime.control); raises ValueError (or a LeggedMclError) for a bad one."""
         cmd = req["cmd"]
         if cmd == "status":
             return {"ok": True, "stats": self.stats()}
-        if cmd == "set_pose":
-            pose = tuple(float(req[k]) for k in ("x", "y", "theta"))
-            if not all(map(math.isfinite, pose)):
-                raise ValueError("x, y and theta must be finite")
-            self._reset(pose)
-        elif cmd == "relocalize":
-            self._reset(None)
-        elif cmd == "set_condition":
-            if self.field is None:
-                raise ValueError("conditions are the legged filter's")
-            self.loc.set_condition(str(req["condition"]))
+        if cmd in R.CONTROL_COMMANDS:  # a change to the filter: applied and recorded as a record
+            rec = {k: v for k, v in req.items() if k in ("cmd", "x", "y", "theta", "condition")}
+            rec = dict(rec, type=R.CONTROL, t=self.sensor_t)
+            self.driver.control(rec)
+            self._control_records.append(rec)
         elif cmd == "record_start":
             if self.recorder is not None:
                 raise ValueError(f"already recording to {self.recorder.path}")
             from onboard.runtime.recorder import Recorder
 
             try:
-                self.recorder = Recorder(str(req["path"]), self.record_header or {"type": "header", "t": 0.0},
-                                         max_queue=self.cfg.record_queue)
+                self.out.recorder = Recorder(str(req["path"]), self.out.record_header or {"type": "header", "t": 0.0},
+                                             max_queue=self.cfg.record_queue)
             except OSError as e:
                 raise ValueError(f"{req['path']}: cannot record: {e.strerror}") from None
         elif cmd == "record_stop":
             if self.recorder is None:
                 raise ValueError("not recording")
-            rec, self.recorder = self.recorder, None
+            rec, self.out.recorder = self.recorder, None
             rec.close(t=self.sensor_t)
             return {"ok": True, "path": str(rec.path), "written": rec.written, "dropped": rec.dropped}
         else:
             raise ValueError(f"unknown command {cmd!r}")
         return {"ok": True}
 
-    def _estimated(self, t, estimate):
-        """A sensor update's estimate at sensor time t."""
-        self.estimate = estimate
-        self.frames += 1
-        self.sensor_t = t
-        if self.estimates is not None:
-            self.estimates.append((t, estimate.x, estimate.y, estimate.theta))
-
-    def _publish(self, now, frame, stats):
+    def _publish(self, now, step, stats):
         tel, cfg, t = self.telemetry, self.cfg, self.sensor_t
         tel.publish("pose", pose_payload(self.estimate, self.cycles), t)
         if self.truth is not None:  # a simulator's (or a replayed log's) ground truth
             tel.publish("truth", dict(zip(("x", "y", "theta"), self.truth)), t)
-        if frame is not None:
-            tel.publish("observations", observations_payload(frame, self.field.index), t)
+        if step is not None and self.driver.field is not None:
+            tel.publish("observations", observations_payload(step.observations, self.driver.field.index), t)
         if now >= self._next_particles:
             self._next_particles = now + 1.0 / cfg.particles_rate
             tel.publish("particles", particles_payload(self.loc.pf.pose, self.loc.pf.p, cfg.particles_count), t)
         if stats is not None:
             tel.publish("stats", stats, t)
-        if self.last_frame is not None and now >= self._next_thumbnail:
+        if self.driver.last_frame is not None and now >= self._next_thumbnail:
             self._next_thumbnail = now + 1.0 / cfg.thumbnail_rate
-            frame, _, _ = frame_from_record(self.last_frame)
-            table = self.camera.vision.table
+            frame, _, _ = frame_from_record(self.driver.last_frame)
+            table = self.driver.camera.vision.table
             small = table.segment(frame[::THUMBNAIL_STEP, ::THUMBNAIL_STEP])  # only the pixels sent
             tel.publish("thumbnail", thumbnail_payload(small, table.classes), t)
         if now >= self._next_static:
             self._next_static = now + cfg.static_every
-            tel.publish("static", self.static, t)
+            tel.publish("static", self.out.static, t)
 
     # -- the loop --------------------------------------------------------------------
     def run(self, cycles=None, report=None, report_every=None, before_cycle=None, after_cycle=None):
@@ -299,6 +273,15 @@ class Runtime:
         gc.collect(2 if self.cycles % GC_FULL_EVERY == 0 and slack > GC_FULL_SLACK else 0)
         self.timings["gc"].append(time.perf_counter() - t)
 
+    def close(self):
+        """Close the backend and the outputs (the recording drained and synced); safe to call twice."""
+        self.backend.close()
+        if self.recorder is not None:
+            self.recorder.close(t=self.sensor_t)
+        for out in (self.telemetry, self.control):
+            if out is not None:
+                out.close()
+
     def stop(self, *_):
         """Ask the loop to finish the current cycle and return (signal-handler safe)."""
         self._stop = True
@@ -310,13 +293,8 @@ class Runtime:
     # -- reporting -------------------------------------------------------------------
     def stats(self):
         """A flat map of numbers: timing percentiles (ms), counters, memory (MB)."""
-        out = {"cycles": self.cycles, "frames": self.frames, "bad_records": self.bad_records,
-               "hal_errors": self.hal_errors}
-        if self.leg_odometry is not None:
-            out["leg_odometry_unusable"] = self.leg_odometry.unusable
-        if self.safety is not None:
-            out.update(safety_state=("ok", "fallen", "lifted").index(self.safety.state), paused_records=self.paused_records,
-                       **self.safety.counts)
+        out = {"cycles": self.cycles, "hal_errors": self.hal_errors, **self.driver.counters()}
+        out["internal_errors"] += self.internal_errors  # the driver's and the loop's own
         if self.rate is not None:
             out.update(overruns=self.rate.overruns, late_cycles=self.rate.late_cycles)
         for stage, values in self.timings.items():
@@ -325,7 +303,6 @@ class Runtime:
                 out[f"{stage}_ms_median"] = round(float(np.median(v)), 4)
                 out[f"{stage}_ms_p99"] = round(float(np.percentile(v, 99)), 4)
                 out[f"{stage}_ms_max"] = round(float(v.max()), 4)
-        out.update(self.loc.counters())
         if self.telemetry is not None:
             out.update(telemetry_sent=self.telemetry.sent, telemetry_dropped=self.telemetry.dropped,
                        telemetry_errors=self.telemetry_errors)

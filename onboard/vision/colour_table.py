@@ -68,11 +68,20 @@ def load_colour_table(path) -> ColourTable:
     """Read a colour table file; one-line ConfigError when it is not one."""
     try:
         with open(path, "rb") as f:
-            data = unpack(f.read(MAX_TABLE_BYTES + 1), MAX_TABLE_BYTES)
+            data = f.read(MAX_TABLE_BYTES + 1)
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    return colour_table_from_bytes(data, str(path))
+
+
+def colour_table_from_bytes(raw: bytes, where: str) -> ColourTable:
+    """A colour table from a file's bytes (a file, or a log header's inline copy);
+    one-line ConfigError naming `where` when it is not one."""
+    try:
+        data = unpack(raw, MAX_TABLE_BYTES)
     except ValueError as e:
-        raise ConfigError(f"{path}: not a colour table ({e})") from None
+        raise ConfigError(f"{where}: not a colour table ({e})") from None
+    path = where
     if not isinstance(data, dict) or data.get("version") != TABLE_VERSION:
         raise ConfigError(f"{path}: not a version-{TABLE_VERSION} colour table")
     classes = data.get("classes")

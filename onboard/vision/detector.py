@@ -224,6 +224,7 @@ class CameraReader:
     def __init__(self, field, vision=None):
         self.field, self._vision = field, vision
         self.bad_frames = 0
+        self.last_error = None  # why the latest malformed frame was (one line)
 
     @property
     def vision(self):
@@ -241,6 +242,7 @@ class CameraReader:
             return None
         try:
             return observe_frame_record(self.vision, rec)
-        except FrameError:
+        except FrameError as e:
             self.bad_frames += 1
+            self.last_error = str(e)
             return None

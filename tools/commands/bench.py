@@ -317,7 +317,7 @@ def bench_kld(args, cfg):
     """The legged filter on 120 s figure-8 runs with KLD-sampling off and on (at its
     configured settings): mean particles, position error and time per frame, after
     the first 10 s of global localization."""
-    from onboard.runtime.recorded import LogReplay
+    from onboard.runtime.settings import build_driver, field_from_header, landmark_settings
     from tools.metrics import pose_errors
 
     field = load_field()
@@ -329,15 +329,15 @@ def bench_kld(args, cfg):
         counts, errors, times = [], [], []
         for seed in KLD_SEEDS:
             records = simulate(field, "figure-8", 120.0, seed=seed)
-            replay = LogReplay(next(records), c, cal, seed)
+            driver = build_driver(landmark_settings(field_from_header(next(records)), c, cal, seed))
             steps, n, dt = [], [], []
             for rec in records:
                 t0 = time.perf_counter()
-                step = replay.feed(rec)
+                step = driver.feed(rec)
                 if step is not None:  # a camera frame: its update, and the odometry before it is cheap
                     dt.append(time.perf_counter() - t0)
                     steps.append(step)
-                    n.append(replay.localizer.pf.n)
+                    n.append(driver.loc.pf.n)
             errors.extend(pose_errors(steps)[0][SETTLE_FRAMES:])
             counts.extend(n[SETTLE_FRAMES:])
             times.extend(dt[SETTLE_FRAMES:])

@@ -6,11 +6,12 @@ import time
 
 from calib.fit import (CalibrationError, calibration_toml, check_monotonic, check_range, choose_degree,
                        fit_polynomial, fit_statistics, range_bins)
-from calib.samples import as_arrays, read_samples, samples_from_records, write_samples
+from calib.samples import as_arrays, read_samples, samples_from_steps, write_samples
 from onboard.landmarks.distance_correction import load_calibration
 from onboard.errors import LeggedMclError
 from onboard.landmarks.field import load_field
-from onboard.runtime.recorded import field_from_header
+from onboard.runtime.driver import sensor_steps
+from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
 from onboard.logs.log_format import read_log
 
 HELP = "distance calibration: samples from logs, polynomial fit"
@@ -65,8 +66,10 @@ def from_log(args):
     for k, path in enumerate(args.logs):
         records = read_log(path)
         header = next(records)
-        field = fixed or field_from_header(header, where=f"{path}: header")
-        samples = samples_from_records(records, field)
+        settings = with_overrides(settings_from_header(header, where=f"{path}: header"), field=fixed)
+        if settings.kind != "landmarks":
+            raise LeggedMclError(f"{path}: a laser robot's log: no landmark distances to calibrate")
+        samples = samples_from_steps(sensor_steps(build_driver(settings), records), settings.field)
         write_samples(args.out, samples, append=k > 0)
         total += len(samples)
         print(f"{path}: {len(samples)} samples")

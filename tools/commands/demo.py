@@ -8,7 +8,8 @@ import time
 from hal.sim.scenarios import simulate
 from hal.sim.simulator import SimConfig
 from onboard.landmarks.field import load_field
-from onboard.runtime.recorded import LogReplay
+from onboard.runtime.driver import replay
+from onboard.runtime.settings import build_driver, landmark_settings
 
 from tools.common import add_filter_options, calibration, filter_config
 from tools.metrics import format_errors, pose_errors
@@ -45,13 +46,13 @@ def run(args):
               f"for measured {lo:.2f}..{hi:.2f} m")
     records = simulate(field, "figure-8", args.seconds, seed=args.seed, sim_cfg=SimConfig(), disturbance="mixed",
                        every=args.every, camera=camera)
-    replay = LogReplay(next(records), cfg, cal, args.seed, field)
+    next(records)  # the header: the field is ours
+    driver = build_driver(landmark_settings(field, cfg, cal, args.seed))
     steps, next_print, event = [], 0.0, ""
-    for rec in records:
+    for rec, step in replay(driver, records):
         if rec["type"] == "disturbance":
             event = f"  <- {rec['kind']}"
             print(f"t={rec['t']:6.1f} s  disturbance: {rec['kind']}")
-        step = replay.feed(rec)
         if step is None:
             continue
         steps.append(step)
@@ -66,7 +67,7 @@ def run(args):
             event = ""
     pos, ang = pose_errors(steps)
     elapsed = time.perf_counter() - start
-    s = replay.localizer.stats
+    s = driver.loc.stats
     print(f"done: {args.seconds:g} s simulated in {elapsed:.1f} s, {cfg.particles} particles, "
           f"{s.observations} observations, {s.reseeded} particles reseeded")
     print(format_errors(pos, ang))

@@ -3,7 +3,8 @@
 One channel per record type (`/odometry`, `/landmarks`, `/truth`, `/scan`,
 `/joints`, `/frame`, `/stats`, ...) carrying the records as they are, plus
 `/estimate`: the filter's estimate per camera frame or scan, replayed with the
-log's recorded settings (tools.viewer.timeline; `--no-estimate` leaves it out). Every
+log's recorded settings (a runtime recording's own `estimate` records go to
+`/estimate/recorded`) (tools.viewer.timeline; `--no-estimate` leaves it out). Every
 channel has a JSON Schema record (schema encoding `jsonschema`) describing its
 messages. `json` messages are for Foxglove (raw bytes, a camera frame's
 pixels, become base64 strings under `<key>_base64`); `msgpack` messages are for
@@ -15,6 +16,7 @@ import json
 
 from onboard.errors import LeggedMclError, LogError
 from onboard.logs.log_format import read_log
+from onboard.logs.records import ESTIMATE
 
 from tools.common import for_json
 
@@ -93,11 +95,12 @@ def export(log, out_path, encoding="json", estimate=True):
     warning = None
     with stream:
         out = McapOut(stream, encoding)
-        out.writer.add_metadata("legged-mcl header", {k: v if isinstance(v, str) else json.dumps(for_json(v))
-                                                      for k, v in header.items()})
+        out.writer.add_metadata("legged-mcl header", {k: v if isinstance(v, str) else json.dumps(v)
+                                                      for k, v in for_json(header).items()})
         try:
-            for rec in records:
-                out.write(f"/{rec['type']}", {k: v for k, v in rec.items() if k != "type"}, rec["t"])
+            for rec in records:  # the robot's own estimates beside the replayed /estimate, to compare
+                topic = "/estimate/recorded" if rec["type"] == ESTIMATE else f"/{rec['type']}"
+                out.write(topic, {k: v for k, v in rec.items() if k != "type"}, rec["t"])
         except LogError as e:
             warning = str(e)  # the records before the bad one are written
         if estimate:

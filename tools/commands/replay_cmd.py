@@ -1,38 +1,67 @@
-"""Run the filter over a log; write one JSON line per camera frame (or scan, for a
-laser robot's log: a header with `map`) and print a summary."""
+"""Run the filter over a log; write one JSON line per camera frame (or scan) and
+print a summary.
+
+With no options the filter is the one the log's header records (a runtime
+recording carries its robot config, calibration, colour table and seed), so
+the estimates are the robot's own; `--verify` checks them against the
+`estimate` records the robot wrote: exit 0 when every one matches bit for bit,
+else exit 1 naming the first record where they part, with both estimates.
+Options override what was recorded (and then the run is no longer the robot's)."""
 
 import json
 import sys
 
-from onboard.errors import ConfigError, LeggedMclError, LogError
+from onboard.errors import LeggedMclError, LogError
+from onboard.landmarks.distance_correction import load_calibration
 from onboard.landmarks.field import load_field
-from onboard.runtime.recorded import LogReplay, ScanLogReplay
+from onboard.logs import records as R
 from onboard.logs.log_format import read_log
+from onboard.runtime.config import load_robot_config
+from onboard.runtime.driver import ESTIMATE_KEYS, estimate_record, replay, same_estimate
+from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
 
-from tools.common import add_filter_options, calibration, filter_config
+from tools.common import add_filter_options, for_json
 from tools.metrics import format_errors, pose_errors, time_to_localize
 
-HELP = "run the filter over a log and write its estimates"
+HELP = "run the filter over a log and write its estimates (--verify: check them against the robot's)"
 
 
 def add_arguments(p):
     p.add_argument("log", metavar="LOG")
-    p.add_argument("--out", metavar="EST.jsonl", help="estimates, one JSON line per landmarks record ('-' for stdout)")
+    p.add_argument("--out", metavar="EST.jsonl", help="estimates, one JSON line per camera frame or scan ('-' for stdout)")
+    p.add_argument("--verify", action="store_true", help="check the estimates against the ones the robot recorded; "
+                                                         "exit 1 at the first that differs")
     p.add_argument("--field", help="use this field instead of the log's")
     p.add_argument("--map", metavar="YAML", help="a laser robot's log: use this map instead of the log's")
-    add_filter_options(p)
+    add_filter_options(p, seed_default=None, seed_help="filter seed (default: the recorded one)")
 
 
 def estimate_line(step) -> str:
-    e = step.estimate
-    return json.dumps({"t": round(step.t, 6), "x": round(e.x, 6), "y": round(e.y, 6),
-                       "theta": round(e.theta, 6), "confidence": round(e.confidence, 6)})
+    """One estimate as a JSON line, at full precision (the robot's own numbers)."""
+    rec = estimate_record(step)
+    return json.dumps(for_json({k: rec[k] for k in ("t", *ESTIMATE_KEYS)}), allow_nan=False)  # NaN: null
+
+
+def settings_of(header, args):
+    """The log's recorded settings with the command line's overrides."""
+    s = settings_from_header(header, where=f"{args.log}: header")
+    return with_overrides(s, robot=load_robot_config(args.config) if args.config else None,
+                          condition=args.condition, seed=args.seed, particles=args.particles,
+                          calibration=load_calibration(args.calibration) if args.calibration else None,
+                          field=load_field(args.field) if args.field else None, map=args.map)
 
 
 def run(args):
-    cfg = filter_config(args)
-    cal = calibration(args)
-    field = load_field(args.field) if args.field else None
+    if args.verify and any(v is not None for v in (args.config, args.condition, args.calibration, args.seed,
+                                                     args.particles, args.field, args.map)):
+        raise LeggedMclError("--verify checks the recorded run: it takes no option that changes the filter")
+    records = read_log(args.log)
+    try:
+        header = next(records)
+    except StopIteration:
+        raise LogError(f"{args.log}: empty log (no header)") from None
+    settings = settings_of(header, args)
+    driver = build_driver(settings)
     out = None
     if args.out == "-":
         out = sys.stdout
@@ -41,73 +70,88 @@ def run(args):
             out = open(args.out, "w")
         except OSError as e:
             raise LeggedMclError(f"{args.out}: cannot write: {e.strerror}") from None
-    steps, replay, failure = [], None, None
-
-    def emit(step):
-        if step is not None:
-            steps.append(step)
-            if out is not None:
-                out.write(estimate_line(step) + "\n")
-
+    steps, failure, verify = [], None, Verification() if args.verify else None
     try:
-        records = read_log(args.log)
-        for rec in records:
-            if replay is None:
-                replay = _scan_replay(rec, args) if (args.map or "map" in rec) else LogReplay(rec, cfg, cal, args.seed, field)
-                continue
-            emit(replay.feed(rec))
-        if replay is not None:
-            emit(replay.finish())
-    except (LogError, ConfigError) as e:
+        for rec, step in replay(driver, records):
+            if step is not None:
+                steps.append(step)
+                if out is not None:
+                    out.write(estimate_line(step) + "\n")
+            if verify is not None:
+                verify.check(rec, step)
+                if verify.parted:
+                    break
+    except LogError as e:
         failure = e
     finally:
         if out is not None and out is not sys.stdout:
             out.close()
     info = sys.stderr if out is sys.stdout else sys.stdout
-    if isinstance(replay, ScanLogReplay):
-        c = replay.localizer.counters()
-        print(f"{args.log}: {len(steps)} scans ({c['scans_used']} used, {c['scans_skipped']} before the robot had "
-              f"moved enough), {c['injected']} particles injected, {c['reseeded']} reseeded from reflections; "
-              f"{replay.localizer.cfg.particles} particles, seed {args.seed}", file=info)
-        _print_errors(steps, info)
-    elif replay is not None:
-        s = replay.localizer.stats
-        print(f"{args.log}: {len(steps)} frames, {s.odometry} odometry records, {s.observations} observations "
-              f"({s.rejected_observations} rejected), {s.reseeded} particles reseeded; "
-              f"condition {cfg.condition}, {cfg.particles} particles, seed {args.seed}", file=info)
-        if cfg.distance_correction and cal.is_identity:
-            print("note: distance correction is on but no --calibration was given: distances stay uncorrected",
-                  file=info)
-        _print_errors(steps, info)
+    summary(args.log, settings, driver, steps, info)
     if failure is not None:
         kept = f"; the {len(steps)} estimates before it were written to {args.out}" if args.out and args.out != "-" else ""
         raise LogError(f"{failure}{kept}")
+    if verify is not None:
+        return verify.report(args.log, info)
     return 0
 
 
-def _print_errors(steps, info):
+class Verification:
+    """Each recorded `estimate` record against the replayed step it follows."""
+
+    def __init__(self):
+        self.last = None  # the latest replayed step not yet checked
+        self.checked = 0
+        self.index = 0  # records after the header
+        self.parted = None  # (record index, recorded, replayed or None)
+
+    def check(self, rec, step):
+        self.index += 1
+        if step is not None:
+            self.last = step
+        elif isinstance(rec, dict) and rec.get("type") == R.ESTIMATE:
+            if self.last is None or not same_estimate(self.last, rec):
+                self.parted = (self.index, rec, self.last)
+            self.checked += 1
+            self.last = None
+
+    def report(self, log, info):
+        if self.parted is not None:
+            index, rec, step = self.parted
+            mine = "no estimate" if step is None else _pose(estimate_record(step))
+            print(f"{log}: record {index} (t={rec.get('t')}): the replay parts from the robot after "
+                  f"{self.checked - 1} matching estimates: robot {_pose(rec)}, replay {mine}", file=info)
+            return 1
+        if self.checked == 0:
+            raise LogError(f"{log}: no estimate records to verify against (not a runtime recording)")
+        print(f"{log}: verified: all {self.checked} estimates match the robot's bit for bit", file=info)
+        return 0
+
+
+def _pose(rec):
+    return "(" + ", ".join(f"{k} {rec.get(k)!r}" for k in ESTIMATE_KEYS) + ")"
+
+
+def summary(log, settings, driver, steps, info):
+    c = driver.counters()
+    if settings.kind == "laser":
+        print(f"{log}: {len(steps)} scans ({c['scans_used']} used, {c['scans_skipped']} before the robot had "
+              f"moved enough), {c['injected']} particles injected, {c['reseeded']} reseeded from reflections; "
+              f"{settings.robot.scan.particles} particles, seed {settings.seed}", file=info)
+    else:
+        cfg, s = settings.robot.filter, driver.loc.stats
+        print(f"{log}: {len(steps)} frames, {s.odometry} odometry records, {s.observations} observations "
+              f"({s.rejected_observations} rejected), {s.reseeded} particles reseeded, {c['bad_records']} bad records; "
+              f"condition {cfg.condition}, {cfg.particles} particles, seed {settings.seed}", file=info)
+        if cfg.distance_correction and settings.calibration.is_identity:
+            print("note: distance correction is on but the log records no calibration and no --calibration was "
+                  "given: distances stay uncorrected", file=info)
+    if c["internal_errors"]:
+        print(f"warning: {c['internal_errors']} internal errors caught (a bug; first: {driver.last_internal_error})",
+              file=info)
     pos, ang = pose_errors(steps)
     if len(pos):
         print(format_errors(pos, ang), file=info)
         t_loc = time_to_localize(steps)
-        print("localized (within 20 cm and 10 deg) after "
-              + (f"{t_loc:.2f} s" if t_loc is not None else "never"), file=info)
-
-
-def _scan_replay(header, args):
-    """The laser localizer for a log whose header names a map (or --map): the
-    robot config's [scan] table, --particles and --seed applied."""
-    import dataclasses
-
-    from onboard.runtime.config import load_robot_config
-    from onboard.laser.occupancy_map import load_map
-
-    cfg = load_robot_config(args.config).scan
-    if args.particles is not None:
-        if args.particles < 1:
-            raise ConfigError(f"--particles must be >= 1, got {args.particles}")
-        cfg = dataclasses.replace(cfg, particles=args.particles)
-    map_path = args.map or header.get("map")
-    if not isinstance(map_path, str):
-        raise LogError(f"{args.log}: header: 'map' must be a map YAML path")
-    return ScanLogReplay(load_map(map_path), cfg, args.seed)
+        print("localized (within 20 cm and 10 deg) after " + (f"{t_loc:.2f} s" if t_loc is not None else "never"),
+              file=info)

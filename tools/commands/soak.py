@@ -12,6 +12,7 @@ less those counted as dropped; must be 0). `--fast` runs on a virtual clock
 distance correction is fitted on a separate simulated run, as the demo's is.
 """
 
+import dataclasses
 import json
 import math
 import sys
@@ -41,11 +42,11 @@ class Soak:
     """One soak run: build, run with faults, check the recording."""
 
     def __init__(self, minutes, rates, serial=False, fast=False, seed=0, record=None):
-        import argparse
-
-        from onboard.runtime.launcher import add_arguments as runtime_arguments
-        from onboard.runtime.launcher import build
+        from hal.registry import open_backend
+        from onboard.landmarks.field import load_field
+        from onboard.runtime.launcher import build, parse_launch
         from tools.commands.faults import FaultLog, FaultyBackend, SerialFaults
+        from tools.experiments.sim_calibration import simulated_calibration
 
         self.minutes, self.rates, self.serial, self.fast = minutes, rates, serial, fast
         self.rng = np.random.default_rng(seed)
@@ -57,27 +58,19 @@ class Soak:
         self.record = record
         self.fake = None
         if serial:
-            from onboard.landmarks.field import load_field
             from tools.commands.fake_controller import FakeController
 
             self.fake = FakeController(load_field(), seed=seed).start()
             hal = f"serial://{self.fake.device}?baud=1000000"
         else:
             hal = f"sim://?seed={seed}&scenario=figure-8"
-        p = argparse.ArgumentParser()
-        runtime_arguments(p)
         argv = ["--hal", hal, "--task", "figure-8", "--record", record, "--telemetry", "tcp://127.0.0.1:*",
                 "--seed", str(seed)] + (["--fast"] if fast else [])
-        self.runtime, warnings = build(p.parse_args(argv))
-        from onboard.landmarks.field import load_field
-        from tools.experiments.sim_calibration import simulated_calibration
-
-        # the distance correction fitted on a separate simulated run, as the demo does
-        self.runtime.loc.calibration = simulated_calibration(load_field())
-        self.warnings = [w for w in warnings if "no distance calibration" not in w]
-        rate = self.runtime.cfg.rate
-        self.backend = FaultyBackend(self.runtime.backend, rates, self.rng, self.log, rate)
-        self.runtime.backend = self.backend
+        # the distance correction fitted on a separate simulated run, as the demo does; recorded in the log's header
+        launch = dataclasses.replace(parse_launch(argv), calibration=simulated_calibration(load_field()))
+        rate = launch.robot.runtime.rate
+        self.backend = FaultyBackend(open_backend(hal, field=load_field()), rates, self.rng, self.log, rate)
+        self.runtime, self.warnings = build(launch, backend=self.backend)
         self.serial_faults = SerialFaults(self.fake, rates, self.rng, self.log, rate) if self.fake else None
         self.stalled = []  # subscribers that never read
         self.subscriber_p = rates.get("stalled-subscriber", 0.0) / 60.0 / rate
@@ -131,9 +124,7 @@ class Soak:
         finally:
             self.wall = time.perf_counter() - start
             stats = rt.stats()
-            rt.backend.close()
-            rt.recorder.close(t=rt.sensor_t)
-            rt.telemetry.close()
+            rt.close()
             for s in self.stalled:
                 s.close(0)
             if self.serial_faults is not None:
@@ -188,6 +179,7 @@ class Soak:
                 "crash_messages": self.crash_messages[:5], "faults": self.log.counts(),
                 "faults_total": len(self.log.events), "worst_recovery_s": worst, "not_recovered": never,
                 "bad_records": stats["bad_records"], "hal_errors": stats["hal_errors"],
+                "internal_errors": stats["internal_errors"], "internal_error": self.runtime.last_internal_error or self.runtime.driver.last_internal_error,
                 "rejected_observations": stats.get("rejected_observations", 0),
                 "unusable_distances": stats.get("unusable_distances", 0),
                 "telemetry_sent": stats.get("telemetry_sent", 0),
@@ -210,6 +202,7 @@ def table(r):
             ("worst recovery after a fault", "-" if r["worst_recovery_s"] is None else f"{r['worst_recovery_s']:.1f} s"),
             ("faults not recovered from by the end", r["not_recovered"]),
             ("bad records counted", r["bad_records"]), ("HAL exceptions counted", r["hal_errors"]),
+            ("internal errors caught (bugs)", r["internal_errors"]),
             ("observations rejected", r["rejected_observations"]),
             ("distances unusable (kept as bearings)", r["unusable_distances"]), ("telemetry messages dropped", r["telemetry_dropped"]),
             ("records to the recorder", r["records_handed"]), ("records in the log", r["records_in_log"]),

@@ -16,7 +16,8 @@ from hal.sim.simulator import Simulator
 from onboard.angles import circular_mean, wrap_angle
 from onboard.behaviour.behaviour import HeadScanner, WaypointFollower, go_to_point
 from onboard.landmarks.config import apply_condition
-from onboard.landmarks.localizer import Localizer
+from onboard.logs.records import LANDMARKS, ODOMETRY
+from onboard.runtime.settings import build_driver, landmark_settings
 
 SETTLE_S = 5.0  # s of scanning in place before a task starts
 REST_S = 1.0  # s standing after arrival before the true pose is measured (the body coasts to a stop)
@@ -44,11 +45,12 @@ class ClosedLoop:
         cfg = apply_condition(setup.filter_cfg, condition)
         self.behaviour = behaviour or setup.behaviour
         self.sim = Simulator(setup.field, setup.sim_cfg, seed=seed, pose=start_pose)
-        self.loc = Localizer(setup.field, cfg, setup.calibration, seed=seed + 7919)
+        # the filter is fed as on the robot: records through the runtime's driver
+        self.driver = build_driver(landmark_settings(setup.field, cfg, setup.calibration, seed=seed + 7919))
         if prior == "known":
-            self.loc.reset(start_pose, sigma_xy=0.1, sigma_theta=0.1)
+            self.driver.reset(start_pose)  # a Gaussian of 0.1 m and 0.1 rad around it
         self.head = HeadScanner(self.behaviour)
-        self.estimate = self.loc.estimate()
+        self.estimate = self.driver.estimate
 
     @property
     def t(self):
@@ -60,9 +62,11 @@ class ClosedLoop:
         return (e.x, e.y, e.theta)
 
     def step(self, command=(0.0, 0.0, 0.0)):
-        odo = self.sim.step(*command, pan=self.head.pan(self.sim.t))
-        self.loc.odometry(self.sim.t, *odo)
-        self.estimate = self.loc.landmarks(self.sim.t, self.sim.observe())
+        dx, dy, dtheta = self.sim.step(*command, pan=self.head.pan(self.sim.t))
+        t = self.sim.t
+        self.driver.feed_safely({"type": ODOMETRY, "t": t, "dx": dx, "dy": dy, "dtheta": dtheta})
+        self.driver.feed_safely({"type": LANDMARKS, "t": t, "observations": self.sim.observe()})
+        self.estimate = self.driver.estimate
 
     def stand(self, seconds):
         for _ in range(int(round(seconds * self.sim.cfg.rate))):
@@ -156,7 +160,7 @@ def run_keeper(setup, extended, seed, trips=3):
     out = {"position": [], "angle": [], "time": []}
     for _ in range(trips):
         loop.sim.place((0.0, 0.0, float(rng.uniform(-math.pi, math.pi))))
-        loop.loc.reset()
+        loop.driver.reset(None)
         loop.stand(SETTLE_S)
         took, _ = loop.go_to(base, POINT_TIMEOUT_S)
         loop.hold(base, KEEPER_HOLD_S)

@@ -16,11 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from onboard.landmarks.config import FilterConfig
-from onboard.laser.config import ScanFilterConfig
-from onboard.landmarks.distance_correction import IDENTITY
 from onboard.errors import LogError
-from onboard.runtime.recorded import LogReplay, ScanLogReplay, field_from_header, recorded_settings
+from onboard.runtime.driver import replay
+from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
 from onboard.logs.log_format import read_log
 from onboard.runtime.telemetry import as_number
 
@@ -84,43 +82,34 @@ def frame_of(t, estimate, pf, truth, observations, filter_ms):
 
 
 def log_timeline(path, map_path=None, seed=None):
-    """Replay the log at `path` into a Timeline. A bad record ends it there, with
-    `warning` saying why (the frames before it are kept)."""
+    """Replay the log at `path` into a Timeline, with the settings its header records
+    (the robot's own estimates). A bad record ends it there, with `warning` saying
+    why (the frames before it are kept)."""
     records = read_log(path)
     try:
         header = next(records)
     except StopIteration:
         raise LogError(f"{path}: empty log (no header)") from None
-    settings = recorded_settings(header)
-    seed = seed if seed is not None else (settings["seed"] or 0)
-    if map_path or "map" in header:
+    settings = with_overrides(settings_from_header(header, where=f"{path}: header"), seed=seed, map=map_path)
+    driver = build_driver(settings)
+    if settings.kind == "laser":
         from onboard.laser.occupancy_map import load_map
 
-        map_path = map_path or header["map"]
-        grid = load_map(map_path)
-        replay = ScanLogReplay(grid, settings["scan_config"] or ScanFilterConfig(), seed)
-        timeline = Timeline(world_of_map(grid, map_path))
+        timeline = Timeline(world_of_map(load_map(settings.map), settings.map))
     else:
-        f = field_from_header(header, where=f"{path}: header")
-        replay = LogReplay(header, settings["config"] or FilterConfig(), settings["calibration"] or IDENTITY, seed, f)
-        timeline = Timeline(world_of_field(f))
-    pending_ms = 0.0
+        timeline = Timeline(world_of_field(settings.field))
+    pending_ms, before = 0.0, time.perf_counter()
     try:
-        for rec in records:
+        for rec, step in replay(driver, records):
+            pending_ms += 1e3 * (time.perf_counter() - before)  # the filter's time on the records since the last frame
             if rec["type"] == "stats" and isinstance(rec.get("stats"), dict):
                 timeline.stats.append((rec["t"], rec["stats"]))
-                continue
-            t0 = time.perf_counter()
-            step = replay.feed(rec)
-            pending_ms += 1e3 * (time.perf_counter() - t0)
             if step is not None:
-                _append(timeline, replay, step, pending_ms)
+                _append(timeline, settings, driver, step, pending_ms)
                 pending_ms = 0.0
+            before = time.perf_counter()
     except LogError as e:
         timeline.warning = str(e)
-    step = replay.finish()
-    if step is not None:
-        _append(timeline, replay, step, pending_ms)
     return timeline
 
 
@@ -142,12 +131,12 @@ def scan_view(rec, model):
             {"bearing": np.round(angles[keep], 4).tolist(), "range": np.round(ranges[keep], 3).tolist()})
 
 
-def _append(timeline, replay, step, filter_ms):
+def _append(timeline, settings, driver, step, filter_ms):
     scan = None
-    if isinstance(replay, ScanLogReplay):
-        observations, scan = scan_view(replay.last_scan, replay.localizer.cfg.model) if replay.last_scan else ([], None)
+    if settings.kind == "laser":
+        observations, scan = scan_view(step.record, settings.robot.scan.model)
     else:
-        observations = replay.observations
-    frame = frame_of(step.t, step.estimate, replay.localizer.pf, step.truth, observations, round(filter_ms, 4))
+        observations = step.observations
+    frame = frame_of(step.t, step.estimate, driver.loc.pf, step.truth, observations, round(filter_ms, 4))
     frame["scan"] = scan
     timeline.frames.append(frame)

@@ -1,0 +1,253 @@
+"""The one path from records to the filter: HAL records (live, or read from a
+log) in, localizer driven, estimates out. The runtime on the robot and every
+off-board replay, viewer, export, plot, experiment and calibration feed their
+records through a `Driver`, so a replay of a robot's log is the robot's run.
+
+`feed(record)` per record, in order:
+  validate    the log format's checks (onboard.logs.log_format.validate_record): a
+              record that fails them is counted in `bad_records` and skipped
+  safety      joints -> the safety monitor; while fallen or lifted, odometry and
+              sensor records are not used (`paused_records`); its events reset or
+              spread the particles
+  odometry    the walk engine's `odometry` records, or leg odometry from `joints`
+  vision      camera `frame` records -> observations (the head angles from the
+              latest joints when the frame has none)
+  sense       the localizer's sensor records (`landmarks`, or `scan`) -> estimate
+  control     `control` records: set_pose, relocalize, set_condition
+It returns a `Step` for each sensor record, None for the others.
+
+Errors: only the documented, typed ones (LogError for a record, FrameError for
+a frame, ConfigError for a control request) count as bad records. Anything
+else is a bug in our code: `feed_safely`, the last resort that the loop and
+every replay feed through, counts it in `internal_errors` and keeps its
+traceback for the log and telemetry, and the records after it go on.
+"""
+
+import math
+import time
+import traceback
+from dataclasses import dataclass
+
+from onboard.errors import ConfigError, LogError
+from onboard.logs import records as R
+from onboard.logs.log_format import validate_record
+from onboard.vision.detector import FrameError
+
+ERRORS_KEPT = 32  # distinct internal errors whose tracebacks are kept; more are only counted
+GETUP_SPREAD_XY = 0.05  # m: a get-up moves the body a little, and turns it (SafetyConfig.getup_heading_sigma)
+
+
+@dataclass(frozen=True)
+class Step:
+    """The outcome of one sensor record."""
+
+    t: float  # s, the record's time
+    estimate: object  # onboard.filter.estimate.Estimate
+    truth: tuple | None  # (x, y, theta) the latest truth record said, or None
+    observations: list  # the landmark observations the filter was given (camera frames: vision's)
+    record: dict  # the sensor record itself (a scan, for viewers)
+
+
+class Driver:
+    """Feeds one localizer (onboard.filter.interface.Localizer). `field` is the
+    legged robot's field (None for a laser robot); `camera` a CameraReader for
+    `frame` records; `leg_odometry` a LegOdometry when odometry comes from the
+    joints; `safety` a SafetyMonitor or None."""
+
+    def __init__(self, localizer, field=None, camera=None, leg_odometry=None, safety=None):
+        self.loc = localizer
+        self.field = field
+        self.camera = camera
+        self.leg_odometry = leg_odometry
+        self.safety = safety
+        self.estimate = localizer.estimate()
+        self.truth = None
+        self.head_angles = (0.0, 0.0)  # the latest joints' head pan and tilt: for frames that carry none
+        self.last_frame = None  # the latest camera frame vision read (for the thumbnail)
+        self.sensor_t = 0.0  # the time of the latest sensor update
+        self.frames = 0  # sensor updates
+        self.bad_records = 0
+        self.paused_records = 0  # sensor and odometry records not used while fallen or lifted
+        self.vision_seconds = 0.0  # spent in vision, in total (the loop times its stages)
+        self.last_bad = None  # why the latest bad record was bad (one line)
+        self.internal_errors = 0  # bugs caught by feed_safely
+        self.last_internal_error = None  # one line: what and where
+        self.new_errors = []  # (one line, traceback) of errors not yet written out (the loop takes them)
+        self._seen_errors = set()
+        self._index = 1  # records seen (validate_record's index: the header is 0, and never fed)
+
+    # -- one record -----------------------------------------------------------------
+    def feed(self, rec):
+        """One record; returns a Step for a sensor record, None otherwise."""
+        try:
+            validate_record(rec, self._index)
+            kind = rec["type"]
+            if kind in (R.ODOMETRY, R.LANDMARKS, R.FRAME, R.SCAN) and self.safety is not None and self.safety.paused:
+                self.paused_records += 1  # fallen or lifted: what it senses now is not where it is
+                return None
+            if kind == R.JOINTS:
+                self._joints(rec)
+            elif kind == R.ODOMETRY:
+                if self.leg_odometry is None:
+                    self.loc.odometry(rec["t"], rec["dx"], rec["dy"], rec["dtheta"])
+            elif kind == R.FRAME:
+                return self._sense(self._see(rec))
+            elif kind in (R.LANDMARKS, R.SCAN):
+                if kind != self.loc.sensor:
+                    raise LogError(f"a {kind} record, but this localizer reads {self.loc.sensor} records")
+                return self._sense(rec)
+            elif kind == R.TRUTH:
+                self.truth = (rec["x"], rec["y"], rec["theta"])
+            elif kind == R.CONTROL:
+                self.control(rec)
+            # other records (header copies, disturbances, stats, estimates...) are not the filter's
+        except (LogError, FrameError, ConfigError) as e:
+            self.bad_records += 1
+            self.last_bad = str(e)
+        finally:
+            self._index += 1
+        return None
+
+    def _joints(self, rec):
+        joints, t = rec["joints"], rec["t"]
+        if self.safety is not None:
+            self._safety_event(self.safety.update(t, joints))
+        self.head_angles = (joints.get("head_pan", self.head_angles[0]), joints.get("head_tilt", self.head_angles[1]))
+        if self.leg_odometry is not None and not (self.safety is not None and self.safety.paused):
+            d = self.leg_odometry.update(joints)
+            if d is not None:
+                self.loc.odometry(t, *d)
+
+    def _see(self, rec):
+        """Vision on a camera frame: the equivalent `landmarks` record."""
+        if self.camera is None:
+            raise FrameError("a camera frame, but this localizer has no field to see landmarks on")
+        t0 = time.perf_counter()
+        try:
+            return self._vision(rec)
+        finally:
+            self.vision_seconds += time.perf_counter() - t0
+
+    def _vision(self, rec):
+        if "pan" not in rec:  # a camera-only backend: the head angles come from the joints
+            rec = dict(rec, pan=self.head_angles[0], tilt=self.head_angles[1])
+        observations = self.camera.observations(rec)
+        if observations is None:
+            raise FrameError(self.camera.last_error or "camera frame: unreadable")
+        self.last_frame = rec
+        return {"type": R.LANDMARKS, "t": rec["t"], "observations": observations}
+
+    def _sense(self, rec):
+        t = rec["t"]
+        self.estimate = self.loc.sense(t, rec)
+        self.frames += 1
+        self.sensor_t = t
+        if self.safety is not None and self.loc.fit is not None:
+            self._safety_event(self.safety.vision(t, self.loc.fit, self.estimate.confidence))
+        return Step(t, self.estimate, self.truth, rec.get("observations", []), rec)
+
+    def feed_safely(self, rec):
+        """`feed` behind the last resort: a bug in our code (any exception `feed`
+        does not document) must not stop the robot, nor a replay of its log.
+        It is counted in `internal_errors`; the first time each one is seen
+        (by kind and place, up to ERRORS_KEPT) its traceback is queued in
+        `new_errors` for the caller to write out."""
+        try:
+            return self.feed(rec)
+        except Exception as e:
+            self.internal_errors += 1
+            tb = traceback.extract_tb(e.__traceback__)
+            where = f"{tb[-1].filename}:{tb[-1].lineno}" if tb else "?"
+            self.last_internal_error = f"{type(e).__name__} at {where}: {e}"
+            key = (type(e).__name__, where)
+            if key not in self._seen_errors and len(self._seen_errors) < ERRORS_KEPT:
+                self._seen_errors.add(key)
+                self.new_errors.append((self.last_internal_error, "".join(traceback.format_exception(e))))
+            return None
+
+    # -- resets ---------------------------------------------------------------------
+    def _safety_event(self, event):
+        """Act on a safety state change (onboard.runtime.safety)."""
+        if event == "got-up":
+            self.loc.spread(GETUP_SPREAD_XY, self.safety.cfg.getup_heading_sigma)  # getting up turns the body
+        elif event in ("put-down", "lost"):
+            self.reset(None)  # put down (or moved) somewhere else: particles over the whole field
+
+    def reset(self, pose):
+        """The localizer reset (None: global localization), and its estimate at once."""
+        self.loc.reset(pose)
+        self.estimate = self.loc.estimate()
+
+    def control(self, rec):
+        """A control-channel change as a record (onboard.logs.records.CONTROL_COMMANDS);
+        ConfigError for a bad one, before anything changes."""
+        cmd = rec.get("cmd")
+        if cmd == "set_pose":
+            pose = tuple(rec.get(k) for k in ("x", "y", "theta"))
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pose):
+                raise ConfigError("set_pose: x, y and theta must be finite numbers")
+            self.reset(tuple(float(v) for v in pose))
+        elif cmd == "relocalize":
+            self.reset(None)
+        elif cmd == "set_condition":
+            self.loc.set_condition(str(rec.get("condition")))
+        else:
+            raise ConfigError(f"unknown control command {cmd!r} (known: {', '.join(R.CONTROL_COMMANDS)})")
+
+    # -- reporting ------------------------------------------------------------------
+    def counters(self):
+        out = {"frames": self.frames, "bad_records": self.bad_records, "internal_errors": self.internal_errors,
+               **self.loc.counters()}
+        if self.leg_odometry is not None:
+            out["leg_odometry_unusable"] = self.leg_odometry.unusable
+        if self.safety is not None:
+            out.update(safety_state=("ok", "fallen", "lifted").index(self.safety.state),
+                       paused_records=self.paused_records, **self.safety.counts)
+        return out
+
+
+def estimate_record(step):
+    """The `estimate` record the runtime writes after a sensor record."""
+    e = step.estimate
+    return {"type": R.ESTIMATE, "t": step.t, "x": float(e.x), "y": float(e.y), "theta": float(e.theta),
+            "confidence": float(e.confidence)}
+
+
+ESTIMATE_KEYS = ("x", "y", "theta", "confidence")
+
+
+def same_estimate(step, rec) -> bool:
+    """Whether a replayed step reproduces a recorded `estimate` record, bit for bit."""
+    mine = estimate_record(step)
+    return rec.get("t") == mine["t"] and all(rec.get(k) == mine[k] for k in ESTIMATE_KEYS)
+
+
+def replay(driver, records):
+    """Feed `records` (a log after its header) to `driver`; yield (record, step) for
+    each, step None for all but sensor records. A step whose truth record follows
+    at the same time (the pose a simulated scan was taken from) is given that truth."""
+    pending = None
+    for rec in records:
+        step = driver.feed_safely(rec)
+        if pending is not None:
+            if isinstance(rec, dict) and rec.get("type") == R.TRUTH and rec.get("t") == pending[1].t:
+                pending = (pending[0], _with_truth(pending[1], driver.truth))
+            yield pending
+            pending = None
+        if step is not None:
+            pending = (rec, step)
+        else:
+            yield rec, None
+    if pending is not None:
+        yield pending
+
+
+def _with_truth(step, truth):
+    from dataclasses import replace
+
+    return replace(step, truth=truth)
+
+
+def sensor_steps(driver, records):
+    """The Steps of `records` (a log after its header) fed to `driver`."""
+    return (step for _, step in replay(driver, records) if step is not None)

@@ -1,0 +1,204 @@
+"""What a run is: the settings that decide every estimate, and the one factory
+that builds a localizer and its driver from them.
+
+A runtime recording's header carries them whole (`settings_header`): the
+effective robot config, the field inline (or the map's path and SHA-256), the
+calibration and the colour table themselves, the seed. `settings_from_header`
+reads them back, so that a replay is the robot's run; a log without them
+(an older recording, a simulator's log) gets the defaults for what it lacks.
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from onboard import __version__
+from onboard.errors import ConfigError, LeggedMclError, LogError
+from onboard.landmarks.config import apply_condition
+from onboard.landmarks.distance_correction import IDENTITY, DistanceCorrection, calibration_from_dict
+from onboard.landmarks.field import Field, field_from_dict, load_field
+from onboard.runtime.config import RobotConfig
+from onboard.tomlconf import from_table
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """Everything a localizer's estimates depend on besides its input records.
+    Exactly one of `field` (a legged robot localizing on landmarks) and `map`
+    (a laser robot in an occupancy map) is set."""
+
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    seed: int = 0
+    field: Field | None = None
+    map: str | None = None  # the map YAML: a path or a shipped name
+    map_sha256: str | None = None  # what the map was when recorded (None: not checked)
+    calibration: DistanceCorrection = IDENTITY
+    colour_table: bytes | None = None  # vision's colour table file; None: the simulator's
+
+    @property
+    def kind(self) -> str:
+        """"landmarks" or "laser"."""
+        return "laser" if self.map is not None else "landmarks"
+
+    def particles(self) -> int:
+        return self.robot.scan.particles if self.kind == "laser" else self.robot.filter.particles
+
+
+def plain(value):
+    """A dataclass's dict as msgpack gives it back (tuples as lists), so a header
+    in memory reads the same as one read from a log."""
+    if dataclasses.is_dataclass(value):
+        value = dataclasses.asdict(value)
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    return value
+
+
+def settings_header(s: RunSettings) -> dict:
+    """The header keys that let `settings_from_header` rebuild `s` exactly."""
+    out = {"robot": plain(s.robot), "localizer_seed": s.seed, "package_version": __version__,
+           "particles": s.particles(), "calibration": None if s.calibration.is_identity else plain(s.calibration),
+           "colour_table": s.colour_table}
+    if s.kind == "laser":
+        out.update(map=str(s.map), map_sha256=s.map_sha256)
+    else:
+        out.update(field=s.field.to_dict(), condition=s.robot.filter.condition)
+    return out
+
+
+def field_from_header(header, where="header"):
+    """The field a log was recorded on: an inline table is used as given, a name
+    is looked up among the shipped fields."""
+    f = header["field"]
+    try:
+        return field_from_dict(f, where=f"{where}: field") if isinstance(f, dict) else load_field(f)
+    except ConfigError as e:
+        raise LogError(f"{where}: {e}") from None
+
+
+def _legacy_robot(header):
+    """The robot config of a header written before `robot` was recorded whole:
+    its `config`, `scan_config`, `odometry` and `legs` keys over the defaults."""
+    from onboard.landmarks.config import FilterConfig
+    from onboard.laser.config import ScanFilterConfig
+    from onboard.runtime.leg_odometry import LegGeometry
+
+    robot, changes = RobotConfig(), {}
+    for key, name, cls in (("config", "filter", FilterConfig), ("scan_config", "scan", ScanFilterConfig),
+                           ("legs", "legs", LegGeometry)):
+        if isinstance(header.get(key), dict):
+            changes[name] = from_table(cls, header[key], key)
+    if header.get("odometry") in ("walk-engine", "legs"):
+        changes["runtime"] = dataclasses.replace(robot.runtime, odometry=header["odometry"])
+    return dataclasses.replace(robot, **changes)
+
+
+def settings_from_header(header, where="header") -> RunSettings:
+    """The settings a log's header records; LogError naming the key for a bad one."""
+    from onboard.vision.colour_table import colour_table_from_bytes
+
+    key = "robot"
+    try:
+        robot = from_table(RobotConfig, header["robot"], "robot") if isinstance(header.get("robot"), dict) \
+            else _legacy_robot(header)
+        key = "calibration"
+        cal = header.get("calibration")
+        calibration = calibration_from_dict({"calibration": cal}, "calibration") if cal is not None else IDENTITY
+        key = "colour_table"
+        table = header.get("colour_table")
+        if table is not None:
+            if not isinstance(table, (bytes, bytearray)):
+                raise ConfigError("must be the colour table file's bytes")
+            colour_table_from_bytes(bytes(table), "colour_table")  # checked here, not at the first frame
+    except LeggedMclError as e:
+        raise LogError(f"{where}: {key}: {e}") from None
+    seed = header.get("localizer_seed")
+    seed = seed if isinstance(seed, int) and not isinstance(seed, bool) else 0
+    return dataclasses.replace(RunSettings(robot=robot, seed=seed, calibration=calibration, colour_table=table),
+                               **world_of_header(header, where))
+
+
+def world_of_header(header, where="header", default_field=None) -> dict:
+    """Where a source's header says the robot is: {"field": Field} for a legged
+    robot, {"map": path, "map_sha256": digest or None} for a laser robot (its header
+    names a map); `default_field` when it names neither (a joint controller's).
+    The one place that tells the two apart."""
+    if "map" in header:
+        sha = header.get("map_sha256")
+        return {"map": str(header["map"]), "map_sha256": sha if isinstance(sha, str) else None}
+    if "field" in header or default_field is None:
+        return {"field": field_from_header(header, where)}
+    return {"field": default_field}
+
+
+def with_overrides(s: RunSettings, robot=None, condition=None, calibration=None, seed=None, particles=None,
+                   field=None, map=None) -> RunSettings:
+    """`s` with what the user gave on the command line instead of what was recorded
+    (None keeps the recorded value). A new map is not checked against the recorded digest."""
+    robot = robot or s.robot
+    if condition is not None:
+        robot = dataclasses.replace(robot, filter=apply_condition(robot.filter, condition))
+    if particles is not None:
+        if particles < 1:
+            raise ConfigError(f"--particles must be >= 1, got {particles}")
+        if s.kind == "laser":
+            robot = dataclasses.replace(robot, scan=dataclasses.replace(robot.scan, particles=particles))
+        else:
+            robot = dataclasses.replace(robot, filter=dataclasses.replace(robot.filter, particles=particles))
+    out = dataclasses.replace(s, robot=robot)
+    if calibration is not None:
+        out = dataclasses.replace(out, calibration=calibration)
+    if seed is not None:
+        out = dataclasses.replace(out, seed=seed)
+    if field is not None and s.kind == "landmarks":
+        out = dataclasses.replace(out, field=field)
+    if map is not None:
+        out = dataclasses.replace(out, map=str(map), map_sha256=None, field=None)
+    return out
+
+
+def build_localizer(s: RunSettings):
+    """The localizer the settings describe (onboard.filter.interface.Localizer)."""
+    if s.kind == "laser":
+        from onboard.laser.occupancy_map import load_map, map_digest
+        from onboard.laser.scan_localizer import ScanLocalizer
+
+        if s.map_sha256 is not None and map_digest(s.map) != s.map_sha256:
+            raise LogError(f"{s.map}: the map has changed since the log was recorded (SHA-256 differs); "
+                           "give --map to replay in it anyway")
+        return ScanLocalizer(load_map(s.map), s.robot.scan, seed=s.seed)
+    from onboard.landmarks.localizer import Localizer
+
+    return Localizer(s.field, s.robot.filter, s.calibration, seed=s.seed)
+
+
+def build_driver(s: RunSettings):
+    """The driver (onboard.runtime.driver) of a localizer built from `s`, with
+    vision for a legged robot's camera frames, leg odometry and the safety monitor as
+    the robot config says."""
+    from onboard.runtime.driver import Driver
+    from onboard.runtime.leg_odometry import LegOdometry
+    from onboard.runtime.safety import SafetyMonitor
+
+    localizer = build_localizer(s)
+    camera = None
+    if s.kind == "landmarks":
+        from onboard.vision.colour_table import colour_table_from_bytes
+        from onboard.vision.detector import CameraReader, Vision, default_vision
+
+        vision = Vision(s.field, colour_table_from_bytes(s.colour_table, "colour_table"), s.robot.camera) \
+            if s.colour_table is not None else default_vision(s.field, None, s.robot.camera)
+        camera = CameraReader(s.field, vision)
+    legs = LegOdometry(s.robot.legs) if s.robot.runtime.odometry == "legs" else None
+    safety = SafetyMonitor(s.robot.safety) if s.robot.safety.enabled else None
+    return Driver(localizer, field=s.field, camera=camera, leg_odometry=legs, safety=safety)
+
+
+def landmark_settings(field, filter_cfg, calibration=IDENTITY, seed=0, safety=False) -> RunSettings:
+    """Settings for the landmark filter alone on `field` (experiments, simulated
+    logs, tests): the given [filter] config, the safety monitor off unless asked for."""
+    robot = RobotConfig(filter=filter_cfg)
+    if not safety:
+        robot = dataclasses.replace(robot, safety=dataclasses.replace(robot.safety, enabled=False))
+    return RunSettings(robot=robot, seed=seed, field=field, calibration=calibration)
