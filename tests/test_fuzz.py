@@ -137,7 +137,7 @@ def test_a_hostile_length_field_is_refused_not_allocated(tmp_path):
 @FUZZ
 @given(frames=st.lists(st.binary(max_size=200), max_size=4))
 def test_telemetry_messages_decode_or_are_value_errors(frames):
-    from tools.commands.listen_cmd import decode
+    from onboard.runtime.telemetry import decode
 
     try:
         decode(frames)

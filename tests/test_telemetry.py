@@ -15,7 +15,7 @@ from onboard.runtime.config import RuntimeConfig
 from onboard.landmarks.localizer import Localizer
 from onboard.runtime.loop import Outputs, Runtime
 from onboard.runtime.telemetry import SCHEMA_VERSION, TOPICS, Telemetry
-from tools.commands.listen_cmd import decode
+from onboard.runtime.telemetry import decode
 
 
 def _runtime(field, telemetry):

@@ -2,60 +2,53 @@
 one line and exit 2; nothing a user does should show a traceback."""
 
 import argparse
+import importlib
 import sys
 
 from onboard import __version__
 from onboard.errors import LeggedMclError
 
-from tools.commands import bench
-from tools.commands import calib_cmd
-from tools.commands import control_cmd
-from tools.commands import demo
-from tools.commands import experiment_cmd
-from tools.commands import export_cmd
-from tools.commands import fake_controller
-from tools.commands import keys_cmd
-from tools.commands import listen_cmd
-from tools.commands import plot_cmd
-from tools.commands import replay_cmd
-from tools.commands import run_cmd
-from tools.commands import sim_cmd
-from tools.commands import soak
-from tools.viewer import view_cmd
-
-COMMANDS = {
-    "demo": demo,
-    "sim": sim_cmd,
-    "replay": replay_cmd,
-    "bench": bench,
-    "calib": calib_cmd,
-    "experiment": experiment_cmd,
-    "run": run_cmd,
-    "listen": listen_cmd,
-    "fake-controller": fake_controller,
-    "view": view_cmd,
-    "export": export_cmd,
-    "plot": plot_cmd,
-    "soak": soak,
-    "keys": keys_cmd,
-    "control": control_cmd,
+COMMANDS = {  # name: (module, one-line help); a command's module is imported only when it runs
+    "demo": ("tools.commands.demo", "localize a simulated robot live, with disturbances"),
+    "sim": ("tools.commands.sim_cmd", "simulate a run and record it as a log"),
+    "replay": ("tools.commands.replay_cmd", "run the filter over a log and write its estimates (--verify: check them against the robot's)"),
+    "bench": ("tools.commands.bench", "measure the cost of a filter cycle"),
+    "calib": ("tools.commands.calib_cmd", "distance calibration: samples from logs, polynomial fit"),
+    "experiment": ("tools.commands.experiment_cmd", "reproduce the papers' experiments (legged Tables I-VI; corridor markers cases 1-3)"),
+    "run": ("tools.commands.run_cmd", "run the on-board localization loop (HAL backend by URL, telemetry, recording)"),
+    "listen": ("tools.commands.listen_cmd", "print a live summary of a robot's telemetry"),
+    "fake-controller": ("tools.commands.fake_controller", "emulate a joint controller on a pseudo-terminal (for trying the serial backend)"),
+    "view": ("tools.viewer.view_cmd", "view a log or a live robot in the browser (particles, estimate, observations, strip charts)"),
+    "export": ("tools.commands.export_cmd", "convert a log to MCAP (Foxglove: json; PlotJuggler: msgpack)"),
+    "plot": ("tools.commands.plot_cmd", "PNG plots of a run: trajectory vs truth, error, particle count, cycle time"),
+    "soak": ("tools.commands.soak", "run the runtime under injected faults and report what it survived"),
+    "keys": ("tools.commands.keys_cmd", "make a CURVE key pair for the control channel"),
+    "control": ("tools.commands.control_cmd", "send a command over the robot's authenticated control channel"),
 }
 
 
-def build_parser():
+def build_parser(command=None):
+    """The CLI's parser; only `command`'s module is imported and given its arguments
+    (`legged-mcl --help` imports no simulator, scipy or matplotlib)."""
     parser = argparse.ArgumentParser(prog="legged-mcl", description="Vision-based Monte Carlo Localization for legged robots.")
     parser.add_argument("--version", action="version", version=f"legged-mcl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name, module in COMMANDS.items():
-        p = sub.add_parser(name, help=module.HELP, description=module.__doc__)
+    for name, (module_name, help_text) in COMMANDS.items():
+        if name != command:
+            sub.add_parser(name, help=help_text)
+            continue
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=help_text, description=module.__doc__)
         module.add_arguments(p)
         p.set_defaults(run=module.run)
     return parser
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(command if command in COMMANDS else None).parse_args(argv)
     try:
         return args.run(args) or 0
     except LeggedMclError as e:

@@ -37,7 +37,6 @@ from onboard.runtime.settings import (RunSettings, build_driver, settings_from_h
 from onboard.vision.detector import SIM_COLOUR_TABLE
 
 MAP_TASKS = ("scan", "patrol")  # what a robot localizing in a map (no field) can do
-HELP = "run the on-board localization loop (HAL backend by URL, telemetry, recording)"
 
 
 def add_arguments(p):

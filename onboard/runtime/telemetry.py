@@ -14,6 +14,7 @@ import numpy as np
 import zmq
 
 from onboard.errors import ConfigError
+from onboard.safe_msgpack import unpack
 
 SCHEMA_VERSION = 1
 TOPICS = ("pose", "particles", "observations", "stats", "static", "truth")  # and "thumbnail" when vision runs; truth when known
@@ -100,3 +101,22 @@ def thumbnail_payload(classes, names):
     by row, `width`, `height`, `names` the class names by index."""
     return {"width": int(classes.shape[1]), "height": int(classes.shape[0]), "classes": classes.ravel().tolist(),
             "names": list(names)}
+
+
+# the subscriber's side (legged-mcl listen, view): one message back into (topic, payload, t)
+MAX_MESSAGE = 4 * 1024 * 1024  # bytes per telemetry message: the largest (static, thumbnail) are a few kB
+
+
+def decode(frames):
+    """(topic, payload, t) of one message; raises ValueError when it does not follow the schema."""
+    if len(frames) != 3:
+        raise ValueError(f"expected 3 frames, got {len(frames)}")
+    topic = frames[0].decode("ascii", "replace")
+    try:
+        payload = unpack(frames[1], MAX_MESSAGE)
+        t = float(frames[2].decode("ascii"))
+    except Exception as e:  # any undecodable message is one bad message, counted by the caller
+        raise ValueError(f"undecodable {topic} message: {type(e).__name__}") from None
+    if not isinstance(payload, dict):
+        raise ValueError(f"{topic} payload is not a map")
+    return topic, payload, t

@@ -32,7 +32,6 @@ from onboard.landmarks.localizer import Localizer
 from tools.common import add_filter_options, filter_config
 from tools.experiments.sim_calibration import simulated_calibration
 
-HELP = "measure the cost of a filter cycle"
 DEFAULT_COUNTS = (100, 400, 1000, 4000)
 INPUT_SECONDS = 60.0  # the fixed input: a 60 s figure-8 with kidnaps, cycled over
 INPUT_SEED = 12345

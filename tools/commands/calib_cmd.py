@@ -14,7 +14,6 @@ from onboard.runtime.driver import sensor_steps
 from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
 from onboard.logs.log_format import read_log
 
-HELP = "distance calibration: samples from logs, polynomial fit"
 
 
 def add_arguments(p):

@@ -8,7 +8,6 @@ import json
 
 from onboard.errors import LeggedMclError
 
-HELP = "send a command over the robot's authenticated control channel"
 
 
 def add_arguments(p):

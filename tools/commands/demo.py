@@ -15,7 +15,6 @@ from tools.common import add_filter_options, calibration, filter_config
 from tools.metrics import format_errors, pose_errors
 from tools.experiments.sim_calibration import simulated_calibration
 
-HELP = "localize a simulated robot live, with disturbances"
 
 
 def add_arguments(p):

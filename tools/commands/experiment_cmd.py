@@ -29,7 +29,6 @@ from tools.experiments import paper as ex
 from tools.experiments import marker_experiments as mx
 from tools.experiments.sim_calibration import simulated_calibration
 
-HELP = "reproduce the papers' experiments (legged Tables I-VI; corridor markers cases 1-3)"
 LEGGED_NAMES = ("accuracy", "stability", "keeper", "recovery", "all")
 MARKER_NAMES = ("markers-gaussian", "markers-clusters", "markers-kidnap", "markers")
 NAMES = LEGGED_NAMES + MARKER_NAMES

@@ -20,7 +20,6 @@ from onboard.logs.records import ESTIMATE
 
 from tools.common import for_json
 
-HELP = "convert a log to MCAP (Foxglove: json; PlotJuggler: msgpack)"
 ENCODINGS = ("json", "msgpack")
 
 

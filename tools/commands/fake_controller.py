@@ -28,7 +28,6 @@ from hal.sim.scenarios import truth_record
 from hal.sim.simulator import Simulator, load_sim_config
 from onboard.landmarks.field import load_field
 
-HELP = "emulate a joint controller on a pseudo-terminal (for trying the serial backend)"
 
 
 class FakeController:

@@ -7,7 +7,6 @@ from pathlib import Path
 
 from onboard.errors import LeggedMclError
 
-HELP = "make a CURVE key pair for the control channel"
 
 
 def add_arguments(p):

@@ -8,33 +8,17 @@ import time
 
 import zmq
 
+from onboard.runtime.telemetry import MAX_MESSAGE, decode
+
 from onboard.errors import LeggedMclError
-from onboard.safe_msgpack import unpack
 
-MAX_MESSAGE = 4 * 1024 * 1024  # bytes per telemetry message: the largest (static, thumbnail) are a few kB
 
-HELP = "print a live summary of a robot's telemetry"
 
 
 def add_arguments(p):
     p.add_argument("endpoint", metavar="URL", help="the robot's PUB endpoint, e.g. tcp://robot:5556")
     p.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--every", type=float, default=1.0, help="seconds between summary lines")
-
-
-def decode(frames):
-    """(topic, payload, t) of one message; raises ValueError when it does not follow the schema."""
-    if len(frames) != 3:
-        raise ValueError(f"expected 3 frames, got {len(frames)}")
-    topic = frames[0].decode("ascii", "replace")
-    try:
-        payload = unpack(frames[1], MAX_MESSAGE)
-        t = float(frames[2].decode("ascii"))
-    except Exception as e:  # any undecodable message is one bad message, counted by the caller
-        raise ValueError(f"undecodable {topic} message: {type(e).__name__}") from None
-    if not isinstance(payload, dict):
-        raise ValueError(f"{topic} payload is not a map")
-    return topic, payload, t
 
 
 def summary(counts, last, bad):

@@ -10,7 +10,6 @@ import numpy as np
 
 from onboard.errors import LeggedMclError
 
-HELP = "PNG plots of a run: trajectory vs truth, error, particle count, cycle time"
 PLOTS = ("trajectory.png", "error.png", "particles.png", "cycle-time.png")
 
 

@@ -23,7 +23,6 @@ from onboard.runtime.settings import build_driver, settings_from_header, with_ov
 from tools.common import add_filter_options, for_json
 from tools.metrics import format_errors, pose_errors, time_to_localize
 
-HELP = "run the filter over a log and write its estimates (--verify: check them against the robot's)"
 
 
 def add_arguments(p):

@@ -6,7 +6,6 @@ from onboard.errors import LeggedMclError
 from onboard.landmarks.field import load_field
 from onboard.logs.log_format import LogWriter
 
-HELP = "simulate a run and record it as a log"
 
 
 def add_arguments(p):

@@ -24,7 +24,6 @@ import numpy as np
 
 from onboard.errors import LeggedMclError, LogError
 
-HELP = "run the runtime under injected faults and report what it survived"
 RECOVERED = 0.20  # m: the estimate is back once within this of the truth (or of its pre-fault error)
 
 

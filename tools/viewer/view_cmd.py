@@ -24,7 +24,6 @@ from onboard.errors import LeggedMclError
 
 from tools.common import for_json
 
-HELP = "view a log or a live robot in the browser (particles, estimate, observations, strip charts)"
 STATIC = Path(__file__).resolve().parent / "static"
 
 
@@ -80,7 +79,7 @@ class LiveSource:
     def __init__(self, endpoint, map_path=None):
         import zmq
 
-        from tools.commands.listen_cmd import MAX_MESSAGE, decode
+        from onboard.runtime.telemetry import MAX_MESSAGE, decode
 
         self._decode = decode
         self.name, self.map_path = endpoint, map_path
