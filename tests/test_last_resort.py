@@ -76,7 +76,7 @@ def test_a_bug_in_a_model_function_is_counted_logged_and_surfaced(field, monkeyp
     rt.close()
     assert stats["cycles"] == 90 and stats["overruns"] == 0  # the rate held
     assert stats["internal_errors"] >= 20 and stats["bad_records"] == 0  # every frame with sightings; not a bad record
-    assert "ZeroDivisionError" in rt.driver.last_internal_error and "a deliberate bug" in rt.driver.last_internal_error
+    assert "ZeroDivisionError" in rt.driver.errors.last and "a deliberate bug" in rt.driver.errors.last
     errors = [r for r in read_log(log) if r["type"] == "error"]
     assert len(errors) == 1 and "ZeroDivisionError: a deliberate bug" in errors[0]["traceback"]  # once, in full
     assert [p["error"] for topic, p in published if topic == "error"] == [errors[0]["error"]]

@@ -33,7 +33,7 @@ from onboard.logs import records as R
 from onboard.logs.log_format import validate_record
 from onboard.vision.detector import FrameError
 
-ERRORS_KEPT = 32  # distinct internal errors whose tracebacks are kept; more are only counted
+ERRORS_KEPT = 32  # kinds of internal error whose tracebacks are written out; more are only counted
 GETUP_SPREAD_XY = 0.05  # m: a get-up moves the body a little, and turns it (SafetyConfig.getup_heading_sigma)
 
 
@@ -70,10 +70,7 @@ class Driver:
         self.paused_records = 0  # sensor and odometry records not used while fallen or lifted
         self.vision_seconds = 0.0  # spent in vision, in total (the loop times its stages)
         self.last_bad = None  # why the latest bad record was bad (one line)
-        self.internal_errors = 0  # bugs caught by feed_safely
-        self.last_internal_error = None  # one line: what and where
-        self.new_errors = []  # (one line, traceback) of errors not yet written out (the loop takes them)
-        self._seen_errors = set()
+        self.errors = LastResort()  # bugs caught by feed_safely
         self._index = 1  # records seen (validate_record's index: the header is 0, and never fed)
 
     # -- one record -----------------------------------------------------------------
@@ -155,14 +152,7 @@ class Driver:
         try:
             return self.feed(rec)
         except Exception as e:
-            self.internal_errors += 1
-            tb = traceback.extract_tb(e.__traceback__)
-            where = f"{tb[-1].filename}:{tb[-1].lineno}" if tb else "?"
-            self.last_internal_error = f"{type(e).__name__} at {where}: {e}"
-            key = (type(e).__name__, where)
-            if key not in self._seen_errors and len(self._seen_errors) < ERRORS_KEPT:
-                self._seen_errors.add(key)
-                self.new_errors.append((self.last_internal_error, "".join(traceback.format_exception(e))))
+            self.errors.caught(e)
             return None
 
     # -- resets ---------------------------------------------------------------------
@@ -196,7 +186,7 @@ class Driver:
 
     # -- reporting ------------------------------------------------------------------
     def counters(self):
-        out = {"frames": self.frames, "bad_records": self.bad_records, "internal_errors": self.internal_errors,
+        out = {"frames": self.frames, "bad_records": self.bad_records, "internal_errors": self.errors.count,
                **self.loc.counters()}
         if self.leg_odometry is not None:
             out["leg_odometry_unusable"] = self.leg_odometry.unusable
@@ -204,6 +194,33 @@ class Driver:
             out.update(safety_state=("ok", "fallen", "lifted").index(self.safety.state),
                        paused_records=self.paused_records, **self.safety.counts)
         return out
+
+
+class LastResort:
+    """What the last resort caught: every bug counted, the latest as one line, and
+    the traceback of each kind (exception type and place) the first time it is
+    seen, up to ERRORS_KEPT kinds, in `new` until the caller writes them out."""
+
+    def __init__(self):
+        self.count = 0
+        self.last = None  # one line: type, file:line, message
+        self.new = []  # (one line, traceback text) not yet written out
+        self._seen = set()
+
+    def caught(self, exc):
+        self.count += 1
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f"{tb[-1].filename}:{tb[-1].lineno}" if tb else "?"
+        self.last = f"{type(exc).__name__} at {where}: {exc}"
+        key = (type(exc).__name__, where)
+        if key not in self._seen and len(self._seen) < ERRORS_KEPT:
+            self._seen.add(key)
+            self.new.append((self.last, "".join(traceback.format_exception(exc))))
+
+    def take(self):
+        """The new tracebacks, once."""
+        new, self.new = self.new, []
+        return new
 
 
 def estimate_record(step):

@@ -26,7 +26,6 @@ import resource
 import signal
 import sys
 import time
-import traceback
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -34,7 +33,7 @@ import numpy as np
 
 from onboard.behaviour.behaviour import HeadScanner, make_task
 from onboard.logs import records as R
-from onboard.runtime.driver import estimate_record
+from onboard.runtime.driver import LastResort, estimate_record
 from onboard.runtime.fixed_rate import FixedRate
 from onboard.runtime.telemetry import observations_payload, particles_payload, pose_payload, thumbnail_payload
 from onboard.vision.detector import frame_from_record
@@ -45,7 +44,6 @@ GC_SLACK = 0.004  # s: collect the young generation after a cycle only with this
 GC_FULL_EVERY = 900  # cycles between full collections (each also needs GC_FULL_SLACK)
 GC_FULL_SLACK = 0.015  # s
 THUMBNAIL_STEP = 4  # the `thumbnail` telemetry keeps every 4th pixel each way (52 x 40)
-ERRORS_REPORTED = 32  # distinct internal errors written out in full; more are only counted
 
 
 @dataclass
@@ -71,9 +69,8 @@ class Runtime:
         self.task = make_task(runtime_cfg.task, driver.field, behaviour_cfg, bounds=driver.loc.bounds)
         self.head = HeadScanner(behaviour_cfg)
         self.estimates = None  # set to a list to collect (t, x, y, theta) per sensor record (tests, bench)
-        self.cycles = self.hal_errors = self.telemetry_errors = self.internal_errors = 0
-        self.last_internal_error = None  # one line: where and what
-        self._reported = set()  # the internal errors already written out in full
+        self.cycles = self.hal_errors = self.telemetry_errors = 0
+        self.errors = LastResort()  # bugs in the loop's own stages (the driver has its own)
         self._control_records = []  # this cycle's control changes, recorded after its HAL records
         self.timings = {s: deque(maxlen=TIMING_WINDOW) for s in STAGES + ("total", "gc")}
         self.rate = None  # the FixedRate of `run`
@@ -111,9 +108,8 @@ class Runtime:
                 self.estimates.append((s.t, s.estimate.x, s.estimate.y, s.estimate.theta))
         marks.append(marks[-1] + self.driver.vision_seconds - vision_before)  # vision ran inside the driver
         marks.append(time.perf_counter())
-        for line, text in self.driver.new_errors:
+        for line, text in self.driver.errors.take():
             self._report_error("filter", line, text)
-        self.driver.new_errors.clear()
 
         now = self.clock() - self._t0
         try:
@@ -121,9 +117,11 @@ class Runtime:
                 self.control.serve(self._command)
             e = self.estimate
             command = self.task.command((e.x, e.y, e.theta))
-        except Exception as e:
+        except Exception as e:  # a bug in our code: the last resort
             command = (0.0, 0.0, 0.0)  # no trustworthy command: stand
-            self._internal_error("behaviour", e)
+            self.errors.caught(e)
+            for line, text in self.errors.take():
+                self._report_error("behaviour", line, text)
         self.backend.walk(*command)
         self.backend.head(self.head.pan(now))
         marks.append(time.perf_counter())
@@ -163,18 +161,6 @@ class Runtime:
             self.recorder.put(rec)
         if stats is not None:  # the loop's own timing, for viewers and plots of the log
             self.recorder.put({"type": R.STATS, "t": self.sensor_t, "stats": stats})
-
-    def _internal_error(self, stage, exc):
-        """The last resort for the loop's own stages (behaviour, control): counted,
-        reported once per kind and place, and the cycle goes on."""
-        self.internal_errors += 1
-        tb = traceback.extract_tb(exc.__traceback__)
-        where = f"{tb[-1].filename}:{tb[-1].lineno}" if tb else "?"
-        self.last_internal_error = f"{type(exc).__name__} at {where}: {exc}"
-        key = (type(exc).__name__, where)
-        if key not in self._reported and len(self._reported) < ERRORS_REPORTED:
-            self._reported.add(key)
-            self._report_error(stage, self.last_internal_error, "".join(traceback.format_exception(exc)))
 
     def _report_error(self, stage, line, text):
         """An internal error's traceback, once: an `error` record in the log, the
@@ -294,7 +280,7 @@ class Runtime:
     def stats(self):
         """A flat map of numbers: timing percentiles (ms), counters, memory (MB)."""
         out = {"cycles": self.cycles, "hal_errors": self.hal_errors, **self.driver.counters()}
-        out["internal_errors"] += self.internal_errors  # the driver's and the loop's own
+        out["internal_errors"] += self.errors.count  # the driver's and the loop's own
         if self.rate is not None:
             out.update(overruns=self.rate.overruns, late_cycles=self.rate.late_cycles)
         for stage, values in self.timings.items():

@@ -146,7 +146,7 @@ def summary(log, settings, driver, steps, info):
             print("note: distance correction is on but the log records no calibration and no --calibration was "
                   "given: distances stay uncorrected", file=info)
     if c["internal_errors"]:
-        print(f"warning: {c['internal_errors']} internal errors caught (a bug; first: {driver.last_internal_error})",
+        print(f"warning: {c['internal_errors']} internal errors caught (a bug; latest: {driver.errors.last})",
               file=info)
     pos, ang = pose_errors(steps)
     if len(pos):

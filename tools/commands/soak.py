@@ -178,7 +178,7 @@ class Soak:
                 "crash_messages": self.crash_messages[:5], "faults": self.log.counts(),
                 "faults_total": len(self.log.events), "worst_recovery_s": worst, "not_recovered": never,
                 "bad_records": stats["bad_records"], "hal_errors": stats["hal_errors"],
-                "internal_errors": stats["internal_errors"], "internal_error": self.runtime.last_internal_error or self.runtime.driver.last_internal_error,
+                "internal_errors": stats["internal_errors"], "internal_error": self.runtime.errors.last or self.runtime.driver.errors.last,
                 "rejected_observations": stats.get("rejected_observations", 0),
                 "unusable_distances": stats.get("unusable_distances", 0),
                 "telemetry_sent": stats.get("telemetry_sent", 0),
