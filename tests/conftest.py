@@ -41,8 +41,9 @@ def calibration():
 
 
 def record_run(argv, cycles, log):
-    """`legged-mcl run ARGV --record LOG --fast --telemetry none` for `cycles` cycles:
-    (the closed runtime, its stats); runtime.estimates holds its per-frame estimates."""
+    """`legged-mcl run ARGV --record LOG --fast --telemetry none` for `cycles` cycles,
+    on a fake clock: (the closed runtime, its stats); runtime.estimates holds its
+    per-frame estimates."""
     import argparse
 
     from onboard.runtime.launcher import add_arguments, build, parse_launch
@@ -50,6 +51,8 @@ def record_run(argv, cycles, log):
     p = argparse.ArgumentParser()
     add_arguments(p)
     runtime, _ = build(parse_launch([*argv, "--record", str(log), "--fast", "--telemetry", "none"]))
+    clock = FakeClock()  # deterministic: --fast's virtual clock lets the machine's load into the head's pan
+    runtime.clock, runtime.sleep, runtime._t0 = clock, clock.sleep, clock()
     runtime.estimates = []
     stats = runtime.run(cycles=cycles)
     runtime.backend.close()

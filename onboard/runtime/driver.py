@@ -71,13 +71,17 @@ class Driver:
         self.vision_seconds = 0.0  # spent in vision, in total (the loop times its stages)
         self.last_bad = None  # why the latest bad record was bad (one line)
         self.errors = LastResort()  # bugs caught by feed_safely
+        self.last_valid = False  # whether the latest record fed passed validation (the recorder need not check it again)
         self._index = 1  # records seen (validate_record's index: the header is 0, and never fed)
 
     # -- one record -----------------------------------------------------------------
     def feed(self, rec):
-        """One record; returns a Step for a sensor record, None otherwise."""
+        """One record; returns a Step for a sensor record, None otherwise.
+        `last_valid` says afterwards whether it passed validation."""
+        self.last_valid = False
         try:
             validate_record(rec, self._index)
+            self.last_valid = True
             kind = rec["type"]
             if kind in (R.ODOMETRY, R.LANDMARKS, R.FRAME, R.SCAN) and self.safety is not None and self.safety.paused:
                 self.paused_records += 1  # fallen or lifted: what it senses now is not where it is

@@ -102,7 +102,7 @@ class Runtime:
         vision_before = self.driver.vision_seconds
         for rec in records:
             s = self.driver.feed_safely(rec)  # a bug in our code is the driver's last resort's
-            fed.append((rec, s))
+            fed.append((rec, s, self.driver.last_valid))
             step = s or step
             if s is not None and self.estimates is not None:
                 self.estimates.append((s.t, s.estimate.x, s.estimate.y, s.estimate.theta))
@@ -152,11 +152,11 @@ class Runtime:
         controls, self._control_records = self._control_records, []
         if self.recorder is None:
             return
-        for rec, step in fed:
+        for rec, step, valid in fed:
             if not (isinstance(rec, dict) and rec.get("type") in R.OUTPUT_RECORDS):
-                self.recorder.put(rec)
+                self.recorder.put(rec, validated=valid)  # the driver checked it: the writer need not again
             if step is not None:
-                self.recorder.put(estimate_record(step))
+                self.recorder.put(estimate_record(step), validated=True)
         for rec in controls:
             self.recorder.put(rec)
         if stats is not None:  # the loop's own timing, for viewers and plots of the log

@@ -36,13 +36,14 @@ class Recorder:
     def written(self):
         return self.writer.records
 
-    def put(self, record):
-        """Queue one record; never blocks. Returns False when it had to be dropped."""
+    def put(self, record, validated=False):
+        """Queue one record; never blocks. Returns False when it had to be dropped.
+        `validated`: the caller already checked it (validate_record), not checked again."""
         if self.error is not None:
             self.dropped += 1
             return False
         try:
-            self._q.put_nowait(record)
+            self._q.put_nowait((record, validated))
             return True
         except queue.Full:
             self.dropped += 1
@@ -59,8 +60,10 @@ class Recorder:
                 return
             try:
                 if rec is not None and self.error is None:
+                    rec, validated = rec
                     try:
-                        validate_record(rec, 1)
+                        if not validated:
+                            validate_record(rec, 1)
                         last_t = rec["t"]
                     except LogError as e:  # bad data is evidence: kept, as a record readers skip
                         rec = {"type": "invalid", "t": last_t, "reason": str(e)}

@@ -106,9 +106,9 @@ class Soak:
         rt = self.runtime
         original_put = rt.recorder.put
 
-        def counting_put(rec):
+        def counting_put(rec, validated=False):
             self.handed += 1
-            return original_put(rec)
+            return original_put(rec, validated)
 
         rt.recorder.put = counting_put
         start = time.perf_counter()

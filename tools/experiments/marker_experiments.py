@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hal.sim.corridor_sim import CorridorSimConfig, simulate_corridor
+from onboard.runtime.driver import Driver
 from onboard.angles import wrap_angle
 from onboard.laser.occupancy_map import load_map
 from onboard.filter.particle_filter import log_mean_exp, low_variance_resample
@@ -78,16 +79,16 @@ def _records(setup, path, seed, false_reflections=None):
 
 
 def _track(loc, records):
-    """Feed a drive to the localizer; per update: (position error m, heading error rad,
-    particles, reflector beams used)."""
+    """Feed a drive to the localizer through the runtime's driver, as on the robot;
+    per update: (position error m, heading error rad, particles, reflector beams used)."""
     out, updated, refl = [], False, 0
+    driver = Driver(loc)
     for rec in records:
         kind = rec["type"]
-        if kind == "odometry":
-            loc.odometry(rec["t"], rec["dx"], rec["dy"], rec["dtheta"])
-        elif kind == "scan":
-            before = loc.updates
-            e = loc.scan(rec)
+        before = loc.updates
+        step = driver.feed_safely(rec)
+        if step is not None:
+            e = step.estimate
             updated = loc.updates > before
             refl = _reflector_beams(rec, loc.cfg.model)
         elif kind == "truth" and updated:
