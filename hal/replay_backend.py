@@ -15,9 +15,8 @@ import time
 from hal.base import Backend
 from onboard.errors import HalError, LogError
 from onboard.logs.log_format import read_log
+from onboard.logs.records import SENSOR_RECORDS
 
-
-SENSOR_RECORDS = ("landmarks", "frame", "scan")  # one camera frame or scan per poll: any of them ends a poll
 
 
 class ReplayBackend(Backend):
@@ -72,7 +71,7 @@ class ReplayBackend(Backend):
         else:
             for rec in iter(self._next, None):
                 out.append(rec)
-                if rec["type"] in SENSOR_RECORDS:
+                if rec["type"] in SENSOR_RECORDS:  # one camera frame or scan per poll
                     break
         self.delivered += len(out)
         return out

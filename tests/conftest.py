@@ -44,12 +44,9 @@ def record_run(argv, cycles, log):
     """`legged-mcl run ARGV --record LOG --fast --telemetry none` for `cycles` cycles,
     on a fake clock: (the closed runtime, its stats); runtime.estimates holds its
     per-frame estimates."""
-    import argparse
 
-    from onboard.runtime.launcher import add_arguments, build, parse_launch
+    from onboard.runtime.launcher import build, parse_launch
 
-    p = argparse.ArgumentParser()
-    add_arguments(p)
     runtime, _ = build(parse_launch([*argv, "--record", str(log), "--fast", "--telemetry", "none"]))
     clock = FakeClock()  # deterministic: --fast's virtual clock lets the machine's load into the head's pan
     runtime.clock, runtime.sleep, runtime._t0 = clock, clock.sleep, clock()
@@ -62,12 +59,9 @@ def record_run(argv, cycles, log):
 
 def replay_estimates(log):
     """The per-frame estimates of `replay://LOG` through the runtime, to its end."""
-    import argparse
 
-    from onboard.runtime.launcher import add_arguments, build, parse_launch
+    from onboard.runtime.launcher import build, parse_launch
 
-    p = argparse.ArgumentParser()
-    add_arguments(p)
     replay, _ = build(parse_launch(["--hal", f"replay://{log}", "--fast", "--telemetry", "none"]))
     replay.estimates = []
     replay.run()

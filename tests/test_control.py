@@ -1,7 +1,6 @@
 """Issue 9: the control channel is closed by default and, when open, answers
 only CURVE clients whose keys the robot lists."""
 
-import argparse
 import threading
 import time
 
@@ -11,7 +10,7 @@ import zmq
 
 from onboard.runtime.control import request
 from onboard.errors import ConfigError
-from onboard.runtime.launcher import add_arguments, build, parse_launch
+from onboard.runtime.launcher import build, parse_launch
 from tools.cli import main
 
 
@@ -36,8 +35,6 @@ def _config(tmp_path, keys, endpoint="tcp://127.0.0.1:*"):
 @pytest.fixture
 def robot(tmp_path, keys):
     """A runtime with the control channel open, looping in a thread."""
-    p = argparse.ArgumentParser()
-    add_arguments(p)
     rt, _ = build(parse_launch(["--config", str(_config(tmp_path, keys)), "--hal", "sim://?seed=2",
                                 "--telemetry", "none", "--fast"]))
     loop = threading.Thread(target=rt.run, daemon=True)
@@ -52,8 +49,6 @@ def robot(tmp_path, keys):
 
 
 def test_closed_by_default():
-    p = argparse.ArgumentParser()
-    add_arguments(p)
     rt, _ = build(parse_launch(["--hal", "sim://?seed=1", "--telemetry", "none"]))
     assert rt.control is None and rt.cfg.control == ""
     rt.backend.close()

@@ -5,7 +5,6 @@ its sim:// backend, the runtime localizing by laser, and the experiments' report
 import json
 import math
 from conftest import driver_of
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -3,7 +3,6 @@ replayed off-board through every tool path (the runtime's replay://, `legged-mcl
 replay`, `replay --verify`, and the timeline that `view`, `export` and `plot`
 draw from), gives the robot's estimates at every frame, bit for bit."""
 
-import dataclasses
 import json
 import threading
 import time

@@ -24,7 +24,7 @@ ONBOARD_LAYERS = {
     "vision": {"landmarks", "logs"},
     "laser": {"filter", "logs"},
     "behaviour": set(),
-    "runtime": {"filter", "logs", "landmarks", "vision", "laser", "behaviour", "data"},
+    "runtime": {"filter", "logs", "landmarks", "vision", "laser", "behaviour"},
 }
 SIMULATORS = ("hal.sim",)
 

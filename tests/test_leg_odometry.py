@@ -1,7 +1,6 @@
 """Odometry from leg joint angles: kinematics, the rigid fit, and against the
 simulator's trot (whose joint angles follow what its legs do)."""
 
-import argparse
 import math
 
 import numpy as np
@@ -62,14 +61,12 @@ def test_joint_odometry_drift_against_truth_is_the_slip(field):
 
 
 def test_runtime_localizes_on_leg_odometry(field, calibration, tmp_path):
-    from onboard.runtime.launcher import add_arguments, build, parse_launch
+    from onboard.runtime.launcher import build, parse_launch
 
     cal = tmp_path / "cal.toml"
     cal.write_text(calibration.to_toml())
     robot = tmp_path / "robot.toml"
     robot.write_text('[runtime]\nodometry = "legs"\n')
-    p = argparse.ArgumentParser()
-    add_arguments(p)
     runtime, _ = build(parse_launch(["--config", str(robot), "--hal", "sim://?seed=6", "--task", "figure-8",
                                      "--telemetry", "none", "--calibration", str(cal), "--fast"]))
     errors = []

@@ -1,6 +1,5 @@
 """The on-board loop: pacing, overruns, robustness, recording and hardware-in-loop replay."""
 
-import argparse
 import os
 import signal
 import threading
@@ -16,7 +15,7 @@ from onboard.landmarks.distance_correction import IDENTITY
 from onboard.behaviour.behaviour import BehaviourConfig
 from onboard.errors import HalError
 from onboard.runtime.fixed_rate import FixedRate
-from onboard.runtime.launcher import add_arguments, build, parse_launch
+from onboard.runtime.launcher import build, parse_launch
 from onboard.landmarks.localizer import Localizer
 from onboard.logs.log_format import read_log
 from onboard.runtime.recorder import Recorder
@@ -112,8 +111,6 @@ def test_bad_sensor_data_is_counted_never_fatal(field):
 
 def test_record_then_replay_gives_identical_estimates(field, tmp_path):
     log = tmp_path / "run.log"
-    args = argparse.ArgumentParser()
-    add_arguments(args)
     live, _ = build(parse_launch(["--hal", "sim://?seed=11&scenario=figure-8&disturbance=kidnap&every=5",
                                      "--telemetry", "none", "--record", str(log), "--seed", "4"]))
     assert live.cfg.task == "figure-8"  # from the URL's scenario
@@ -171,8 +168,6 @@ def test_recorder_drops_rather_than_blocks(tmp_path):
 
 def test_sigterm_stops_the_loop_and_flushes_the_recording(field, tmp_path):
     log = tmp_path / "run.log"
-    args = argparse.ArgumentParser()
-    add_arguments(args)
     runtime, _ = build(parse_launch(["--hal", "sim://?seed=1", "--telemetry", "none", "--record", str(log)]))
     clock = FakeClock()
     runtime.clock, runtime.sleep = clock, clock.sleep

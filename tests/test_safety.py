@@ -2,7 +2,6 @@
 accelerometer and foot loads, the vision cue, and what the runtime does about
 them, in the simulator."""
 
-import argparse
 import dataclasses
 import math
 
@@ -75,7 +74,7 @@ def test_vision_cue_when_a_confident_estimate_is_contradicted():
 
 def _run(disturbance, safety, seed, cycles=1200):
     from onboard.landmarks.field import load_field
-    from onboard.runtime.launcher import add_arguments, build, parse_launch
+    from onboard.runtime.launcher import build, parse_launch
     from tools.experiments.sim_calibration import simulated_calibration
 
     import tempfile

@@ -13,7 +13,6 @@ from onboard.laser.distance_transform import distance_transform
 from onboard.errors import ConfigError
 from onboard.laser.occupancy_map import load_map, read_pgm
 from onboard.laser.scan_model import ScanModelConfig, scan_log_likelihood, select_beams
-from pathlib import Path
 
 CORRIDOR = shipped_path("maps", "corridor.yaml")
 

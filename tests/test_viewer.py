@@ -1,7 +1,6 @@
 """Issue 8: the viewer (its API, and the page in headless Chromium), MCAP export
 read back with the mcap reader, and the plot command."""
 
-import argparse
 import json
 import threading
 import time
@@ -13,7 +12,7 @@ import pytest
 
 from conftest import record_run
 from onboard.resources import shipped_path
-from onboard.runtime.launcher import add_arguments, build, parse_launch
+from onboard.runtime.launcher import build, parse_launch
 from onboard.logs.log_format import read_log
 from tools.viewer.timeline import log_timeline
 from tools.viewer.view_cmd import open_source, serve
@@ -175,8 +174,6 @@ def test_the_page_keeps_up_with_a_live_robot():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    p = argparse.ArgumentParser()
-    add_arguments(p)
     runtime, _ = build(parse_launch(["--hal", "sim://?seed=4&scenario=figure-8", "--telemetry",
                                      f"tcp://127.0.0.1:{port}"]))
     loop = threading.Thread(target=runtime.run, kwargs={"cycles": 240}, daemon=True)  # 8 s

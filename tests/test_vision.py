@@ -166,7 +166,6 @@ def test_colour_table_file(tmp_path):
 
 
 def test_shipped_table_is_the_simulators():
-    from pathlib import Path
 
     shipped = load_colour_table(SIM_COLOUR_TABLE)
     table = sim_colour_table()

@@ -7,7 +7,6 @@ one from the same keys (used for fields inlined in a log header).
 """
 
 from dataclasses import dataclass, field as dc_field
-from pathlib import Path
 
 import numpy as np
 

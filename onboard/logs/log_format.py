@@ -47,38 +47,48 @@ class LogWriter:
         self.close()
 
 
-def _num(rec, key, where, optional=False):
+class _Invalid(Exception):
+    """What is wrong with a record, relative to it; validate_record adds where it is.
+    (The location is formatted only for a bad record: the loop validates every one.)"""
+
+
+def _num(rec, key, optional=False):
     v = rec.get(key)
     if v is None and optional:
         return None
     if key not in rec:
-        raise LogError(f"{where}: missing field '{key}'")
+        raise _Invalid(f"missing field '{key}'")
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise LogError(f"{where}: field '{key}' must be a number, got {type(v).__name__}")
+        raise _Invalid(f"field '{key}' must be a number, got {type(v).__name__}")
     if not math.isfinite(v):
-        raise LogError(f"{where}: field '{key}' is not finite ({v})")
+        raise _Invalid(f"field '{key}' is not finite ({v})")
     return v
 
 
-def _check_observations(rec, where):
+def _check_observations(rec):
     obs = rec.get("observations")
     if not isinstance(obs, list):
-        raise LogError(f"{where}: field 'observations' must be a list")
+        raise _Invalid("field 'observations' must be a list")
     for k, o in enumerate(obs):
-        ow = f"{where}: observations[{k}]"
-        if not isinstance(o, dict):
-            raise LogError(f"{ow}: must be a map")
-        lid = o.get("landmark")
-        if not is_landmark_id(lid):
-            raise LogError(f"{ow}: field 'landmark' must be a landmark id (string or integer)")
-        _num(o, "bearing", ow)
-        d = _num(o, "distance", ow, optional=True)
-        if d is not None and d < 0:
-            raise LogError(f"{ow}: field 'distance' is negative ({d})")
-        if "confidence" in o:
-            c = _num(o, "confidence", ow)
-            if not 0 <= c <= 1:
-                raise LogError(f"{ow}: field 'confidence' must be in [0, 1], got {c}")
+        try:
+            _check_observation(o)
+        except _Invalid as e:
+            raise _Invalid(f"observations[{k}]: {e}") from None
+
+
+def _check_observation(o):
+    if not isinstance(o, dict):
+        raise _Invalid("must be a map")
+    if not is_landmark_id(o.get("landmark")):
+        raise _Invalid("field 'landmark' must be a landmark id (string or integer)")
+    _num(o, "bearing")
+    d = _num(o, "distance", optional=True)
+    if d is not None and d < 0:
+        raise _Invalid(f"field 'distance' is negative ({d})")
+    if "confidence" in o:
+        c = _num(o, "confidence")
+        if not 0 <= c <= 1:
+            raise _Invalid(f"field 'confidence' must be in [0, 1], got {c}")
 
 
 _REQUIRED = {
@@ -88,62 +98,71 @@ _REQUIRED = {
 
 
 def validate_record(rec, index):
-    """Check one record; raise LogError naming it. Returns the record."""
-    where = f"record {index}"
+    """Check one record; raise LogError naming it (index, type, time) and the field. Returns the record."""
     if not isinstance(rec, dict):
-        raise LogError(f"{where}: not a map (got {type(rec).__name__})")
+        raise LogError(f"record {index}: not a map (got {type(rec).__name__})")
     kind = rec.get("type")
     if not isinstance(kind, str):
-        raise LogError(f"{where}: missing or non-string 'type'")
-    shown = kind if kind.isprintable() else repr(kind)  # errors stay one line, whatever the type says
-    where = f"record {index} ({shown})"
-    t = _num(rec, "t", where)
-    where = f"record {index} ({shown}, t={t:.3f})"
+        raise LogError(f"record {index}: missing or non-string 'type'")
+    try:
+        _check(rec, kind, index)
+    except _Invalid as e:
+        shown = kind if kind.isprintable() else repr(kind)  # errors stay one line, whatever the type says
+        t = rec.get("t")
+        at = f", t={t:.3f}" if isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t) else ""
+        raise LogError(f"record {index} ({shown}{at}): {e}") from None
+    return rec
+
+
+def _check(rec, kind, index):
+    _num(rec, "t")
     if index == 0 and kind != "header":
-        raise LogError(f"{where}: the first record must be the header")
+        raise _Invalid("the first record must be the header")
     if kind == "header":
         if index != 0:
-            raise LogError(f"{where}: a header may only come first")
+            raise _Invalid("a header may only come first")
         if rec.get("version") != LOG_VERSION:
-            raise LogError(f"{where}: unsupported log version {rec.get('version')!r} (this reader reads {LOG_VERSION})")
+            raise _Invalid(f"unsupported log version {rec.get('version')!r} (this reader reads {LOG_VERSION})")
         if not isinstance(rec.get("field"), (str, dict)) and not isinstance(rec.get("map"), str):
-            raise LogError(f"{where}: field 'field' must be a field name or an inline field table "
+            raise _Invalid("field 'field' must be a field name or an inline field table "
                            "(or 'map' a map YAML path, for a laser robot)")
     elif kind == "landmarks":
-        _check_observations(rec, where)
+        _check_observations(rec)
     elif kind == "frame":
         for key in ("width", "height"):
-            v = _num(rec, key, where)
+            v = _num(rec, key)
             if not (isinstance(v, int) and v > 0):
-                raise LogError(f"{where}: field '{key}' must be a positive integer")
+                raise _Invalid(f"field '{key}' must be a positive integer")
         if not isinstance(rec.get("data"), (bytes, bytearray)):
-            raise LogError(f"{where}: field 'data' must be raw bytes (msgpack bin)")
+            raise _Invalid("field 'data' must be raw bytes (msgpack bin)")
         if len(rec["data"]) != rec["width"] * rec["height"] * 3:
-            raise LogError(f"{where}: field 'data' has {len(rec['data'])} bytes, "
+            raise _Invalid(f"field 'data' has {len(rec['data'])} bytes, "
                            f"{rec['width']}x{rec['height']} YCbCr needs {rec['width'] * rec['height'] * 3}")
     elif kind == "scan":
         for key in ("angle_min", "angle_increment"):
-            _num(rec, key, where)
+            _num(rec, key)
         ranges, reflector = rec.get("ranges"), rec.get("reflector")
         if not isinstance(ranges, list) or not isinstance(reflector, list):
-            raise LogError(f"{where}: fields 'ranges' and 'reflector' must be lists")
+            raise _Invalid("fields 'ranges' and 'reflector' must be lists")
         if len(ranges) != len(reflector):
-            raise LogError(f"{where}: {len(ranges)} ranges but {len(reflector)} reflector flags")
+            raise _Invalid(f"{len(ranges)} ranges but {len(reflector)} reflector flags")
         for i, r in enumerate(ranges):
             if isinstance(r, bool) or not isinstance(r, (int, float)) or not r >= 0:
-                raise LogError(f"{where}: ranges[{i}] must be a number >= 0 (m), got {r!r}")
+                raise _Invalid(f"ranges[{i}] must be a number >= 0 (m), got {r!r}")
     elif kind == "stats":
         if not isinstance(rec.get("stats"), dict):
-            raise LogError(f"{where}: field 'stats' must be a map")
+            raise _Invalid("field 'stats' must be a map")
     elif kind == "joints":
         joints = rec.get("joints")
         if not isinstance(joints, dict):
-            raise LogError(f"{where}: field 'joints' must be a map of joint name to angle")
+            raise _Invalid("field 'joints' must be a map of joint name to angle")
         for name in joints:
-            _num(joints, name, f"{where}: joints")
+            try:
+                _num(joints, name)
+            except _Invalid as e:
+                raise _Invalid(f"joints: {e}") from None
     for key in _REQUIRED.get(kind, ()):
-        _num(rec, key, where)
-    return rec
+        _num(rec, key)
 
 
 def read_log(path):

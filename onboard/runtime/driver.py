@@ -26,7 +26,7 @@ traceback for the log and telemetry, and the records after it go on.
 import math
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from onboard.errors import ConfigError, LogError
 from onboard.logs import records as R
@@ -69,7 +69,6 @@ class Driver:
         self.bad_records = 0
         self.paused_records = 0  # sensor and odometry records not used while fallen or lifted
         self.vision_seconds = 0.0  # spent in vision, in total (the loop times its stages)
-        self.last_bad = None  # why the latest bad record was bad (one line)
         self.errors = LastResort()  # bugs caught by feed_safely
         self.last_valid = False  # whether the latest record fed passed validation (the recorder need not check it again)
         self._index = 1  # records seen (validate_record's index: the header is 0, and never fed)
@@ -102,9 +101,8 @@ class Driver:
             elif kind == R.CONTROL:
                 self.control(rec)
             # other records (header copies, disturbances, stats, estimates...) are not the filter's
-        except (LogError, FrameError, ConfigError) as e:
+        except (LogError, FrameError, ConfigError):
             self.bad_records += 1
-            self.last_bad = str(e)
         finally:
             self._index += 1
         return None
@@ -150,9 +148,8 @@ class Driver:
     def feed_safely(self, rec):
         """`feed` behind the last resort: a bug in our code (any exception `feed`
         does not document) must not stop the robot, nor a replay of its log.
-        It is counted in `internal_errors`; the first time each one is seen
-        (by kind and place, up to ERRORS_KEPT) its traceback is queued in
-        `new_errors` for the caller to write out."""
+        `errors` (a LastResort) counts it and keeps its traceback the first
+        time that kind is seen, for the caller to write out."""
         try:
             return self.feed(rec)
         except Exception as e:
@@ -252,7 +249,7 @@ def replay(driver, records):
         step = driver.feed_safely(rec)
         if pending is not None:
             if isinstance(rec, dict) and rec.get("type") == R.TRUTH and rec.get("t") == pending[1].t:
-                pending = (pending[0], _with_truth(pending[1], driver.truth))
+                pending = (pending[0], replace(pending[1], truth=driver.truth))
             yield pending
             pending = None
         if step is not None:
@@ -261,12 +258,6 @@ def replay(driver, records):
             yield rec, None
     if pending is not None:
         yield pending
-
-
-def _with_truth(step, truth):
-    from dataclasses import replace
-
-    return replace(step, truth=truth)
 
 
 def sensor_steps(driver, records):

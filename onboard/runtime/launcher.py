@@ -16,14 +16,12 @@ scan and patrol.
 import dataclasses
 import json
 import math
-import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hal.combined import CombinedBackend
 from hal.registry import open_backend
-from onboard import __version__
 from onboard.errors import ConfigError, LeggedMclError
 from onboard.landmarks.distance_correction import DistanceCorrection, load_calibration
 from onboard.landmarks.field import load_field
@@ -156,6 +154,9 @@ def _settings(launch, robot, rt, backend, field):
     world = {"map": launch.map, "map_sha256": None} if launch.map else world_of_header(header, default_field=field)
     if world.get("map"):  # recorded so that a replay from elsewhere finds it, and knows if it changed
         world.update(map=portable("maps", world["map"]), map_sha256=map_digest(world["map"]))
+        rate = header.get("rate")
+        if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0:  # the sim's scan rate
+            rt = dataclasses.replace(rt, rate=float(rate))
     if calibration is None:
         calibration = load_calibration(rt.calibration or None)
     table = Path(rt.colour_table) if rt.colour_table else SIM_COLOUR_TABLE
@@ -176,9 +177,6 @@ def _runtime(launch, s, rt, backend, opened):
     if s.kind == "laser":
         if rt.task not in MAP_TASKS:
             raise LeggedMclError(f"task '{rt.task}' needs a field; in a map the tasks are {', '.join(MAP_TASKS)}")
-        rate = backend.header.get("rate")
-        if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0:  # the scan rate of the sim or log
-            rt = dataclasses.replace(rt, rate=float(rate))
     else:
         f = s.robot.filter
         if f.distance_updates and f.distance_correction and s.calibration.is_identity:
@@ -186,8 +184,7 @@ def _runtime(launch, s, rt, backend, opened):
                             "than bearings alone; fit one with `legged-mcl calib` and set [runtime] calibration")
     driver = build_driver(s)
     settings = settings_header(s)
-    static = {**settings, "runtime": dataclasses.asdict(rt), "version": __version__}
-    static.pop("colour_table", None)  # telemetry carries numbers and names, not files
+    static = {k: v for k, v in settings.items() if k != "colour_table"}  # telemetry carries numbers and names, not files
     rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": backend.header.get("source", "robot"),
                   "hal": rt.hal, **settings,
                   **{k: v for k, v in backend.header.items() if k in COPIED_HEADER_KEYS}}

@@ -108,8 +108,7 @@ class Runtime:
                 self.estimates.append((s.t, s.estimate.x, s.estimate.y, s.estimate.theta))
         marks.append(marks[-1] + self.driver.vision_seconds - vision_before)  # vision ran inside the driver
         marks.append(time.perf_counter())
-        for line, text in self.driver.errors.take():
-            self._report_error("filter", line, text)
+        self._report_errors("filter", self.driver.errors)
 
         now = self.clock() - self._t0
         try:
@@ -120,8 +119,7 @@ class Runtime:
         except Exception as e:  # a bug in our code: the last resort
             command = (0.0, 0.0, 0.0)  # no trustworthy command: stand
             self.errors.caught(e)
-            for line, text in self.errors.take():
-                self._report_error("behaviour", line, text)
+            self._report_errors("behaviour", self.errors)
         self.backend.walk(*command)
         self.backend.head(self.head.pan(now))
         marks.append(time.perf_counter())
@@ -162,17 +160,19 @@ class Runtime:
         if stats is not None:  # the loop's own timing, for viewers and plots of the log
             self.recorder.put({"type": R.STATS, "t": self.sensor_t, "stats": stats})
 
-    def _report_error(self, stage, line, text):
-        """An internal error's traceback, once: an `error` record in the log, the
-        `error` telemetry topic, and stderr."""
-        if self.recorder is not None:
-            self.recorder.put({"type": R.ERROR, "t": self.sensor_t, "stage": stage, "error": line, "traceback": text})
-        if self.telemetry is not None:
-            try:
-                self.telemetry.publish("error", {"stage": stage, "error": line, "traceback": text}, self.sensor_t)
-            except Exception:
-                self.telemetry_errors += 1
-        print(f"onboard: internal error in {stage} (the loop goes on): {line}", file=sys.stderr)
+    def _report_errors(self, stage, errors):
+        """The tracebacks a LastResort has not written out yet, each once: an `error`
+        record in the log, the `error` telemetry topic, and stderr."""
+        for line, text in errors.take():
+            error = {"stage": stage, "error": line, "traceback": text}
+            if self.recorder is not None:
+                self.recorder.put({"type": R.ERROR, "t": self.sensor_t, **error})
+            if self.telemetry is not None:
+                try:
+                    self.telemetry.publish("error", error, self.sensor_t)
+                except Exception:
+                    self.telemetry_errors += 1
+            print(f"onboard: internal error in {stage} (the loop goes on): {line}", file=sys.stderr)
 
     def _command(self, req):
         """One control-channel request (onboard.runtime.control); raises ValueError (or a LeggedMclError) for a bad one."""

@@ -16,7 +16,7 @@ from onboard.errors import ConfigError, LeggedMclError, LogError
 from onboard.landmarks.config import apply_condition
 from onboard.landmarks.distance_correction import IDENTITY, DistanceCorrection, calibration_from_dict
 from onboard.landmarks.field import Field, field_from_dict, load_field
-from onboard.runtime.config import RobotConfig
+from onboard.runtime.config import ODOMETRY_SOURCES, RobotConfig
 from onboard.tomlconf import from_table
 
 
@@ -89,7 +89,7 @@ def _legacy_robot(header):
                            ("legs", "legs", LegGeometry)):
         if isinstance(header.get(key), dict):
             changes[name] = from_table(cls, header[key], key)
-    if header.get("odometry") in ("walk-engine", "legs"):
+    if header.get("odometry") in ODOMETRY_SOURCES:
         changes["runtime"] = dataclasses.replace(robot.runtime, odometry=header["odometry"])
     return dataclasses.replace(robot, **changes)
 

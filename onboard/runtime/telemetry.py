@@ -17,7 +17,7 @@ from onboard.errors import ConfigError
 from onboard.safe_msgpack import unpack
 
 SCHEMA_VERSION = 1
-TOPICS = ("pose", "particles", "observations", "stats", "static", "truth")  # and "thumbnail" when vision runs; truth when known
+TOPICS = ("pose", "particles", "observations", "stats", "static", "truth")  # and "thumbnail" when vision runs; truth when known; "error" once per bug
 
 
 class Telemetry:

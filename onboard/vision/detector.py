@@ -22,7 +22,6 @@ horizon.
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
