@@ -6,15 +6,16 @@ base (the recorded `t`s). `speed=0` (default) delivers one camera frame per
 record), as
 fast as the loop runs; `speed=1` delivers the records whose recorded time has
 come on the wall clock (x speed). Commands are ignored: a log cannot be
-steered. A bad or truncated record ends the replay at that record; the
-records before it are delivered and `warning` says what happened, once.
+steered. Every complete valid record is delivered (onboard.logs.log_format.LogReader:
+bad records skipped and counted, a cut ends it); once finished, `warning`
+says what was damaged, for the loop to print once.
 """
 
 import time
 
 from hal.base import Backend
-from onboard.errors import HalError, LogError
-from onboard.logs.log_format import read_log
+from onboard.errors import HalError
+from onboard.logs.log_format import LogReader
 from onboard.logs.records import SENSOR_RECORDS
 
 
@@ -23,11 +24,9 @@ class ReplayBackend(Backend):
     replays_a_log = True
     def __init__(self, path, speed=0.0, clock=time.monotonic):
         self.path, self.speed, self.clock = path, speed, clock
-        self._records = read_log(path)
-        try:
-            self.header = next(self._records)  # the header is validated first: a bad file fails here
-        except StopIteration:
-            raise LogError(f"{path}: empty log (no header)") from None
+        self._log = LogReader(path)  # the header is validated first: a bad file fails here
+        self._records = iter(self._log)
+        self.header = self._log.header
         self._pending = None  # a record read ahead but not yet due
         self._start = None
         self.delivered = 0
@@ -51,9 +50,7 @@ class ReplayBackend(Backend):
             return next(self._records)
         except StopIteration:
             self.finished = True
-        except LogError as e:
-            self.finished = True
-            self.warning = f"replay stopped: {e}"
+            self.warning = self._log.damage and f"{self.path}: {self._log.damage}"
         return None
 
     def poll(self):
@@ -77,4 +74,5 @@ class ReplayBackend(Backend):
         return out
 
     def status(self):
-        return {"replayed_records": self.delivered, "replay_finished": int(self.finished)}
+        return {"replayed_records": self.delivered, "replay_finished": int(self.finished),
+                "replay_skipped": self._log.skipped}

@@ -13,14 +13,16 @@ import typing
 from pathlib import Path
 
 from onboard.errors import ConfigError
+from onboard.safe_files import read_regular
+
+MAX_TOML_BYTES = 1024 * 1024  # a robot, field or calibration file is a few kB
 
 
 def read_toml(path) -> dict:
     """Parse a TOML file; raise ConfigError (one line) on a missing file or bad syntax."""
     path = Path(path)
     try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
+        return tomllib.loads(read_regular(path, MAX_TOML_BYTES, text=True))
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
     except IsADirectoryError:

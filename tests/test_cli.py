@@ -92,15 +92,24 @@ def test_bad_log_one_line_error_keeps_estimates(sim_log, tmp_path, capsys, damag
         recs[0]["field"] = "atlantis"
         _write(bad, recs)
     out = tmp_path / "est.jsonl"
-    assert main(["replay", str(bad), "--out", str(out)]) == 2
+    out.write_text("a user's file\n")
+    if damage == "unknown-field":  # no usable header: an error, and the existing output untouched
+        assert main(["replay", str(bad), "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
+        assert out.read_text() == "a user's file\n"
+        return
+    # damage after the header: every complete valid record used, one warning line, exit 0
+    assert main(["replay", str(bad), "--out", str(out)]) == 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
-    kept = out.read_text().splitlines() if out.exists() else []
-    if damage == "unknown-field":
-        assert kept == []
-    else:
-        assert len(kept) > 100 and all(json.loads(x) for x in kept)
-        assert "estimates before it were written" in err[0]
+    assert len(err) == 1 and err[0].startswith("warning: ") and message in err[0] and "Traceback" not in err[0]
+    kept = out.read_text().splitlines()
+    frames = sum(r["type"] == "landmarks" for r in recs)
+    if damage == "truncate":
+        assert 100 < len(kept) < frames
+    else:  # one bad record skipped: every frame still there
+        assert len(kept) == frames and "1 bad record(s) skipped" in err[0]
+    assert all(json.loads(x) for x in kept)
 
 
 def test_unknown_landmark_ids_are_counted_not_fatal(sim_log, tmp_path, capsys):

@@ -52,7 +52,7 @@ def test_round_trip(tmp_path):
         ({"type": "scan", "t": 1.0, "angle_min": 0, "angle_increment": 0.1, "ranges": [1.0], "reflector": []},
          "1 ranges but 0 reflector flags"),
         ({"type": "scan", "t": 1.0, "angle_min": 0, "angle_increment": 0.1, "ranges": [-1.0], "reflector": [0]},
-         "ranges[0] must be a number >= 0"),
+         "ranges[0] must be a number in [0, 10000] m or inf"),
         ({"type": "scan", "t": 1.0, "angle_increment": 0.1, "ranges": [], "reflector": []}, "missing field 'angle_min'"),
         ({"type": "landmarks", "t": 1.0, "observations": [{"landmark": 3.5, "bearing": 0}]}, "observations[0]: field 'landmark' must be a landmark id"),
         ({"type": "landmarks", "t": 1.0, "observations": [{"landmark": "a", "bearing": 0, "distance": -1}]}, "'distance' is negative"),

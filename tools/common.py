@@ -1,13 +1,18 @@
 """Options shared by several subcommands, and what they resolve to."""
 
 import base64
+import contextlib
 import dataclasses
 import math
+import os
+import sys
+import tempfile
+from pathlib import Path
 
 from onboard.landmarks.config import CONDITIONS, apply_condition
 from onboard.runtime.config import load_config
 from onboard.landmarks.distance_correction import load_calibration
-from onboard.errors import ConfigError
+from onboard.errors import ConfigError, LeggedMclError
 
 
 def add_filter_options(p, seed_help="seed of the filter's random numbers", seed_default=0):
@@ -50,3 +55,34 @@ def for_json(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+@contextlib.contextmanager
+def atomic_output(path, mode="w", force=True):
+    """A file object for writing `path` that replaces it only on success: the data
+    goes to a temporary file beside it, renamed over `path` when the block ends
+    without an exception, removed otherwise. An existing file is therefore never
+    destroyed by a failed run; with `force=False` it is never replaced at all."""
+    path = Path(path)
+    if not force and path.exists():
+        raise LeggedMclError(f"{path}: exists; give --force to replace it")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent or ".")
+    except OSError as e:
+        raise LeggedMclError(f"{path}: cannot write: {e.strerror}") from None
+    try:
+        with os.fdopen(fd, mode) as f:
+            yield f
+        if not force and path.exists():
+            raise LeggedMclError(f"{path}: appeared meanwhile; give --force to replace it")
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def warn_damage(reader):
+    """The one line every command prints for a damaged log (docs/log-format.md, "Damaged logs")."""
+    if reader.damage:
+        print(f"warning: {reader.path}: {reader.damage}", file=sys.stderr)

@@ -26,6 +26,7 @@ import numpy as np
 
 from onboard.laser.distance_transform import distance_transform
 from onboard.errors import ConfigError
+from onboard.safe_files import read_regular
 from onboard.resources import resolve
 
 
@@ -109,10 +110,13 @@ class OccupancyMap:
             self.marker_distance = np.full(self.obstacle.shape, np.inf)
 
 
+MAX_YAML_BYTES = 64 * 1024  # a map YAML is a dozen lines
+
+
 def read_pgm(path):
     """A PGM image (P5 binary or P2 text, maxval <= 255) as (H, W) uint8, row 0 at the top."""
     try:
-        data = Path(path).read_bytes()
+        data = read_regular(path)
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
     except ValueError:  # e.g. a NUL in the image name
@@ -152,7 +156,7 @@ def read_pgm(path):
 def read_map_yaml(path):
     """The flat key: value YAML map_server writes, as a dict (values parsed as Python literals)."""
     try:
-        text = Path(path).read_text()
+        text = read_regular(path, MAX_YAML_BYTES, text=True)
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
     except UnicodeDecodeError:
@@ -187,7 +191,7 @@ def map_digest(yaml_path):
     h = hashlib.sha256()
     for path in (Path(yaml_path), Path(yaml_path).parent / str(meta.get("image", ""))):
         try:
-            h.update(path.read_bytes())
+            h.update(read_regular(path))
         except OSError as e:
             raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
     return h.hexdigest()

@@ -1,9 +1,11 @@
 """The log format: a stream of msgpack maps, each with a `type` and a time `t`
 (float s, one monotonic clock for all records). See docs/log-format.md.
 
-`LogWriter` appends records; `read_log` yields validated records and raises
-`LogError` naming the record (index, type, t) and field at the first bad one;
-records of unknown types are passed through unvalidated for the caller to skip.
+`LogWriter` appends records; `LogReader`, the reader every command uses, yields
+every complete valid record of a log, skipping (and counting) bad ones and
+stopping quietly at a cut; `read_log`, strict, raises `LogError` naming the
+record (index, type, t) and field at the first bad one. Records of unknown
+types are passed through unvalidated for the caller to skip.
 """
 
 import math
@@ -13,9 +15,17 @@ import msgpack
 
 from onboard.errors import LogError
 from onboard.logs.records import is_landmark_id
+from onboard.safe_files import open_regular
 
 LOG_VERSION = 1
 MAX_RECORD_BYTES = 16 * 1024 * 1024  # no single record may claim more (hostile length fields)
+# Ranges every numeric field is checked against (docs/log-format.md): beyond them a
+# number is not a reading but damage, and one would overflow or poison what uses it.
+TIME_LIMIT = 1e10  # s: |t| (a monotonic clock, or Unix time, both far below)
+ANGLE_LIMIT = 4 * math.pi  # rad: |pan|, |tilt|, |theta|, |dtheta|, |angle_min|, joint angles
+LENGTH_LIMIT = 1e4  # m: |dx|, |dy|, |x|, |y|, distances, ranges (inf stays allowed for a scan's no-return)
+READING_LIMIT = 1e4  # |value| of any other reading in a `joints` map (accelerations m/s^2, loads)
+MAX_IMAGE_SIDE = 4096  # px: a frame's width and height
 
 
 class LogWriter:
@@ -52,7 +62,8 @@ class _Invalid(Exception):
     (The location is formatted only for a bad record: the loop validates every one.)"""
 
 
-def _num(rec, key, optional=False):
+def _num(rec, key, optional=False, limit=None):
+    """rec[key] as a finite number, |value| <= limit when one is given."""
     v = rec.get(key)
     if v is None and optional:
         return None
@@ -62,6 +73,8 @@ def _num(rec, key, optional=False):
         raise _Invalid(f"field '{key}' must be a number, got {type(v).__name__}")
     if not math.isfinite(v):
         raise _Invalid(f"field '{key}' is not finite ({v})")
+    if limit is not None and not -limit <= v <= limit:
+        raise _Invalid(f"field '{key}' is out of range ({v:g}; |{key}| <= {limit:g})")
     return v
 
 
@@ -81,8 +94,8 @@ def _check_observation(o):
         raise _Invalid("must be a map")
     if not is_landmark_id(o.get("landmark")):
         raise _Invalid("field 'landmark' must be a landmark id (string or integer)")
-    _num(o, "bearing")
-    d = _num(o, "distance", optional=True)
+    _num(o, "bearing")  # finite here; the sensor model rejects one outside (-pi, pi] by itself, keeping the rest
+    d = _num(o, "distance", optional=True, limit=LENGTH_LIMIT)
     if d is not None and d < 0:
         raise _Invalid(f"field 'distance' is negative ({d})")
     if "confidence" in o:
@@ -91,9 +104,9 @@ def _check_observation(o):
             raise _Invalid(f"field 'confidence' must be in [0, 1], got {c}")
 
 
-_REQUIRED = {
-    "odometry": ("dx", "dy", "dtheta"),
-    "truth": ("x", "y", "theta"),
+_REQUIRED = {  # field -> its range
+    "odometry": {"dx": LENGTH_LIMIT, "dy": LENGTH_LIMIT, "dtheta": ANGLE_LIMIT},
+    "truth": {"x": LENGTH_LIMIT, "y": LENGTH_LIMIT, "theta": ANGLE_LIMIT},
 }
 
 
@@ -115,7 +128,7 @@ def validate_record(rec, index):
 
 
 def _check(rec, kind, index):
-    _num(rec, "t")
+    _num(rec, "t", limit=TIME_LIMIT)
     if index == 0 and kind != "header":
         raise _Invalid("the first record must be the header")
     if kind == "header":
@@ -130,9 +143,11 @@ def _check(rec, kind, index):
         _check_observations(rec)
     elif kind == "frame":
         for key in ("width", "height"):
-            v = _num(rec, key)
+            v = _num(rec, key, limit=MAX_IMAGE_SIDE)
             if not (isinstance(v, int) and v > 0):
-                raise _Invalid(f"field '{key}' must be a positive integer")
+                raise _Invalid(f"field '{key}' must be a positive integer (at most {MAX_IMAGE_SIDE})")
+        for key in ("pan", "tilt"):  # optional: a camera-only backend's frames take them from the joints
+            _num(rec, key, optional=True, limit=ANGLE_LIMIT)
         if not isinstance(rec.get("data"), (bytes, bytearray)):
             raise _Invalid("field 'data' must be raw bytes (msgpack bin)")
         if len(rec["data"]) != rec["width"] * rec["height"] * 3:
@@ -140,15 +155,15 @@ def _check(rec, kind, index):
                            f"{rec['width']}x{rec['height']} YCbCr needs {rec['width'] * rec['height'] * 3}")
     elif kind == "scan":
         for key in ("angle_min", "angle_increment"):
-            _num(rec, key)
+            _num(rec, key, limit=ANGLE_LIMIT)
         ranges, reflector = rec.get("ranges"), rec.get("reflector")
         if not isinstance(ranges, list) or not isinstance(reflector, list):
             raise _Invalid("fields 'ranges' and 'reflector' must be lists")
         if len(ranges) != len(reflector):
             raise _Invalid(f"{len(ranges)} ranges but {len(reflector)} reflector flags")
         for i, r in enumerate(ranges):
-            if isinstance(r, bool) or not isinstance(r, (int, float)) or not r >= 0:
-                raise _Invalid(f"ranges[{i}] must be a number >= 0 (m), got {r!r}")
+            if isinstance(r, bool) or not isinstance(r, (int, float)) or not (0 <= r <= LENGTH_LIMIT or r == math.inf):
+                raise _Invalid(f"ranges[{i}] must be a number in [0, {LENGTH_LIMIT:g}] m or inf (no return), got {r!r}")
     elif kind == "stats":
         if not isinstance(rec.get("stats"), dict):
             raise _Invalid("field 'stats' must be a map")
@@ -157,23 +172,23 @@ def _check(rec, kind, index):
         if not isinstance(joints, dict):
             raise _Invalid("field 'joints' must be a map of joint name to angle")
         for name in joints:
+            if not isinstance(name, str):
+                raise _Invalid(f"joints: a joint name must be a string, got {type(name).__name__}")
             try:
-                _num(joints, name)
+                _num(joints, name, limit=READING_LIMIT if name.startswith(("acc_", "load_")) else ANGLE_LIMIT)
             except _Invalid as e:
                 raise _Invalid(f"joints: {e}") from None
-    for key in _REQUIRED.get(kind, ()):
-        _num(rec, key)
+    for key, limit in _REQUIRED.get(kind, {}).items():
+        _num(rec, key, limit=limit)
 
 
-def read_log(path):
-    """Yield the validated records of the log at `path`.
-
-    A truncated final record raises LogError after every complete record has been
-    yielded, so callers keep what they computed."""
+def _entries(path):
+    """(record, None) for each valid record of a log, (None, LogError naming the record) for each bad one;
+    a LogError raised for damage that ends the reading (undecodable bytes, a cut)."""
     try:
-        f = open(path, "rb")
-    except OSError as e:
-        raise LogError(f"{path}: cannot open: {e.strerror}") from None
+        f = open_regular(path)
+    except (OSError, ValueError) as e:
+        raise LogError(f"{path}: cannot open: {getattr(e, 'strerror', None) or e}") from None
     with f:
         size = os.fstat(f.fileno()).st_size
         unpacker = msgpack.Unpacker(f, raw=False, max_buffer_size=MAX_RECORD_BYTES, strict_map_key=False)
@@ -185,14 +200,65 @@ def read_log(path):
                 break
             except (ValueError, msgpack.UnpackException, TypeError) as e:
                 raise LogError(f"{path}: record {index} at byte {end}: not valid msgpack ({type(e).__name__})") from None
-            try:
-                validate_record(rec, index)
-            except LogError as e:
-                raise LogError(f"{path}: {e}") from None
             end = unpacker.tell()
-            yield rec
+            try:
+                yield validate_record(rec, index), None
+            except LogError as e:
+                if index == 0:
+                    raise LogError(f"{path}: {e}") from None  # no valid header: not a log this reader reads
+                yield None, e
             index += 1
         if index == 0:
             raise LogError(f"{path}: empty log (no header)")
         if end < size:
             raise LogError(f"{path}: truncated: record {index} at byte {end} is incomplete ({size - end} bytes)")
+
+
+def read_log(path):
+    """Yield the validated records of the log at `path`; LogError at the first bad
+    record, after every record before it was yielded (strict: tests, and logs we wrote)."""
+    for rec, error in _entries(path):
+        if error is not None:
+            raise LogError(f"{path}: {error}")
+        yield rec
+
+
+class LogReader:
+    """The one way every command reads a log (docs/log-format.md, "Damaged logs"):
+    iterating yields every complete, valid record. A record that fails validation
+    is skipped and counted (`skipped`); undecodable bytes or a cut end the reading
+    quietly (`ended`, why). A log without a valid header raises LogError at once.
+    `damage` is the one-line warning for the user, None for an intact log."""
+
+    def __init__(self, path):
+        self.path = path
+        self.skipped, self.first_skipped, self.ended = 0, None, None
+        self._entries = _entries(path)
+        self.header = next(self._entries)[0]  # a bad or missing header raises: not a log this reads
+
+    def _next(self):
+        while True:
+            try:
+                rec, error = next(self._entries)
+            except StopIteration:
+                return None
+            except LogError as e:
+                self.ended = str(e)
+                return None
+            if error is None:
+                return rec
+            self.skipped += 1
+            self.first_skipped = self.first_skipped or str(error)
+
+    def __iter__(self):
+        """The records after the header."""
+        return iter(self._next, None)
+
+    @property
+    def damage(self):
+        parts = []
+        if self.skipped:
+            parts.append(f"{self.skipped} bad record(s) skipped (the first: {self.first_skipped})")
+        if self.ended:
+            parts.append(f"reading ended early, every complete record before it used: {self.ended}")
+        return "; ".join(parts) or None

@@ -47,9 +47,12 @@ class RuntimeConfig:
     control: str = ""  # the control channel's endpoint (e.g. tcp://*:5557); "": closed (onboard/runtime/control.py)
     control_secret_key: str = ""  # the robot's CURVE secret key file (legged-mcl keys)
     control_clients: str = ""  # a directory of the client public keys it accepts
+    max_odometry_step: float = 1.0  # m: the most one walk-engine odometry record may move (beyond: damage, not a step)
+    max_odometry_turn: float = 3.141592653589793  # rad: the most one odometry record may turn
 
     def validate(self):
-        check_positive(self, "rate", "particles_rate", "stats_rate", "static_every", "thumbnail_rate")
+        check_positive(self, "rate", "particles_rate", "stats_rate", "static_every", "thumbnail_rate",
+                       "max_odometry_step", "max_odometry_turn")
         if self.task not in TASKS:
             raise ValueError(f"task must be one of {', '.join(TASKS)}, got '{self.task}'")
         if self.particles_count < 1 or self.record_queue < 1:

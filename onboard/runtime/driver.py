@@ -9,12 +9,17 @@ records through a `Driver`, so a replay of a robot's log is the robot's run.
   safety      joints -> the safety monitor; while fallen or lifted, odometry and
               sensor records are not used (`paused_records`); its events reset or
               spread the particles
-  odometry    the walk engine's `odometry` records, or leg odometry from `joints`
+  odometry    the walk engine's `odometry` records (a step beyond what the robot can
+              do in one record, [runtime] max_odometry_step / max_odometry_turn, is a
+              bad record), or leg odometry from `joints`
   vision      camera `frame` records -> observations (the head angles from the
               latest joints when the frame has none)
   sense       the localizer's sensor records (`landmarks`, or `scan`) -> estimate
   control     `control` records: set_pose, relocalize, set_condition
-It returns a `Step` for each sensor record, None for the others.
+It returns a `Step` for each sensor record, None for the others. A particle set
+that is no longer finite after a sensor update (which bounded inputs should never
+allow) is reset to global localization and counted (`nonfinite_resets`): the
+robot must never act on, or report, a NaN pose.
 
 Errors: only the documented, typed ones (LogError for a record, FrameError for
 a frame, ConfigError for a control request) count as bad records. Anything
@@ -28,9 +33,11 @@ import time
 import traceback
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from onboard.errors import ConfigError, LogError
 from onboard.logs import records as R
-from onboard.logs.log_format import validate_record
+from onboard.logs.log_format import ANGLE_LIMIT, LENGTH_LIMIT, validate_record
 from onboard.vision.detector import FrameError
 
 ERRORS_KEPT = 32  # kinds of internal error whose tracebacks are written out; more are only counted
@@ -52,10 +59,13 @@ class Driver:
     """Feeds one localizer (onboard.filter.interface.Localizer). `field` is the
     legged robot's field (None for a laser robot); `camera` a CameraReader for
     `frame` records; `leg_odometry` a LegOdometry when odometry comes from the
-    joints; `safety` a SafetyMonitor or None."""
+    joints; `safety` a SafetyMonitor or None; `max_step` (m) and `max_turn` (rad)
+    the most one odometry record may move and turn."""
 
-    def __init__(self, localizer, field=None, camera=None, leg_odometry=None, safety=None):
+    def __init__(self, localizer, field=None, camera=None, leg_odometry=None, safety=None, max_step=1.0,
+                 max_turn=math.pi):
         self.loc = localizer
+        self.max_step, self.max_turn = max_step, max_turn
         self.field = field
         self.camera = camera
         self.leg_odometry = leg_odometry
@@ -68,6 +78,7 @@ class Driver:
         self.frames = 0  # sensor updates
         self.bad_records = 0
         self.paused_records = 0  # sensor and odometry records not used while fallen or lifted
+        self.nonfinite_resets = 0  # particle sets that were no longer finite, reset
         self.vision_seconds = 0.0  # spent in vision, in total (the loop times its stages)
         self.errors = LastResort()  # bugs caught by feed_safely
         self.last_valid = False  # whether the latest record fed passed validation (the recorder need not check it again)
@@ -89,7 +100,7 @@ class Driver:
                 self._joints(rec)
             elif kind == R.ODOMETRY:
                 if self.leg_odometry is None:
-                    self.loc.odometry(rec["t"], rec["dx"], rec["dy"], rec["dtheta"])
+                    self._odometry(rec)
             elif kind == R.FRAME:
                 return self._sense(self._see(rec))
             elif kind in (R.LANDMARKS, R.SCAN):
@@ -106,6 +117,14 @@ class Driver:
         finally:
             self._index += 1
         return None
+
+    def _odometry(self, rec):
+        dx, dy, dtheta = rec["dx"], rec["dy"], rec["dtheta"]
+        if math.hypot(dx, dy) > self.max_step or abs(dtheta) > self.max_turn:
+            raise LogError(f"odometry at t={rec['t']:.3f}: a step of {math.hypot(dx, dy):.3g} m, {dtheta:.3g} rad is "
+                           f"more than the robot can do in one record (max_odometry_step {self.max_step:g} m, "
+                           f"max_odometry_turn {self.max_turn:g} rad)")
+        self.loc.odometry(rec["t"], dx, dy, dtheta)
 
     def _joints(self, rec):
         joints, t = rec["joints"], rec["t"]
@@ -138,12 +157,21 @@ class Driver:
 
     def _sense(self, rec):
         t = rec["t"]
+        if not np.isfinite(self.loc.pf.pose).all():  # never weigh, act on or report a NaN pose
+            self._reset_nonfinite()
         self.estimate = self.loc.sense(t, rec)
+        if not (math.isfinite(self.estimate.x + self.estimate.y + self.estimate.theta + self.estimate.confidence)
+                and np.isfinite(self.loc.pf.p).all()):
+            self._reset_nonfinite()
         self.frames += 1
         self.sensor_t = t
         if self.safety is not None and self.loc.fit is not None:
             self._safety_event(self.safety.vision(t, self.loc.fit, self.estimate.confidence))
         return Step(t, self.estimate, self.truth, rec.get("observations", []), rec)
+
+    def _reset_nonfinite(self):
+        self.nonfinite_resets += 1
+        self.reset(None)
 
     def feed_safely(self, rec):
         """`feed` behind the last resort: a bug in our code (any exception `feed`
@@ -175,8 +203,10 @@ class Driver:
         cmd = rec.get("cmd")
         if cmd == "set_pose":
             pose = tuple(rec.get(k) for k in ("x", "y", "theta"))
-            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pose):
-                raise ConfigError("set_pose: x, y and theta must be finite numbers")
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) <= limit
+                       for v, limit in zip(pose, (LENGTH_LIMIT, LENGTH_LIMIT, ANGLE_LIMIT))):
+                raise ConfigError(f"set_pose: x, y (|v| <= {LENGTH_LIMIT:g} m) and theta (|v| <= {ANGLE_LIMIT:.3g} rad) "
+                                  "must be finite numbers")
             self.reset(tuple(float(v) for v in pose))
         elif cmd == "relocalize":
             self.reset(None)
@@ -188,7 +218,7 @@ class Driver:
     # -- reporting ------------------------------------------------------------------
     def counters(self):
         out = {"frames": self.frames, "bad_records": self.bad_records, "internal_errors": self.errors.count,
-               **self.loc.counters()}
+               "nonfinite_resets": self.nonfinite_resets, **self.loc.counters()}
         if self.leg_odometry is not None:
             out["leg_odometry_unusable"] = self.leg_odometry.unusable
         if self.safety is not None:

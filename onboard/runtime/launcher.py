@@ -28,10 +28,12 @@ from onboard.landmarks.field import load_field
 from onboard.laser.occupancy_map import map_digest
 from onboard.logs.log_format import LOG_VERSION
 from onboard.resources import portable
+from onboard.safe_files import read_regular
 from onboard.runtime.config import TASKS, RobotConfig, load_robot_config
 from onboard.runtime.recorder import Recorder
 from onboard.runtime.settings import (RunSettings, build_driver, settings_from_header, settings_header, with_overrides,
                                       world_of_header)
+from onboard.vision.colour_table import MAX_TABLE_BYTES
 from onboard.vision.detector import SIM_COLOUR_TABLE
 
 MAP_TASKS = ("scan", "patrol")  # what a robot localizing in a map (no field) can do
@@ -161,7 +163,7 @@ def _settings(launch, robot, rt, backend, field):
         calibration = load_calibration(rt.calibration or None)
     table = Path(rt.colour_table) if rt.colour_table else SIM_COLOUR_TABLE
     try:
-        colour_table = table.read_bytes()
+        colour_table = read_regular(table, MAX_TABLE_BYTES)
     except OSError as e:
         raise ConfigError(f"{table}: cannot read the colour table: {e.strerror}") from None
     robot = dataclasses.replace(robot, runtime=rt)

@@ -21,6 +21,7 @@ handler: counted in `internal_errors`, its traceback written once as an
 """
 
 import gc
+import math
 import os
 import resource
 import signal
@@ -70,6 +71,7 @@ class Runtime:
         self.head = HeadScanner(behaviour_cfg)
         self.estimates = None  # set to a list to collect (t, x, y, theta) per sensor record (tests, bench)
         self.cycles = self.hal_errors = self.telemetry_errors = 0
+        self.nonfinite_commands = 0  # walk or head commands that were not finite, replaced by standing still
         self.errors = LastResort()  # bugs in the loop's own stages (the driver has its own)
         self._control_records = []  # this cycle's control changes, recorded after its HAL records
         self.timings = {s: deque(maxlen=TIMING_WINDOW) for s in STAGES + ("total", "gc")}
@@ -120,8 +122,12 @@ class Runtime:
             command = (0.0, 0.0, 0.0)  # no trustworthy command: stand
             self.errors.caught(e)
             self._report_errors("behaviour", self.errors)
+        pan = self.head.pan(now)
+        if not all(math.isfinite(v) for v in (*command, pan)):  # never a NaN command to the motors
+            self.nonfinite_commands += 1
+            command, pan = (0.0, 0.0, 0.0), 0.0
         self.backend.walk(*command)
-        self.backend.head(self.head.pan(now))
+        self.backend.head(pan)
         marks.append(time.perf_counter())
 
         stats = None
@@ -279,7 +285,8 @@ class Runtime:
     # -- reporting -------------------------------------------------------------------
     def stats(self):
         """A flat map of numbers: timing percentiles (ms), counters, memory (MB)."""
-        out = {"cycles": self.cycles, "hal_errors": self.hal_errors, **self.driver.counters()}
+        out = {"cycles": self.cycles, "hal_errors": self.hal_errors, "nonfinite_commands": self.nonfinite_commands,
+               **self.driver.counters()}
         out["internal_errors"] += self.errors.count  # the driver's and the loop's own
         if self.rate is not None:
             out.update(overruns=self.rate.overruns, late_cycles=self.rate.late_cycles)

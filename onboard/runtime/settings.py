@@ -192,7 +192,8 @@ def build_driver(s: RunSettings):
         camera = CameraReader(s.field, vision)
     legs = LegOdometry(s.robot.legs) if s.robot.runtime.odometry == "legs" else None
     safety = SafetyMonitor(s.robot.safety) if s.robot.safety.enabled else None
-    return Driver(localizer, field=s.field, camera=camera, leg_odometry=legs, safety=safety)
+    return Driver(localizer, field=s.field, camera=camera, leg_odometry=legs, safety=safety,
+                  max_step=s.robot.runtime.max_odometry_step, max_turn=s.robot.runtime.max_odometry_turn)
 
 
 def landmark_settings(field, filter_cfg, calibration=IDENTITY, seed=0, safety=False) -> RunSettings:

@@ -15,6 +15,7 @@ import msgpack
 import numpy as np
 
 from onboard.errors import ConfigError
+from onboard.safe_files import read_regular
 from onboard.safe_msgpack import unpack
 
 TABLE_VERSION = 1
@@ -67,8 +68,7 @@ class ColourTable:
 def load_colour_table(path) -> ColourTable:
     """Read a colour table file; one-line ConfigError when it is not one."""
     try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_TABLE_BYTES + 1)
+        data = read_regular(path, MAX_TABLE_BYTES)
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
     return colour_table_from_bytes(data, str(path))

@@ -12,7 +12,8 @@ from onboard.errors import LeggedMclError
 from onboard.landmarks.field import load_field
 from onboard.runtime.driver import sensor_steps
 from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
-from onboard.logs.log_format import read_log
+from onboard.logs.log_format import LogReader
+from tools.common import warn_damage
 
 
 
@@ -60,19 +61,20 @@ def run(args):
 
 
 def from_log(args):
+    """Samples of every log, written once all are read: a bad log leaves an existing CSV as it was."""
     fixed = load_field(args.field) if args.field else None
-    total = 0
-    for k, path in enumerate(args.logs):
-        records = read_log(path)
-        header = next(records)
-        settings = with_overrides(settings_from_header(header, where=f"{path}: header"), field=fixed)
+    samples = []
+    for path in args.logs:
+        records = LogReader(path)
+        settings = with_overrides(settings_from_header(records.header, where=f"{path}: header"), field=fixed)
         if settings.kind != "landmarks":
             raise LeggedMclError(f"{path}: a laser robot's log: no landmark distances to calibrate")
-        samples = samples_from_steps(sensor_steps(build_driver(settings), records), settings.field)
-        write_samples(args.out, samples, append=k > 0)
-        total += len(samples)
-        print(f"{path}: {len(samples)} samples")
-    print(f"wrote {total} samples to {args.out}")
+        found = samples_from_steps(sensor_steps(build_driver(settings), records), settings.field)
+        warn_damage(records)
+        samples += found
+        print(f"{path}: {len(found)} samples")
+    write_samples(args.out, samples)
+    print(f"wrote {len(samples)} samples to {args.out}")
 
 
 def fit(args):

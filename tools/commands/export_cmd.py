@@ -13,12 +13,13 @@ The header goes into a metadata record named `legged-mcl header`.
 """
 
 import json
+import sys
 
-from onboard.errors import LeggedMclError, LogError
-from onboard.logs.log_format import read_log
+from onboard.errors import LeggedMclError
+from onboard.logs.log_format import LogReader
 from onboard.logs.records import ESTIMATE
 
-from tools.common import for_json
+from tools.common import atomic_output, for_json
 
 ENCODINGS = ("json", "msgpack")
 
@@ -80,28 +81,17 @@ class McapOut:
 
 
 def export(log, out_path, encoding="json", estimate=True):
-    """Write the MCAP; returns (message counts per topic, warning or None). A log
-    whose header cannot be read is an error before anything is written."""
-    records = read_log(log)
-    try:
-        header = next(records)
-    except StopIteration:
-        raise LogError(f"{log}: empty log (no header)") from None
-    try:
-        stream = open(out_path, "wb")
-    except OSError as e:
-        raise LeggedMclError(f"{out_path}: cannot write: {e.strerror}") from None
-    warning = None
-    with stream:
+    """Write the MCAP (replacing `out_path` only once it is complete); returns
+    (message counts per topic, the log's damage warning or None). A log whose
+    header cannot be read is an error before anything is written."""
+    reader = LogReader(log)
+    with atomic_output(out_path, "wb") as stream:
         out = McapOut(stream, encoding)
         out.writer.add_metadata("legged-mcl header", {k: v if isinstance(v, str) else json.dumps(v)
-                                                      for k, v in for_json(header).items()})
-        try:
-            for rec in records:  # the robot's own estimates beside the replayed /estimate, to compare
-                topic = "/estimate/recorded" if rec["type"] == ESTIMATE else f"/{rec['type']}"
-                out.write(topic, {k: v for k, v in rec.items() if k != "type"}, rec["t"])
-        except LogError as e:
-            warning = str(e)  # the records before the bad one are written
+                                                      for k, v in for_json(reader.header).items()})
+        for rec in reader:  # the robot's own estimates beside the replayed /estimate, to compare
+            topic = "/estimate/recorded" if rec["type"] == ESTIMATE else f"/{rec['type']}"
+            out.write(topic, {k: v for k, v in rec.items() if k != "type"}, rec["t"])
         if estimate:
             from tools.viewer.timeline import log_timeline
 
@@ -109,7 +99,7 @@ def export(log, out_path, encoding="json", estimate=True):
                 out.write("/estimate", {k: f[k] for k in ("x", "y", "theta", "confidence", "n", "ellipse")}
                           | {"error": f["error"], "truth": f["truth"]}, f["t"])
         out.finish()
-    return out.counts, warning
+    return out.counts, reader.damage
 
 
 def run(args):
@@ -117,9 +107,9 @@ def run(args):
 
     if importlib.util.find_spec("mcap") is None:
         raise LeggedMclError("export needs the mcap package: pip install -e '.[tools]'")
-    counts, warning = export(args.log, args.mcap, args.encoding, not args.no_estimate)
+    counts, damage = export(args.log, args.mcap, args.encoding, not args.no_estimate)
     summary = ", ".join(f"{topic} {n}" for topic, n in sorted(counts.items()))
     print(f"wrote {args.mcap} ({args.encoding}): {summary}")
-    if warning:
-        raise LogError(f"{warning}; the records before it were written to {args.mcap}")
+    if damage:
+        print(f"warning: {args.log}: {damage}", file=sys.stderr)
     return 0

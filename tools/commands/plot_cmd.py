@@ -4,6 +4,7 @@ position error over time, particle count, and cycle time (the loop's per-stage
 medians from the log's `stats` records; for a log without them, this replay's
 filter time per frame)."""
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -86,5 +87,5 @@ def run(args):
     _save(fig, out / PLOTS[3])
     print(f"wrote {', '.join(str(out / p) for p in PLOTS)} ({len(f)} frames)")
     if tl.warning:
-        print(f"warning: {tl.warning}")
+        print(f"warning: {tl.warning}", file=sys.stderr)
     return 0

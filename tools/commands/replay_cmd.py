@@ -8,6 +8,7 @@ the estimates are the robot's own; `--verify` checks them against the
 else exit 1 naming the first record where they part, with both estimates.
 Options override what was recorded (and then the run is no longer the robot's)."""
 
+import contextlib
 import json
 import sys
 
@@ -15,12 +16,12 @@ from onboard.errors import LeggedMclError, LogError
 from onboard.landmarks.distance_correction import load_calibration
 from onboard.landmarks.field import load_field
 from onboard.logs import records as R
-from onboard.logs.log_format import read_log
+from onboard.logs.log_format import LogReader
 from onboard.runtime.config import load_robot_config
 from onboard.runtime.driver import ESTIMATE_KEYS, estimate_record, replay, same_estimate
 from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
 
-from tools.common import add_filter_options, for_json
+from tools.common import add_filter_options, atomic_output, for_json, warn_damage
 from tools.metrics import format_errors, pose_errors, time_to_localize
 
 
@@ -54,24 +55,18 @@ def run(args):
     if args.verify and any(v is not None for v in (args.config, args.condition, args.calibration, args.seed,
                                                      args.particles, args.field, args.map)):
         raise LeggedMclError("--verify checks the recorded run: it takes no option that changes the filter")
-    records = read_log(args.log)
-    try:
-        header = next(records)
-    except StopIteration:
-        raise LogError(f"{args.log}: empty log (no header)") from None
-    settings = settings_of(header, args)
+    reader = LogReader(args.log)
+    settings = settings_of(reader.header, args)
     driver = build_driver(settings)
-    out = None
-    if args.out == "-":
-        out = sys.stdout
-    elif args.out:
-        try:
-            out = open(args.out, "w")
-        except OSError as e:
-            raise LeggedMclError(f"{args.out}: cannot write: {e.strerror}") from None
-    steps, failure, verify = [], None, Verification() if args.verify else None
-    try:
-        for rec, step in replay(driver, records):
+    with contextlib.ExitStack() as stack:
+        if args.out == "-":
+            out = sys.stdout
+        elif args.out:  # written beside, renamed on success: a failed replay never destroys an existing file
+            out = stack.enter_context(atomic_output(args.out))
+        else:
+            out = None
+        steps, verify = [], Verification() if args.verify else None
+        for rec, step in replay(driver, reader):
             if step is not None:
                 steps.append(step)
                 if out is not None:
@@ -80,16 +75,9 @@ def run(args):
                 verify.check(rec, step)
                 if verify.parted:
                     break
-    except LogError as e:
-        failure = e
-    finally:
-        if out is not None and out is not sys.stdout:
-            out.close()
     info = sys.stderr if out is sys.stdout else sys.stdout
     summary(args.log, settings, driver, steps, info)
-    if failure is not None:
-        kept = f"; the {len(steps)} estimates before it were written to {args.out}" if args.out and args.out != "-" else ""
-        raise LogError(f"{failure}{kept}")
+    warn_damage(reader)
     if verify is not None:
         return verify.report(args.log, info)
     return 0

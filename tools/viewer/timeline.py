@@ -16,10 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from onboard.errors import LogError
 from onboard.runtime.driver import replay
 from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
-from onboard.logs.log_format import read_log
+from onboard.logs.log_format import LogReader
 from onboard.runtime.telemetry import as_number
 
 PARTICLES_SHOWN = 200  # per frame: an evenly strided subsample
@@ -30,7 +29,7 @@ class Timeline:
     world: dict  # world_of_field or world_of_map
     frames: list = field(default_factory=list)  # frame dicts, in time order
     stats: list = field(default_factory=list)  # (t, stats map) from the log's `stats` records
-    warning: str | None = None  # why the log ended early, if it did
+    warning: str | None = None  # what of the log was damaged (skipped, or cut), if anything
 
 
 def ellipse(cov, k=2.0):
@@ -83,13 +82,10 @@ def frame_of(t, estimate, pf, truth, observations, filter_ms):
 
 def log_timeline(path, map_path=None, seed=None):
     """Replay the log at `path` into a Timeline, with the settings its header records
-    (the robot's own estimates). A bad record ends it there, with `warning` saying
-    why (the frames before it are kept)."""
-    records = read_log(path)
-    try:
-        header = next(records)
-    except StopIteration:
-        raise LogError(f"{path}: empty log (no header)") from None
+    (the robot's own estimates). Every complete valid record is used; `warning`
+    says what was damaged (onboard.logs.log_format.LogReader)."""
+    records = LogReader(path)
+    header = records.header
     settings = with_overrides(settings_from_header(header, where=f"{path}: header"), seed=seed, map=map_path)
     driver = build_driver(settings)
     if settings.kind == "laser":
@@ -99,17 +95,15 @@ def log_timeline(path, map_path=None, seed=None):
     else:
         timeline = Timeline(world_of_field(settings.field))
     pending_ms, before = 0.0, time.perf_counter()
-    try:
-        for rec, step in replay(driver, records):
-            pending_ms += 1e3 * (time.perf_counter() - before)  # the filter's time on the records since the last frame
-            if rec["type"] == "stats" and isinstance(rec.get("stats"), dict):
-                timeline.stats.append((rec["t"], rec["stats"]))
-            if step is not None:
-                _append(timeline, settings, driver, step, pending_ms)
-                pending_ms = 0.0
-            before = time.perf_counter()
-    except LogError as e:
-        timeline.warning = str(e)
+    for rec, step in replay(driver, records):
+        pending_ms += 1e3 * (time.perf_counter() - before)  # the filter's time on the records since the last frame
+        if rec["type"] == "stats" and isinstance(rec.get("stats"), dict):
+            timeline.stats.append((rec["t"], rec["stats"]))
+        if step is not None:
+            _append(timeline, settings, driver, step, pending_ms)
+            pending_ms = 0.0
+        before = time.perf_counter()
+    timeline.warning = records.damage and f"{path}: {records.damage}"
     return timeline
 
 

@@ -1,0 +1,144 @@
+"""The adversarial suite (issue 16): what an attacker on the network or an unlucky
+user did to the runtime and the commands, each reproduced and shown harmless.
+docs/reliability.md's threat table names the test for each threat."""
+
+import math
+
+import numpy as np
+import pytest
+from conftest import FakeClock, driver_of
+
+from hal.base import Backend
+from hal.combined import CombinedBackend
+from onboard.behaviour.behaviour import BehaviourConfig
+from onboard.landmarks.config import FilterConfig
+from onboard.landmarks.localizer import Localizer
+from onboard.logs.log_format import LogWriter, read_log
+from onboard.runtime.config import RuntimeConfig
+from onboard.runtime.loop import Outputs, Runtime
+from onboard.vision.detector import frame_record
+from tools.cli import main
+
+INF = float("inf")
+
+
+class ListBackend(Backend):
+    """Delivers `polls` (a list of record lists), then nothing; records walk commands."""
+
+    def __init__(self, polls):
+        self.polls, self.k, self.commands, self.heads = list(polls), 0, [], []
+
+    def poll(self):
+        self.k += 1
+        return self.polls[self.k - 1] if self.k <= len(self.polls) else []
+
+    def walk(self, vx, vy, vtheta):
+        self.commands.append((vx, vy, vtheta))
+
+    def head(self, pan, tilt=0.0):
+        self.heads.append(pan)
+
+
+def _runtime(field, backend, task="figure-8", seed=3):
+    clock = FakeClock()
+    return Runtime(backend, driver_of(Localizer(field, FilterConfig(), seed=seed)), RuntimeConfig(task=task, telemetry=""),
+                   BehaviourConfig(), Outputs(), clock=clock, sleep=clock.sleep)
+
+
+def _frame(t, **changes):
+    return dict(frame_record(t, np.full((160, 208, 3), 90, np.uint8), 0.0, 0.0), **changes)
+
+
+# -- 2. a camera frame with pan, tilt or width out of range ---------------------------
+
+@pytest.mark.parametrize("changes", [{"pan": INF}, {"tilt": -INF}, {"pan": 1e300}, {"width": INF},
+                                     {"width": 10**30}, {"height": -3}])
+def test_a_frame_out_of_range_is_one_bad_record(field, changes):
+    backend = ListBackend([[_frame(0.1, **changes), {"type": "odometry", "t": 0.1, "dx": 0.01, "dy": 0.0, "dtheta": 0.0}]])
+    rt = _runtime(field, backend)
+    stats = rt.run(cycles=3)
+    assert stats["bad_records"] == 1 and stats["internal_errors"] == 0 and rt.loc.stats.odometry == 1
+
+
+class RaisingCamera(Backend):
+    def poll(self):
+        raise OverflowError("cannot convert float infinity to integer")
+
+
+def test_a_failing_camera_backend_does_not_lose_the_joints_records():
+    joints = ListBackend([[{"type": "odometry", "t": 0.1, "dx": 0.01, "dy": 0.0, "dtheta": 0.0}]])
+    both = CombinedBackend(joints, RaisingCamera())
+    assert [r["type"] for r in both.poll()] == ["odometry"]
+    assert both.status()["camera_errors"] == 1
+
+
+@pytest.fixture(scope="module")
+def poisoned_log(tmp_path_factory):
+    """A 3 s simulated log with one frame whose pan is inf, and one odometry record of 1.7e308 m."""
+    d = tmp_path_factory.mktemp("poison")
+    clean = d / "clean.log"
+    assert main(["sim", "--seconds", "3", "--seed", "2", "--record", str(clean)]) == 0
+    recs = list(read_log(clean))
+    bad = d / "poisoned.log"
+    with LogWriter(bad) as w:
+        for k, rec in enumerate(recs):
+            w.write(rec)
+            if k == 20:
+                w.write(_frame(rec["t"], pan=INF))
+                w.write({"type": "odometry", "t": rec["t"], "dx": 1.7e308, "dy": 1.7e308, "dtheta": 0.0})
+    return bad
+
+
+def test_every_command_reads_a_poisoned_log(poisoned_log, tmp_path, capsys):
+    out = tmp_path / "est.jsonl"
+    assert main(["replay", str(poisoned_log), "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "warning: " in err and "2 bad record(s) skipped (the first: " in err and "record 21 (frame" in err
+    lines = out.read_text().splitlines()
+    assert len(lines) == 90 and "NaN" not in out.read_text() and "Infinity" not in out.read_text()
+    assert main(["export", str(poisoned_log), "--mcap", str(tmp_path / "x.mcap")]) == 0
+    assert main(["run", "--hal", f"replay://{poisoned_log}", "--fast", "--telemetry", "none"]) == 0
+    from tools.viewer.timeline import log_timeline
+
+    timeline = log_timeline(str(poisoned_log))
+    assert timeline is not None
+
+
+# -- 3. an odometry step the robot cannot make ------------------------------------------
+
+def test_a_huge_odometry_step_is_refused_and_no_nan_command_leaves(field):
+    huge = {"type": "odometry", "t": 0.1, "dx": 1.7e308, "dy": 1.7e308, "dtheta": 0.0}
+    backend = ListBackend([[huge]] + [[{"type": "landmarks", "t": 0.1 + k / 30, "observations": [
+        {"landmark": "goal-yellow", "bearing": 0.1, "distance": 2.0}]}] for k in range(30)])
+    rt = _runtime(field, backend)
+    stats = rt.run(cycles=31)
+    assert stats["bad_records"] == 1 and rt.loc.stats.odometry == 0
+    assert np.isfinite(rt.loc.pf.pose).all()
+    assert all(math.isfinite(v) for c in backend.commands for v in c)
+
+
+def test_the_step_bound_is_configured(field):
+    step = {"type": "odometry", "t": 0.1, "dx": 0.3, "dy": 0.0, "dtheta": 0.0}
+    from onboard.runtime.driver import Driver
+
+    loose = Driver(Localizer(field, FilterConfig(), seed=1))
+    tight = Driver(Localizer(field, FilterConfig(), seed=1), max_step=0.2)
+    loose.feed(step), tight.feed(step)
+    assert loose.bad_records == 0 and tight.bad_records == 1
+
+
+def test_a_non_finite_particle_set_is_reset_and_counted(field):
+    from onboard.runtime.driver import Driver
+
+    d = Driver(Localizer(field, FilterConfig(), seed=1))
+    d.loc.pf.pose[0, :5] = np.nan  # what no bounded input should cause; if a bug does, the robot recovers
+    d.feed({"type": "landmarks", "t": 0.1, "observations": [{"landmark": "goal-yellow", "bearing": 0.1}]})
+    assert d.nonfinite_resets == 1 and np.isfinite(d.loc.pf.pose).all() and math.isfinite(d.estimate.x)
+
+
+def test_a_non_finite_command_never_reaches_the_motors(field):
+    backend = ListBackend([])
+    rt = _runtime(field, backend)
+    rt.task.command = lambda pose: (math.nan, math.nan, 1.5)  # a bug in a task
+    rt.run(cycles=2)
+    assert backend.commands == [(0.0, 0.0, 0.0)] * 2 and rt.stats()["nonfinite_commands"] == 2
