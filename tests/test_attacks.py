@@ -142,3 +142,82 @@ def test_a_non_finite_command_never_reaches_the_motors(field):
     rt.task.command = lambda pose: (math.nan, math.nan, 1.5)  # a bug in a task
     rt.run(cycles=2)
     assert backend.commands == [(0.0, 0.0, 0.0)] * 2 and rt.stats()["nonfinite_commands"] == 2
+
+
+# -- 1. telemetry: a subscription flood, a connection flood ---------------------------
+
+def _serve_for(tel, seconds, sub=None):
+    """The loop's telemetry work for `seconds` at 30 Hz: (longest serve() in s, pose messages a subscriber got)."""
+    import time
+
+    got, worst, end = 0, 0.0, time.monotonic() + seconds
+    while time.monotonic() < end:
+        t0 = time.perf_counter()
+        tel.serve()
+        worst = max(worst, time.perf_counter() - t0)
+        tel.publish("pose", {"x": 1.0}, 0.0)
+        while sub is not None and sub.poll(0):
+            sub.recv_multipart()
+            got += 1
+        time.sleep(1 / 30)
+    return worst, got
+
+
+def _subscriber(tel, topic=b"pose"):
+    import zmq
+
+    sub = zmq.Context.instance().socket(zmq.SUB)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.connect(tel.endpoint)
+    sub.setsockopt(zmq.SUBSCRIBE, topic)
+    return sub
+
+
+def _from(address, tel):
+    """tel's endpoint, connected to from another loopback address (a second machine, as ZMQ sees it)."""
+    return f"tcp://{address}:0;127.0.0.1:{tel.endpoint.rsplit(':', 1)[1]}"
+
+
+def test_a_subscription_flood_grows_nothing_and_slows_nothing():
+    from onboard.runtime.loop import resident_mb
+    from onboard.runtime.telemetry import Telemetry
+    from tools.commands.attacks import launch
+
+    tel = Telemetry("tcp://127.0.0.1:*")
+    sub = _subscriber(tel)
+    _serve_for(tel, 0.5, sub)
+    before = resident_mb()
+    attacker = launch("subscription-flood", _from("127.0.0.2", tel), 4)
+    worst, got = _serve_for(tel, 4, sub)
+    attacker.wait()
+    grown = resident_mb() - before
+    c = tel.counters()
+    sub.close(0)
+    tel.close()
+    assert grown < 8, f"the runtime grew {grown:.1f} MB under the flood"
+    assert worst < 0.01, f"one serve() took {worst * 1e3:.1f} ms"
+    assert c["telemetry_floods"] >= 1 and c["telemetry_banned"] == 1  # the attacker's address, not ours
+    assert got >= 0.8 * 4 * 30  # the honest subscriber (another address) kept getting its poses
+
+
+def test_a_connection_flood_is_held_to_the_limit():
+    import os
+
+    from onboard.runtime.telemetry import Telemetry
+    from tools.commands.attacks import launch
+
+    tel = Telemetry("tcp://127.0.0.1:*", max_subscribers=8)
+    fds_before = len(os.listdir("/proc/self/fd"))
+    attacker = launch("connection-flood", tel.endpoint, 5)
+    _serve_for(tel, 3.5)  # the idle ones are dropped after the handshake timeout (2 s)
+    held = tel.counters()["telemetry_connections"]
+    fds = len(os.listdir("/proc/self/fd")) - fds_before
+    attacker.wait()
+    late = _subscriber(tel)
+    worst, got = _serve_for(tel, 2.0, late)
+    c = tel.counters()
+    late.close(0)
+    tel.close()
+    assert held <= 8 + 1 and fds <= 12, f"{held} connections, {fds} more descriptors under the flood"
+    assert c["telemetry_refused_connections"] >= 30
+    assert got > 10  # once the flood ends, a subscriber gets in

@@ -28,7 +28,7 @@ def keys(tmp_path_factory):
 def _config(tmp_path, keys, endpoint="tcp://127.0.0.1:*"):
     cfg = tmp_path / "robot.toml"
     cfg.write_text(f'[runtime]\ncontrol = "{endpoint}"\ncontrol_secret_key = "{keys / "robot.key_secret"}"\n'
-                   f'control_clients = "{keys / "clients"}"\n')
+                   f'control_clients = "{keys / "clients"}"\nrecordings = "{tmp_path / "recordings"}"\n')
     return cfg
 
 
@@ -77,11 +77,14 @@ def test_the_listed_client_can_set_the_pose_and_record(robot, keys, tmp_path):
     assert request(ep, {"cmd": "set_condition", "condition": "none"}, keys / "robot.key",
                    keys / "laptop.key_secret")["ok"]
     assert robot.loc.cfg.condition == "none" and robot.loc.history is None
-    log = tmp_path / "remote.log"
-    assert request(ep, {"cmd": "record_start", "path": str(log)}, keys / "robot.key", keys / "laptop.key_secret")["ok"]
+    log = tmp_path / "recordings" / "remote.log"
+    start = request(ep, {"cmd": "record_start", "name": "remote"}, keys / "robot.key", keys / "laptop.key_secret")
+    assert start == {"ok": True, "path": str(log)}
     time.sleep(0.3)
     stop = request(ep, {"cmd": "record_stop"}, keys / "robot.key", keys / "laptop.key_secret")
-    assert stop["ok"] and stop["written"] > 10 and log.stat().st_size > 0
+    assert stop["ok"] and stop["written"] > 10 and stop["error"] is None
+    again = request(ep, {"cmd": "record_start", "name": "remote.log"}, keys / "robot.key", keys / "laptop.key_secret")
+    assert again["ok"] is False and "exists" in again["error"]  # never over a file
     assert request(ep, {"cmd": "relocalize"}, keys / "robot.key", keys / "laptop.key_secret")["ok"]
     assert resets[-1] is None  # global localization
 

@@ -194,7 +194,7 @@ def test_the_runtime_never_crashes_on_any_record(record):
 
 
 @FUZZ
-@given(request=st.dictionaries(st.sampled_from(["cmd", "x", "y", "theta", "condition", "path"]),
+@given(request=st.dictionaries(st.sampled_from(["cmd", "x", "y", "theta", "condition", "name"]),
                                st.one_of(st.sampled_from(["set_pose", "relocalize", "set_condition", "record_stop",
                                                           "status", "none", "all"]),
                                          st.floats(), st.integers(), st.none(), st.lists(st.integers(), max_size=2)),

@@ -56,7 +56,11 @@ def test_a_bug_in_a_model_function_is_counted_logged_and_surfaced(field, monkeyp
     published = []
 
     class Telemetry:
-        sent = dropped = 0
+        def serve(self):
+            pass
+
+        def counters(self):
+            return {}
 
         def publish(self, topic, payload, t):
             published.append((topic, payload))

@@ -34,8 +34,16 @@ def _publisher_and_subscriber():
     sub.setsockopt(zmq.RCVHWM, 10000)
     sub.connect(tel.endpoint)
     sub.setsockopt(zmq.SUBSCRIBE, b"")
-    time.sleep(0.3)
+    settle(tel)
     return tel, sub
+
+
+def settle(tel, seconds=0.3):
+    """What the loop does every cycle, for a while: subscribers admitted and subscribed."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        tel.serve()
+        time.sleep(0.01)
 
 
 def test_a_subscriber_receives_and_decodes_every_topic(field):
@@ -48,7 +56,7 @@ def test_a_subscriber_receives_and_decodes_every_topic(field):
         got.setdefault(topic, []).append((payload, t))
     sub.close(0)
     tel.close()
-    assert set(got) == set(TOPICS)
+    assert set(got) == set(TOPICS) - {"thumbnail", "error"}  # no vision and no bug in this run
     assert len(got["pose"]) == len(got["observations"]) == 90
     assert 14 <= len(got["particles"]) <= 16 and 5 <= len(got["stats"]) <= 7 and 3 <= len(got["static"]) <= 4
     pose, t = got["pose"][-1]
@@ -108,7 +116,7 @@ def test_no_subscriber_or_a_stalled_one_cannot_slow_the_loop(field):
     stalled.setsockopt(zmq.LINGER, 0)
     stalled.connect(stalled_pub.endpoint)
     stalled.setsockopt(zmq.SUBSCRIBE, b"")  # ... and never reads
-    time.sleep(0.3)
+    settle(stalled_pub)
     stalled_ms, runtime = _telemetry_stage_ms(field, stalled_pub, cycles=600)
     stalled.close(0)
     stalled_pub.close()
@@ -123,7 +131,7 @@ def test_vision_publishes_a_thumbnail(field):
     sub.setsockopt(zmq.LINGER, 0)
     sub.connect(tel.endpoint)
     sub.setsockopt(zmq.SUBSCRIBE, b"thumbnail")
-    time.sleep(0.3)
+    settle(tel)
     clock = FakeClock()
     rt = RuntimeConfig(telemetry="", thumbnail_rate=2.0)
     runtime = Runtime(open_backend("sim://?seed=2&camera=frames", field=field),

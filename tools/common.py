@@ -58,28 +58,37 @@ def for_json(value):
 
 
 @contextlib.contextmanager
-def atomic_output(path, mode="w", force=True):
-    """A file object for writing `path` that replaces it only on success: the data
-    goes to a temporary file beside it, renamed over `path` when the block ends
-    without an exception, removed otherwise. An existing file is therefore never
-    destroyed by a failed run; with `force=False` it is never replaced at all."""
+def atomic_path(path, force=True):
+    """A temporary path beside `path` to write to; renamed over `path` when the block
+    ends without an exception, removed otherwise. An existing file is therefore
+    never destroyed by a failed run; with `force=False` it is never replaced at all."""
     path = Path(path)
-    if not force and path.exists():
+    if not force and os.path.lexists(path):
         raise LeggedMclError(f"{path}: exists; give --force to replace it")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent or ".")
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+        os.close(fd)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # the mode open() would have given, not mkstemp's 600
     except OSError as e:
         raise LeggedMclError(f"{path}: cannot write: {e.strerror}") from None
     try:
-        with os.fdopen(fd, mode) as f:
-            yield f
-        if not force and path.exists():
+        yield tmp
+        if not force and os.path.lexists(path):
             raise LeggedMclError(f"{path}: appeared meanwhile; give --force to replace it")
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+@contextlib.contextmanager
+def atomic_output(path, mode="w", force=True):
+    """A file object for writing `path` that replaces it only on success (atomic_path)."""
+    with atomic_path(path, force) as tmp, open(tmp, mode) as f:
+        yield f
 
 
 def warn_damage(reader):

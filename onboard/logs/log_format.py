@@ -29,26 +29,79 @@ MAX_IMAGE_SIDE = 4096  # px: a frame's width and height
 
 
 class LogWriter:
-    """Append records to a log file; `flush()` makes everything so far durable on disk."""
+    """Append records to a new log file. `flush()` makes everything so far durable on
+    disk; `durable` counts the records known to be there. A write error (a full
+    disk) cuts the file back to its last durable record, so the log always reads
+    back whole, and raises the OSError. `exclusive`: never replace an existing file
+    (O_EXCL: not even a FIFO or a link someone planted under that name)."""
 
-    def __init__(self, path):
+    BUFFER = 64 * 1024  # bytes held before they are written out
+
+    def __init__(self, path, exclusive=False):
         self.path = path
-        self._f = open(path, "wb")
+        flags = os.O_WRONLY | os.O_CREAT | (os.O_EXCL if exclusive else os.O_TRUNC) | getattr(os, "O_CLOEXEC", 0)
+        self._fd = os.open(path, flags, 0o644)
         self._packer = msgpack.Packer(use_bin_type=True)
-        self.records = 0
+        self._buf = bytearray()
+        self._ends = []  # where each buffered record ends in _buf
+        self.records = 0  # records written (buffered or on the file)
+        self.durable = 0  # records synced to disk
+        self._on_file = (0, 0)  # (records, bytes) wholly on the file
+        self._durable_bytes = 0
+        self.lost = 0  # records written but cut back after a write error
+        self._os_write = os.write  # (the soak's disk-full fault replaces it)
 
     def write(self, record: dict):
-        self._f.write(self._packer.pack(record))
+        """Append one record (TypeError or ValueError for one msgpack cannot pack, nothing written)."""
+        self._buf += self._packer.pack(record)
+        self._ends.append(len(self._buf))
         self.records += 1
+        if len(self._buf) >= self.BUFFER:
+            self._drain()
+
+    def _drain(self):
+        """The buffer onto the file; on an error the file is cut back to its last durable record."""
+        done = 0
+        try:
+            while done < len(self._buf):
+                done += self._os_write(self._fd, memoryview(self._buf)[done:])
+        except OSError:
+            self._cut_back()
+            raise
+        self._on_file = (self._on_file[0] + len(self._ends), self._on_file[1] + done)
+        self._buf.clear()
+        self._ends.clear()
+
+    def _cut_back(self):
+        self._buf.clear()
+        self._ends.clear()
+        self.lost += self.records - self.durable
+        self.records = self.durable
+        self._on_file = (self.durable, self._durable_bytes)
+        try:
+            os.ftruncate(self._fd, self._durable_bytes)  # needs no space: a full disk allows it
+            os.lseek(self._fd, self._durable_bytes, os.SEEK_SET)
+        except OSError:
+            pass
 
     def flush(self):
-        self._f.flush()
-        os.fsync(self._f.fileno())
+        self._drain()
+        try:
+            os.fsync(self._fd)
+        except OSError:
+            self._cut_back()
+            raise
+        self.durable, self._durable_bytes = self._on_file
 
     def close(self):
-        if not self._f.closed:
-            self._f.flush()
-            self._f.close()
+        """Write out what is buffered (not synced: see flush) and close; safe to call twice."""
+        if self._fd is None:
+            return
+        try:
+            self._drain()
+        finally:
+            os.close(self._fd)
+            self._fd = None
 
     def __enter__(self):
         return self

@@ -30,7 +30,7 @@ class RuntimeConfig:
 
     rate: float = 30.0  # Hz: the camera's frame rate
     hal: str = "sim://"
-    telemetry: str = "tcp://*:5556"
+    telemetry: str = "tcp://127.0.0.1:5556"  # this machine only; a robot watched from a laptop names its address
     field: str = "paper"
     calibration: str = ""
     task: str = "scan"
@@ -47,6 +47,10 @@ class RuntimeConfig:
     control: str = ""  # the control channel's endpoint (e.g. tcp://*:5557); "": closed (onboard/runtime/control.py)
     control_secret_key: str = ""  # the robot's CURVE secret key file (legged-mcl keys)
     control_clients: str = ""  # a directory of the client public keys it accepts
+    telemetry_max_subscribers: int = 8  # connections telemetry admits at once (each one costs a file descriptor)
+    telemetry_secret_key: str = ""  # with telemetry_clients: CURVE on telemetry (the robot's .key_secret)
+    telemetry_clients: str = ""  # a directory of the client public keys telemetry admits
+    recordings: str = "recordings"  # where control-channel recordings go (record_start names a file in it)
     max_odometry_step: float = 1.0  # m: the most one walk-engine odometry record may move (beyond: damage, not a step)
     max_odometry_turn: float = 3.141592653589793  # rad: the most one odometry record may turn
 
@@ -61,6 +65,10 @@ class RuntimeConfig:
             raise ValueError("realtime_priority must be in 0..99")
         if self.control and not (self.control_secret_key and self.control_clients):
             raise ValueError("control needs control_secret_key and control_clients (CURVE keys: legged-mcl keys)")
+        if bool(self.telemetry_secret_key) != bool(self.telemetry_clients):
+            raise ValueError("telemetry CURVE needs both telemetry_secret_key and telemetry_clients")
+        if self.telemetry_max_subscribers < 1:
+            raise ValueError("telemetry_max_subscribers must be >= 1")
         if self.odometry not in ODOMETRY_SOURCES:
             raise ValueError(f"odometry must be one of {', '.join(ODOMETRY_SOURCES)}, got '{self.odometry}'")
 

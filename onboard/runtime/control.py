@@ -13,8 +13,9 @@ Requests and replies are msgpack maps (at most MAX_REQUEST bytes):
   {"cmd": "set_pose", "x": m, "y": m, "theta": rad}   a Gaussian cloud there
   {"cmd": "relocalize"}                               global localization again
   {"cmd": "set_condition", "condition": "dst+fa"}     the paper's switches (legged filter)
-  {"cmd": "record_start", "path": "/var/log/run.log"} start recording (if not already)
-  {"cmd": "record_stop"}                              stop and close the recording
+  {"cmd": "record_start", "name": "match-3"}         start recording [runtime] recordings/match-3.log
+                                                      (a plain name; never over an existing file)
+  {"cmd": "record_stop"}                              stop and close the recording (in the writer's thread)
   {"cmd": "status"}                                   the stats map
 Reply: {"ok": true, ...} or {"ok": false, "error": "one line"}. The loop
 serves at most a few requests per cycle, never waiting for one.
@@ -26,6 +27,7 @@ import msgpack
 import zmq
 
 from onboard.errors import ConfigError, LeggedMclError
+from onboard.runtime.keys import load_client_keys, load_server_keys
 from onboard.safe_msgpack import unpack
 
 MAX_REQUEST = 64 * 1024  # bytes
@@ -34,22 +36,14 @@ REFUSED = (ValueError, TypeError, KeyError, LeggedMclError)  # what a handler ra
 COMMANDS = ("set_pose", "relocalize", "set_condition", "record_start", "record_stop", "status")
 
 
-def load_keys(secret_key_path, clients_dir):
-    """(server public, server secret) from a .key_secret file, with one-line errors."""
-    from zmq.auth import load_certificate
+class _KeySet:
+    """pyzmq's credentials provider: a client is admitted when its public key is in the set."""
 
-    if not secret_key_path or not clients_dir:
-        raise ConfigError("the control channel needs CURVE keys: set control_secret_key and control_clients "
-                          "(make them with `legged-mcl keys`)")
-    if not os.path.isdir(clients_dir):
-        raise ConfigError(f"{clients_dir}: control_clients must be a directory of client public keys")
-    try:
-        public, secret = load_certificate(secret_key_path)
-    except (OSError, ValueError) as e:
-        raise ConfigError(f"{secret_key_path}: not a CURVE key file: {e}") from None
-    if not secret:
-        raise ConfigError(f"{secret_key_path}: holds no secret key (use the .key_secret file)")
-    return public, secret
+    def __init__(self, keys):
+        self.keys = keys
+
+    def callback(self, domain, key):  # key: the client's public key, z85
+        return key in self.keys
 
 
 class ControlServer:
@@ -58,13 +52,15 @@ class ControlServer:
     def __init__(self, endpoint, secret_key_path, clients_dir, context=None):
         from zmq.auth.thread import ThreadAuthenticator
 
-        public, secret = load_keys(secret_key_path, clients_dir)
+        public, secret = load_server_keys(secret_key_path)
+        clients = load_client_keys(clients_dir)  # loaded once, each checked: a broken file is a startup error
         # its own context: a context has one ZAP handler (inproc://zeromq.zap.01), this server's
         self._own_context = context is None
         self.context = context or zmq.Context()
         self.auth = ThreadAuthenticator(self.context)
         self.auth.start()
-        self.auth.configure_curve(domain="*", location=str(clients_dir))  # only these client keys
+        # exactly these keys (a callback, not a location: pyzmq reads location "*" as "any key")
+        self.auth.configure_curve_callback(domain="*", credentials_provider=_KeySet(clients))
         self.socket = self.context.socket(zmq.REP)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.MAXMSGSIZE, MAX_REQUEST)

@@ -50,6 +50,7 @@ def add_arguments(p):
                                                  "(default: the backend's map, e.g. sim://?map=...)")
     p.add_argument("--telemetry", metavar="ENDPOINT", help="ZMQ PUB endpoint, e.g. tcp://*:5556; 'none' disables")
     p.add_argument("--record", metavar="LOG", help="record every HAL input (and seed, config) to LOG")
+    p.add_argument("--force", action="store_true", help="let --record replace an existing file")
     p.add_argument("--seed", type=int, help="filter seed (default 0; a replay uses the recorded one)")
     p.add_argument("--task", choices=TASKS, help="what the robot does (default: [runtime].task)")
     p.add_argument("--calibration", metavar="CAL", help="distance-correction TOML (default: [runtime].calibration)")
@@ -75,6 +76,7 @@ class Launch:
     map: str | None = None
     telemetry: str | None = None  # "" or "none": no telemetry
     record: str | None = None
+    force: bool = False  # --record may replace an existing file
     seed: int | None = None
     task: str | None = None
     calibration: DistanceCorrection | str | None = None  # a calibration, or its TOML path
@@ -85,7 +87,7 @@ def launch_from_args(args) -> Launch:
     """The Launch the command line asks for."""
     return Launch(robot=load_robot_config(args.config), robot_given=args.config is not None, hal=args.hal,
                   camera=args.camera, scanner=args.scanner, map=args.map, telemetry=args.telemetry,
-                  record=args.record, seed=args.seed, task=args.task, calibration=args.calibration, fast=args.fast)
+                  record=args.record, force=args.force, seed=args.seed, task=args.task, calibration=args.calibration, fast=args.fast)
 
 
 def parse_launch(argv) -> Launch:
@@ -186,7 +188,7 @@ def _runtime(launch, s, rt, backend, opened):
                             "than bearings alone; fit one with `legged-mcl calib` and set [runtime] calibration")
     driver = build_driver(s)
     settings = settings_header(s)
-    static = {k: v for k, v in settings.items() if k != "colour_table"}  # telemetry carries numbers and names, not files
+    static = static_settings(settings)
     rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": backend.header.get("source", "robot"),
                   "hal": rt.hal, **settings,
                   **{k: v for k, v in backend.header.items() if k in COPIED_HEADER_KEYS}}
@@ -200,24 +202,44 @@ def _runtime(launch, s, rt, backend, opened):
         opened.append(outputs.control)
     runtime = Runtime(backend, driver, rt, s.robot.behaviour, outputs, **_clock(launch.fast))
     if launch.record:  # last: nothing after it can fail and leave an empty log
-        outputs.recorder = _open_recorder(launch.record, rec_header, rt)
+        outputs.recorder = _open_recorder(launch.record, rec_header, rt, launch.force)
     return runtime, apply_scheduling(rt) + warnings
 
 
 COPIED_HEADER_KEYS = ("seed", "rate", "disturbance", "scanner_max_range", "scenario", "camera")  # the source's own
 
 
+KEY_SETTINGS = ("control_secret_key", "control_clients", "telemetry_secret_key", "telemetry_clients")
+
+
+def static_settings(settings):
+    """The run's settings as `static` telemetry publishes them: numbers and names, not
+    files (no colour table), and never where the keys are (only whether they are set)."""
+    out = {k: v for k, v in settings.items() if k != "colour_table"}
+    robot = out.get("robot")
+    if isinstance(robot, dict) and isinstance(robot.get("runtime"), dict):
+        runtime = {k: (bool(v) if k in KEY_SETTINGS else v) for k, v in robot["runtime"].items()}
+        out["robot"] = dict(robot, runtime=runtime)
+    return out
+
+
 def _open_telemetry(rt):
     if not rt.telemetry:
         return None
+    from onboard.runtime.keys import load_client_keys, load_server_keys
     from onboard.runtime.telemetry import Telemetry
 
-    return Telemetry(rt.telemetry)
+    curve = None
+    if rt.telemetry_secret_key:
+        curve = (*load_server_keys(rt.telemetry_secret_key), load_client_keys(rt.telemetry_clients))
+    return Telemetry(rt.telemetry, max_subscribers=rt.telemetry_max_subscribers, curve=curve)
 
 
-def _open_recorder(path, rec_header, rt):
+def _open_recorder(path, rec_header, rt, force):
     try:
-        return Recorder(path, rec_header, max_queue=rt.record_queue)
+        return Recorder(path, rec_header, max_queue=rt.record_queue, exclusive=not force)
+    except FileExistsError:
+        raise LeggedMclError(f"{path}: exists; give --force to record over it") from None
     except OSError as e:
         raise LeggedMclError(f"{path}: cannot record: {e.strerror}") from None
 
@@ -245,20 +267,21 @@ def run(args):
         cycles = n if cycles is None else min(cycles, n)
     report = None if args.quiet else (lambda st: print(summary_line(st, runtime), file=sys.stderr, flush=True))
     try:
-        stats = runtime.run(cycles, report=report, report_every=max(1, int(round(runtime.cfg.rate))))
+        runtime.run(cycles, report=report, report_every=max(1, int(round(runtime.cfg.rate))))
     finally:
-        runtime.close()
+        runtime.close()  # never raises for a disk's sake: the stats below are written whatever happened
+    stats = runtime.stats()
     if runtime.backend.warning:
         print(f"warning: {runtime.backend.warning}", file=sys.stderr)
     if runtime.recorder is not None and runtime.recorder.error:
         print(f"warning: {runtime.recorder.error}", file=sys.stderr)
+    print(summary_line(stats, runtime))
     if args.stats_json:
         try:
             with open(args.stats_json, "w") as f:
-                json.dump(runtime.stats(), f, indent=1, sort_keys=True)
+                json.dump(stats, f, indent=1, sort_keys=True)
         except OSError as e:
             raise LeggedMclError(f"{args.stats_json}: cannot write: {e.strerror}") from None
-    print(summary_line(stats, runtime))
     return 0
 
 
@@ -271,7 +294,8 @@ def summary_line(stats, runtime):
         tx, ty, _ = runtime.truth
         line += f"; error {100 * math.hypot(e.x - tx, e.y - ty):.1f} cm"
     if runtime.recorder is not None:
-        line += f"; recorded {runtime.recorder.written} (dropped {runtime.recorder.dropped})"
+        r = runtime.recorder
+        line += f"; recorded {max(r.written - 1, 0)} ({max(r.on_disk - 1, 0)} on disk, dropped {r.dropped})"
     if "serial_link_alive" in stats:
         state = "up" if stats["serial_link_alive"] else "DOWN"
         line += (f"; serial link {state} (outages {stats['serial_outages']}, "

@@ -74,6 +74,8 @@ class Runtime:
         self.nonfinite_commands = 0  # walk or head commands that were not finite, replaced by standing still
         self.errors = LastResort()  # bugs in the loop's own stages (the driver has its own)
         self._control_records = []  # this cycle's control changes, recorded after its HAL records
+        self._closing = []  # recorders stopped over the control channel, finishing in their own threads
+        self._record_error_reported = False
         self.timings = {s: deque(maxlen=TIMING_WINDOW) for s in STAGES + ("total", "gc")}
         self.rate = None  # the FixedRate of `run`
         self._stop = False
@@ -156,6 +158,9 @@ class Runtime:
         controls, self._control_records = self._control_records, []
         if self.recorder is None:
             return
+        if self.recorder.error is not None and not self._record_error_reported:
+            self._record_error_reported = True  # once: on the console and telemetry, and in every stats
+            self._report_recording(self.recorder)
         for rec, step, valid in fed:
             if not (isinstance(rec, dict) and rec.get("type") in R.OUTPUT_RECORDS):
                 self.recorder.put(rec, validated=valid)  # the driver checked it: the writer need not again
@@ -165,6 +170,15 @@ class Runtime:
             self.recorder.put(rec)
         if stats is not None:  # the loop's own timing, for viewers and plots of the log
             self.recorder.put({"type": R.STATS, "t": self.sensor_t, "stats": stats})
+
+    def _report_recording(self, rec):
+        line = f"{rec.error}; {max(rec.on_disk - 1, 0)} records are on disk, the rest are counted as dropped"
+        print(f"onboard: {line} (the loop goes on)", file=sys.stderr)
+        if self.telemetry is not None:
+            try:
+                self.telemetry.publish("error", {"stage": "recording", "error": line, "traceback": ""}, self.sensor_t)
+            except Exception:
+                self.telemetry_errors += 1
 
     def _report_errors(self, stage, errors):
         """The tracebacks a LastResort has not written out yet, each once: an `error`
@@ -195,23 +209,29 @@ class Runtime:
                 raise ValueError(f"already recording to {self.recorder.path}")
             from onboard.runtime.recorder import Recorder
 
-            try:
-                self.out.recorder = Recorder(str(req["path"]), self.out.record_header or {"type": "header", "t": 0.0},
-                                             max_queue=self.cfg.record_queue)
-            except OSError as e:
-                raise ValueError(f"{req['path']}: cannot record: {e.strerror}") from None
+            path = os.path.join(self.cfg.recordings, recording_name(req.get("name")))
+            if os.path.lexists(path):  # (the writer creates it exclusively too: this is for a clear reply)
+                raise ValueError(f"{path}: exists; recordings never replace a file")
+            # created, exclusively, by the writer thread: a hung disk must not hang the loop
+            self.out.recorder = Recorder(path, self.out.record_header or {"type": "header", "t": 0.0},
+                                         max_queue=self.cfg.record_queue, exclusive=True, open_in_thread=True)
+            self._record_error_reported = False
+            return {"ok": True, "path": path}
         elif cmd == "record_stop":
             if self.recorder is None:
                 raise ValueError("not recording")
             rec, self.out.recorder = self.recorder, None
-            rec.close(t=self.sensor_t)
-            return {"ok": True, "path": str(rec.path), "written": rec.written, "dropped": rec.dropped}
+            rec.close(t=self.sensor_t, wait=False)  # the trailer and the last sync happen in its thread
+            self._closing.append(rec)
+            return {"ok": True, "path": str(rec.path), "written": max(rec.written - 1, 0), "dropped": rec.dropped,
+                    "error": rec.error}
         else:
             raise ValueError(f"unknown command {cmd!r}")
         return {"ok": True}
 
     def _publish(self, now, step, stats):
         tel, cfg, t = self.telemetry, self.cfg, self.sensor_t
+        tel.serve()  # the peers: connections admitted, subscriptions taken (bounded work)
         tel.publish("pose", pose_payload(self.estimate, self.cycles), t)
         if self.truth is not None:  # a simulator's (or a replayed log's) ground truth
             tel.publish("truth", dict(zip(("x", "y", "theta"), self.truth)), t)
@@ -269,7 +289,9 @@ class Runtime:
         """Close the backend and the outputs (the recording drained and synced); safe to call twice."""
         self.backend.close()
         if self.recorder is not None:
-            self.recorder.close(t=self.sensor_t)
+            self.recorder.close(t=self.sensor_t)  # never raises, a full disk or not
+        for rec in self._closing:
+            rec.join()
         for out in (self.telemetry, self.control):
             if out is not None:
                 out.close()
@@ -297,15 +319,26 @@ class Runtime:
                 out[f"{stage}_ms_p99"] = round(float(np.percentile(v, 99)), 4)
                 out[f"{stage}_ms_max"] = round(float(v.max()), 4)
         if self.telemetry is not None:
-            out.update(telemetry_sent=self.telemetry.sent, telemetry_dropped=self.telemetry.dropped,
-                       telemetry_errors=self.telemetry_errors)
+            out.update(self.telemetry.counters(), telemetry_errors=self.telemetry_errors)
         if self.recorder is not None:
-            out.update(recorded=self.recorder.written, record_dropped=self.recorder.dropped)
+            r = self.recorder
+            out.update(recorded=max(r.written - 1, 0), recorded_on_disk=max(r.on_disk - 1, 0),
+                       record_dropped=r.dropped, record_error=int(r.error is not None))
         out.update(memory_mb=round(resident_mb(), 2), peak_memory_mb=round(peak_resident_mb(), 2))
         for k, v in self.backend.status().items():
             if isinstance(v, (int, float)):
                 out[k] = v
         return out
+
+
+def recording_name(name):
+    """A control-channel recording's file name: a plain name (no directory, not hidden,
+    printable), put under [runtime] recordings; ValueError otherwise."""
+    if not isinstance(name, str) or not name or len(name) > 128 or not name.isprintable() or "\x00" in name \
+            or os.path.basename(name) != name or name.startswith(".") or "/" in name or "\\" in name:
+        raise ValueError(f"record_start: 'name' must be a plain file name (it goes under [runtime] recordings), "
+                         f"got {name!r}"[:200])
+    return name if name.endswith(".log") else name + ".log"
 
 
 def resident_mb():

@@ -7,8 +7,19 @@ complete record, with a warning. A record that would not read back (bad
 sensor data: a NaN bearing, a string for a time) is written as an `invalid`
 record saying why, so the log stays readable past it. `close()` drains the
 queue and writes a final `recording` record with the counters.
+
+A write error (a full disk, a pulled USB stick) stops the recording, not the
+loop: the log is cut back to its last record synced to disk (so it reads back
+whole), `error` says why in one line, and every record not on disk from then
+on is counted in `dropped`, so `on_disk + dropped` is what the loop handed in.
+No method raises for a disk's sake: `close()` on a full disk returns quietly.
+
+`open_in_thread`: the file is created by the writer thread, not the caller's
+(the control channel's record_start: a hung filesystem must not hang the
+loop); an error opening it arrives in `error` like a write error.
 """
 
+import os
 import queue
 import threading
 import time
@@ -20,21 +31,38 @@ _STOP = object()
 
 
 class Recorder:
-    def __init__(self, path, header, max_queue=4096, flush_every=2.0):
-        self.writer = LogWriter(path)
+    def __init__(self, path, header, max_queue=4096, flush_every=2.0, exclusive=False, open_in_thread=False):
         self.path = path
         self.dropped = 0
         self.invalid = 0  # records written as `invalid` (they would not read back)
-        self.error = None  # first write error (disk full...): recording stops, the loop does not
+        self.error = None  # the first open or write error (disk full...): recording stops, the loop does not
+        self.writer = None
+        self._header, self._exclusive = header, exclusive
         self._q = queue.Queue(maxsize=max_queue)
         self._flush_every = flush_every
-        self.writer.write(header)
+        self._trailer_t = None
+        if not open_in_thread:
+            self._open()  # OSError to the caller
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
 
+    def _open(self):
+        parent = os.path.dirname(self.path)
+        if parent:
+            os.makedirs(parent, exist_ok=True)
+        self.writer = LogWriter(self.path, exclusive=self._exclusive)
+        self.writer.write(self._header)
+        self.writer.flush()  # the header is on disk before anything else
+
     @property
     def written(self):
-        return self.writer.records
+        """Records written to the log so far, the header included."""
+        return self.writer.records if self.writer is not None else 0
+
+    @property
+    def on_disk(self):
+        """Records known to be synced to disk, the header included."""
+        return self.writer.durable if self.writer is not None else 0
 
     def put(self, record, validated=False):
         """Queue one record; never blocks. Returns False when it had to be dropped.
@@ -50,17 +78,27 @@ class Recorder:
             return False
 
     def _run(self):
+        if self.writer is None:
+            try:
+                self._open()
+            except OSError as e:
+                self._failed(e)
         last_flush, last_t, pending = time.monotonic(), 0.0, False
         while True:
             try:
-                rec = self._q.get(timeout=self._flush_every)
+                item = self._q.get(timeout=self._flush_every)
             except queue.Empty:
-                rec = None
-            if rec is _STOP:
+                item = None
+            if item is _STOP:
+                self._finish()
                 return
+            if self.error is not None:
+                if item is not None:
+                    self.dropped += 1
+                continue
             try:
-                if rec is not None and self.error is None:
-                    rec, validated = rec
+                if item is not None:
+                    rec, validated = item
                     try:
                         if not validated:
                             validate_record(rec, 1)
@@ -68,25 +106,55 @@ class Recorder:
                     except LogError as e:  # bad data is evidence: kept, as a record readers skip
                         rec = {"type": "invalid", "t": last_t, "reason": str(e)}
                         self.invalid += 1
-                    self.writer.write(rec)
+                    try:
+                        self.writer.write(rec)
+                    except (TypeError, ValueError) as e:  # not packable (a set, a huge int): evidence too
+                        self.writer.write({"type": "invalid", "t": last_t, "reason": f"not packable: {e}"})
+                        self.invalid += 1
                     pending = True
-                if pending and self.error is None and time.monotonic() - last_flush >= self._flush_every:
+                if pending and time.monotonic() - last_flush >= self._flush_every:
                     self.writer.flush()  # bounded loss on a crash or a power cut
                     last_flush, pending = time.monotonic(), False
-            except (OSError, TypeError, ValueError) as e:
-                self.error = f"{self.path}: recording stopped: {e}"
+            except OSError as e:
+                self._failed(e)
 
-    def close(self, t=None):
-        """Drain, write the drop count, flush to disk. Safe to call twice."""
-        if not self._thread.is_alive():
-            return
-        self._q.put(_STOP)
-        self._thread.join()
+    def _failed(self, exc):
+        """Recording stops: what was written but is not on disk is counted as dropped."""
+        reason = getattr(exc, "strerror", None) or str(exc)
+        self.error = f"{self.path}: recording stopped: {reason}"
+        if self.writer is not None:
+            self.dropped += self.writer.lost  # the log was cut back to its last synced record
+
+    def _finish(self):
+        """In the writer thread: the trailer, a last sync, the file closed."""
         if self.error is None:
             try:
-                self.writer.write({"type": "recording", "t": t if t is not None else 0.0, "dropped": self.dropped,
+                self.writer.write({"type": "recording", "t": self._trailer_t or 0.0, "dropped": self.dropped,
                                    "written": self.writer.records - 1, "invalid": self.invalid})
                 self.writer.flush()
             except OSError as e:
-                self.error = f"{self.path}: recording stopped: {e}"
-        self.writer.close()
+                self._failed(e)
+        if self.writer is not None:
+            try:
+                self.writer.close()
+            except OSError as e:  # nothing left to save: the log already reads back to its last synced record
+                self._failed(e)
+
+    def close(self, t=None, wait=True):
+        """Drain, write the trailer, sync, close; safe to call twice, never raises.
+        `wait=False` leaves that to the writer thread (the loop's thread must not
+        wait for a disk); `join()` waits for it later."""
+        if self._trailer_t is None:
+            self._trailer_t = t if t is not None else 0.0
+            while True:
+                try:
+                    self._q.put(_STOP, timeout=0.1)
+                    break
+                except queue.Full:  # only while a stuck disk keeps the writer from draining
+                    if not self._thread.is_alive():
+                        break
+        if wait:
+            self.join()
+
+    def join(self, timeout=None):
+        self._thread.join(timeout)

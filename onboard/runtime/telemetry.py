@@ -1,4 +1,4 @@
-"""Telemetry over a ZMQ PUB socket (schema: docs/telemetry.md).
+"""Telemetry over a ZMQ XPUB socket (schema: docs/telemetry.md).
 
 Each message is three frames: [topic, msgpack payload, timestamp], the
 timestamp ASCII seconds ("12.345678"): the framing PlotJuggler's ZMQ
@@ -7,34 +7,117 @@ Sending never waits: a small send high-water mark, non-blocking sends, and a
 message that cannot be queued is dropped and counted. No subscriber, a slow
 one or a vanished one therefore cannot delay the loop. Linger 0: closing
 never waits for unsent messages.
+
+Whoever can reach the port is assumed hostile (docs/reliability.md):
+- the bind address is the config's (`[runtime] telemetry`, default the
+  loopback interface only);
+- subscriptions are the application's (XPUB_MANUAL): `serve()`, once per
+  cycle, reads at most SUBSCRIPTIONS_PER_CYCLE of them and takes only those
+  that are a prefix of a known topic, so no peer can grow the socket's
+  subscription trie; one longer than MAX_SUBSCRIPTION bytes drops that peer;
+- more than that in one cycle is a flood: the socket is bound afresh and the
+  flooding address refused for a while (see Telemetry);
+- a ZAP handler in this socket's own context admits at most `max_subscribers`
+  connections at once, and with CURVE keys only the listed clients; a peer
+  that never completes the handshake is dropped after HANDSHAKE_SECONDS, a
+  silent one after the heartbeat timeout, so idle connections cannot use up
+  the process's file descriptors.
 """
+
+import time
 
 import msgpack
 import numpy as np
 import zmq
+from zmq.utils import z85
+from zmq.utils.monitor import recv_monitor_message
 
 from onboard.errors import ConfigError
 from onboard.safe_msgpack import unpack
 
 SCHEMA_VERSION = 1
-TOPICS = ("pose", "particles", "observations", "stats", "static", "truth")  # and "thumbnail" when vision runs; truth when known; "error" once per bug
+TOPICS = ("pose", "particles", "observations", "stats", "static", "truth", "thumbnail", "error")
+MAX_SUBSCRIPTION = 64  # bytes: the longest topic is 12
+SUBSCRIPTIONS_PER_CYCLE = 64  # more in one cycle is a flood: an honest subscriber sends a handful, once
+AUTH_PER_CYCLE = 16  # connection requests answered per serve()
+HANDSHAKE_SECONDS = 2.0
+HEARTBEAT_SECONDS, HEARTBEAT_TIMEOUT = 2.0, 6.0
+BAN_SECONDS = 30.0  # a flooding peer's address is refused this long (doubling while it goes on)
+_PREFIXES = frozenset(t[:k].encode() for t in TOPICS for k in range(len(t) + 1))  # what a subscription may be
 
 
 class Telemetry:
-    def __init__(self, endpoint, hwm=16, context=None):
-        self._ctx = context or zmq.Context.instance()
-        self.socket = self._ctx.socket(zmq.PUB)
-        self.socket.setsockopt(zmq.SNDHWM, hwm)
-        self.socket.setsockopt(zmq.LINGER, 0)
+    """`endpoint` a ZMQ bind address; `curve` None, or (public key, secret key, the
+    set of client public keys admitted), z85, as onboard.runtime.keys loads them.
+
+    A subscription flood cannot be refused message by message: libzmq's XPUB moves
+    every subscription that has arrived into an unbounded queue whenever the
+    socket is touched. So more than SUBSCRIPTIONS_PER_CYCLE in one cycle closes
+    the socket (dropping that queue and every connection) and binds it again,
+    and the addresses that sent most of them (libzmq tags each message with its
+    sender's address) are refused for `ban_seconds` (doubling for an address
+    banned again). Honest subscribers reconnect by themselves within ZMQ's
+    reconnect interval."""
+
+    def __init__(self, endpoint, hwm=16, max_subscribers=8, curve=None, ban_seconds=BAN_SECONDS, clock=time.monotonic):
+        self._ctx = zmq.Context()  # its own: a context has one ZAP handler, and this one is telemetry's
+        self.max_subscribers, self._curve, self._hwm = max_subscribers, curve, hwm
+        self.ban_seconds, self._clock = ban_seconds, clock
+        self.socket = self._monitor = None
+        self._zap = self._ctx.socket(zmq.REP)
+        self._zap.setsockopt(zmq.LINGER, 0)
+        self._zap.bind("inproc://zeromq.zap.01")
         try:
-            self.socket.bind(endpoint)
+            self.endpoint = self._open(endpoint)
         except zmq.ZMQError as e:
-            self.socket.close(0)
+            self.close()
             raise ConfigError(f"telemetry {endpoint}: cannot bind: {e}") from None
-        self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)  # the real port when bound to '*'
-        self.sent = 0
-        self.dropped = 0
+        self.sent = self.dropped = 0
+        self.connections = 0  # open TCP connections, in any state
+        self.refused_connections = self.refused_subscriptions = self.floods = 0
+        self._banned = {}  # address -> (until, seconds)
         self._packer = msgpack.Packer(use_bin_type=True)
+
+    def _open(self, endpoint, bind=True):
+        """A new XPUB socket, bound unless not asked; returns the endpoint it got (the real port of ':*')."""
+        sock = self._ctx.socket(zmq.XPUB)
+        for opt, value in ((zmq.SNDHWM, self._hwm), (zmq.RCVHWM, 16), (zmq.LINGER, 0), (zmq.XPUB_MANUAL, 1),
+                           (zmq.MAXMSGSIZE, MAX_SUBSCRIPTION + 1), (zmq.HANDSHAKE_IVL, int(HANDSHAKE_SECONDS * 1000)),
+                           (zmq.HEARTBEAT_IVL, int(HEARTBEAT_SECONDS * 1000)),
+                           (zmq.HEARTBEAT_TIMEOUT, int(HEARTBEAT_TIMEOUT * 1000))):
+            sock.setsockopt(opt, value)
+        sock.setsockopt(zmq.ZAP_DOMAIN, b"telemetry")  # every connection asks the handler below
+        if self._curve is not None:
+            sock.curve_publickey, sock.curve_secretkey = self._curve[0], self._curve[1]
+            sock.curve_server = True
+        self.socket = sock
+        self._monitor = sock.get_monitor_socket(zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED)
+        if not bind:
+            return endpoint
+        sock.bind(endpoint)
+        self._bound = True
+        return sock.getsockopt_string(zmq.LAST_ENDPOINT)
+
+    def _reopen(self, flooders):
+        """After a flood: the socket closed (its queue with it) and bound again; the
+        flooding addresses banned."""
+        self.floods += 1
+        now = self._clock()
+        for address in flooders:
+            _, seconds = self._banned.get(address, (0.0, self.ban_seconds / 2))
+            self._banned[address] = (now + 2 * seconds, 2 * seconds)
+        self._monitor.close(0)
+        self.socket.close(0)
+        self.connections = 0
+        self._open(self.endpoint, bind=False)
+        self._bound = False  # libzmq closes the old listener in its own time: bind() is retried each cycle
+
+    def _bind(self):
+        try:
+            self.socket.bind(self.endpoint)
+            self._bound = True
+        except zmq.ZMQError:
+            pass
 
     def publish(self, topic, payload, t):
         """Send one message; never blocks. Returns False when it was dropped."""
@@ -48,9 +131,71 @@ class Telemetry:
         self.sent += 1
         return True
 
+    # -- the peers: once per cycle, never blocking ----------------------------------
+    def serve(self):
+        """Count connections, answer connection requests, take subscriptions (bounded work)."""
+        if not self._bound:
+            self._bind()
+        self._count_connections()
+        self._admit()
+        self._subscribe()
+
+    def _count_connections(self):
+        while True:
+            try:
+                event = recv_monitor_message(self._monitor, zmq.NOBLOCK)["event"]
+            except zmq.Again:
+                return
+            self.connections += 1 if event == zmq.EVENT_ACCEPTED else -1 if event == zmq.EVENT_DISCONNECTED else 0
+
+    def _admit(self):
+        for _ in range(AUTH_PER_CYCLE):
+            try:
+                request = self._zap.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            address = request[3].decode("ascii", "replace") if len(request) >= 6 else ""
+            banned = self._banned.get(address)
+            if banned is not None and banned[0] <= self._clock():
+                banned = None  # served its time (the next flood doubles it)
+            ok = len(request) >= 6 and self.connections <= self.max_subscribers and banned is None
+            if ok and self._curve is not None:
+                ok = request[5] == b"CURVE" and len(request) >= 7 and len(request[6]) == 32 \
+                    and z85.encode(request[6]) in self._curve[2]
+            if not ok:
+                self.refused_connections += 1
+            request_id = request[1] if len(request) > 1 else b""
+            self._zap.send_multipart([b"1.0", request_id, b"200" if ok else b"400", b"OK" if ok else b"refused",
+                                      b"", b""])
+
+    def _subscribe(self):
+        senders = {}  # peer address -> subscription messages this cycle (libzmq tags each with its sender)
+        for _ in range(SUBSCRIPTIONS_PER_CYCLE + 1):
+            try:
+                frame = self.socket.recv(zmq.NOBLOCK, copy=False)
+            except zmq.Again:
+                return
+            message, address = frame.bytes, frame.get("Peer-Address")
+            senders[address] = senders.get(address, 0) + 1
+            topic = message[1:]
+            if not message or message[0] not in (0, 1) or topic not in _PREFIXES:
+                self.refused_subscriptions += 1
+                continue
+            self.socket.setsockopt(zmq.SUBSCRIBE if message[0] == 1 else zmq.UNSUBSCRIBE, topic)
+        # more than an honest cycle's worth, and still coming: a flood, from whoever sent most of it
+        self._reopen([a for a, n in senders.items() if n > SUBSCRIPTIONS_PER_CYCLE // 4])
+
+    def counters(self):
+        return {"telemetry_sent": self.sent, "telemetry_dropped": self.dropped,
+                "telemetry_connections": self.connections, "telemetry_refused_connections": self.refused_connections,
+                "telemetry_refused_subscriptions": self.refused_subscriptions, "telemetry_floods": self.floods,
+                "telemetry_banned": sum(until > self._clock() for until, _ in self._banned.values())}
+
     def close(self):
-        if not self.socket.closed:
-            self.socket.close(0)
+        for s in (self._monitor, self.socket, self._zap):
+            if s is not None and not s.closed:
+                s.close(0)
+        self._ctx.term()
 
 
 # -- payloads: plain maps of numbers (see docs/telemetry.md) ---------------------

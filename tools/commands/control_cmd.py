@@ -1,7 +1,9 @@
 """`legged-mcl control ENDPOINT COMMAND [ARGS] --server-key ROBOT.key --key CLIENT.key_secret`:
 one request over the robot's CURVE-authenticated control channel (onboard/runtime/control.py).
 
-  set-pose X Y THETA | relocalize | set-condition NAME | record-start PATH | record-stop | status
+  set-pose X Y THETA | relocalize | set-condition NAME | record-start NAME | record-stop | status
+
+record-start NAME records to the robot's [runtime] recordings directory, NAME.log (never over a file).
 """
 
 import json
@@ -14,7 +16,7 @@ def add_arguments(p):
     p.add_argument("endpoint", metavar="ENDPOINT", help="e.g. tcp://robot:5557")
     p.add_argument("command", choices=("set-pose", "relocalize", "set-condition", "record-start", "record-stop",
                                        "status"))
-    p.add_argument("args", nargs="*", help="set-pose: X Y THETA (m, m, rad); set-condition: NAME; record-start: PATH")
+    p.add_argument("args", nargs="*", help="set-pose: X Y THETA (m, m, rad); set-condition: NAME; record-start: NAME (a file name in the robot's recordings directory)")
     p.add_argument("--server-key", metavar="ROBOT.key", required=True, help="the robot's public key")
     p.add_argument("--key", metavar="CLIENT.key_secret", required=True, help="this client's secret key")
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the reply")
@@ -34,7 +36,7 @@ def message(command, args):
     if cmd == "set_condition":
         return {"cmd": cmd, "condition": args[0]}
     if cmd == "record_start":
-        return {"cmd": cmd, "path": args[0]}
+        return {"cmd": cmd, "name": args[0]}
     return {"cmd": cmd}
 
 

@@ -7,6 +7,7 @@ import time
 
 from hal.sim.scenarios import simulate
 from hal.sim.simulator import SimConfig
+from onboard.errors import LeggedMclError
 from onboard.landmarks.field import load_field
 from onboard.runtime.driver import replay
 from onboard.runtime.settings import build_driver, landmark_settings
@@ -28,6 +29,10 @@ def add_arguments(p):
 
 
 def run(args):
+    for name in ("seconds", "every", "progress"):
+        value = getattr(args, name)
+        if not (value > 0 and math.isfinite(value)):
+            raise LeggedMclError(f"--{name} must be a number > 0, got {value:g}")
     field = load_field(args.field)
     cfg = filter_config(args)
     if args.condition is None and args.config is None:

@@ -1,7 +1,8 @@
 """`legged-mcl keys --out DIR --name NAME`: a CURVE key pair for the control channel
-(onboard/runtime/control.py): DIR/NAME.key (public: give it to the other side) and
-DIR/NAME.key_secret (keep it). The robot's goes in [runtime] control_secret_key;
-each client's public key goes in the robot's control_clients directory."""
+(onboard/runtime/control.py) and telemetry: DIR/NAME.key (public: give it to the
+other side) and DIR/NAME.key_secret (keep it; created mode 600). The robot's goes
+in [runtime] control_secret_key (and telemetry_secret_key); each client's public
+key goes in the robot's control_clients (telemetry_clients) directory."""
 
 from pathlib import Path
 
@@ -15,16 +16,15 @@ def add_arguments(p):
 
 
 def run(args):
-    import zmq.auth
+    from onboard.runtime.keys import write_keypair
 
     out = Path(args.out)
-    if (out / f"{args.name}.key_secret").exists():
-        raise LeggedMclError(f"{out / (args.name + '.key_secret')}: exists; not overwriting a key")
+    for existing in (out / f"{args.name}.key", out / f"{args.name}.key_secret"):
+        if existing.exists():
+            raise LeggedMclError(f"{existing}: exists; not overwriting a key")
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        public, secret = zmq.auth.create_certificates(str(out), args.name)
-        Path(secret).chmod(0o600)
+        public, secret = write_keypair(out, args.name)
     except OSError as e:
         raise LeggedMclError(f"{out}: cannot write keys: {e.strerror}") from None
-    print(f"wrote {public} (public) and {secret} (secret, mode 600)")
+    print(f"wrote {public} (public) and {secret} (secret, created with mode 600)")
     return 0

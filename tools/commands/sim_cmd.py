@@ -5,6 +5,7 @@ from hal.sim.simulator import load_sim_config
 from onboard.errors import LeggedMclError
 from onboard.landmarks.field import load_field
 from onboard.logs.log_format import LogWriter
+from tools.common import atomic_path
 
 
 
@@ -12,7 +13,8 @@ def add_arguments(p):
     p.add_argument("--scenario", choices=SCENARIOS, default="figure-8")
     p.add_argument("--seconds", type=float, default=60.0, help="simulated time (s)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--record", metavar="LOG", required=True, help="log file to write")
+    p.add_argument("--record", metavar="LOG", required=True, help="log file to write (never over a file without --force)")
+    p.add_argument("--force", action="store_true", help="replace LOG if it exists")
     p.add_argument("--field", help="field name or TOML path (default: the paper's field)")
     p.add_argument("--sim-config", metavar="TOML", help="simulator noise settings ([sim] table)")
     p.add_argument("--disturbance", choices=DISTURBANCES, default="none")
@@ -30,11 +32,8 @@ def run(args):
     field = load_field(args.field)
     cfg = load_sim_config(args.sim_config)
     frames = observations = 0
-    try:
-        writer = LogWriter(args.record)
-    except OSError as e:
-        raise LeggedMclError(f"{args.record}: cannot write: {e.strerror}") from None
-    with writer:
+    # written beside and renamed when complete: an existing log is replaced only by a whole new one
+    with atomic_path(args.record, force=args.force) as tmp, LogWriter(tmp) as writer:
         for rec in simulate(field, args.scenario, args.seconds, args.seed, cfg, args.disturbance, args.every, args.hold,
                             camera=args.camera):
             writer.write(rec)
