@@ -221,3 +221,168 @@ def test_a_connection_flood_is_held_to_the_limit():
     assert held <= 8 + 1 and fds <= 12, f"{held} connections, {fds} more descriptors under the flood"
     assert c["telemetry_refused_connections"] >= 30
     assert got > 10  # once the flood ends, a subscriber gets in
+
+
+# -- 5. the zmq:// camera: oversize, multipart, silent -------------------------------
+
+@pytest.mark.parametrize("attack", ["camera-oversize", "camera-multipart"])
+def test_a_hostile_camera_publisher_costs_no_memory_and_the_camera_comes_back(attack):
+    import socket
+    import time
+
+    from hal.devices.zmq_camera_backend import ZmqCameraBackend
+    from onboard.runtime.loop import resident_mb
+    from tools.commands.attacks import launch
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cam = ZmqCameraBackend(f"tcp://127.0.0.1:{port}", silence=1.0)
+    before = resident_mb()
+    attacker = launch(attack, f"tcp://127.0.0.1:{port}", 6)  # 3 s of bad messages, then 3 s of good frames
+    frames = []
+    end = time.monotonic() + 6.5
+    while time.monotonic() < end:
+        frames += cam.poll()  # never blocks, whatever arrives
+        time.sleep(1 / 30)
+    attacker.wait()
+    after = resident_mb() - before
+    st = cam.status()
+    cam.close()
+    # a multipart burst costs its size while libzmq holds it (docs/reliability.md); after, nothing stays
+    assert after < 10, f"{after:.0f} MB more after the {attack} attack"
+    assert len(frames) > 10, f"the camera did not come back: {st}"
+    if attack == "camera-multipart":
+        assert st["camera_multipart"] >= 1
+    else:
+        assert st["camera_reconnects"] >= 1
+
+
+def test_a_silent_camera_is_reported():
+    import time
+
+    from hal.devices.zmq_camera_backend import ZmqCameraBackend
+
+    cam = ZmqCameraBackend("tcp://127.0.0.1:9", silence=0.3)  # nobody publishes there
+    time.sleep(1.0)
+    st = cam.status()
+    cam.close()
+    assert st["camera_silent_s"] >= 0.9 and st["camera_reconnects"] >= 1 and cam.poll() == []
+
+
+# -- 4. a full disk while recording -----------------------------------------------------
+
+class DiskFull:
+    """Makes a LogWriter's writes fail with ENOSPC while `full` is set."""
+
+    def __init__(self, writer):
+        import os
+
+        self.full, self._write = False, os.write
+        writer._os_write = self
+
+    def __call__(self, fd, data):
+        import errno
+        import os
+
+        if self.full:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return self._write(fd, data)
+
+
+def _recording_runtime(field, tmp_path, cycles_before=60):
+    from onboard.runtime.recorder import Recorder
+
+    log = tmp_path / "run.log"
+    rec = Recorder(str(log), {"type": "header", "t": 0.0, "version": 1, "field": "paper"}, flush_every=0.05)
+    backend_rt = _runtime(field, __import__("hal.registry", fromlist=["open_backend"]).open_backend("sim://?seed=4",
+                                                                                                  field=field))
+    backend_rt.out.recorder = rec
+    handed = [0]
+    put = rec.put
+
+    def counting(r, validated=False):
+        handed[0] += 1
+        return put(r, validated)
+
+    rec.put = counting
+    return backend_rt, rec, log, handed
+
+
+def test_a_full_disk_suspends_the_recording_reports_it_once_and_loses_nothing_uncounted(field, tmp_path, capsys):
+    import time
+
+    from onboard.logs.log_format import LogReader
+    from onboard.runtime import recorder as recorder_module
+
+    rt, rec, log, handed = _recording_runtime(field, tmp_path)
+    disk = DiskFull(rec.writer)
+    recorder_module.RETRY_SECONDS, old = 0.2, recorder_module.RETRY_SECONDS
+    try:
+        rt.run(cycles=60)
+        time.sleep(0.2)
+        disk.full = True
+        for _ in range(3):  # 3 x 30 cycles on a full disk, wall time passing for the writer
+            rt.run(cycles=rt.cycles + 30)
+            time.sleep(0.15)
+        err = capsys.readouterr().err
+        stats = rt.stats()
+        assert stats["record_suspended"] == 1 and stats["record_errors"] == 1
+        assert err.count("recording suspended: No space left on device") == 1  # once, not every cycle
+        disk.full = False
+        time.sleep(0.5)  # the writer retries and resumes
+        rt.run(cycles=rt.cycles + 60)
+        rt.close()
+    finally:
+        recorder_module.RETRY_SECONDS = old
+    reader = LogReader(str(log))
+    records = list(reader)
+    assert reader.damage is None  # the log reads back whole: cut back to its last synced record
+    gaps = [r for r in records if r["type"] == "gap"]
+    trailer = records[-1]
+    assert len(gaps) == 1 and gaps[0]["dropped"] > 0 and trailer["type"] == "recording"
+    in_log = len(records) - len(gaps) - 1
+    assert in_log + rec.dropped == handed[0]  # every record handed in is on disk or counted as dropped
+    assert trailer["dropped"] == rec.dropped
+
+
+def test_every_stop_path_on_a_full_disk_is_clean(field, tmp_path):
+    rt, rec, log, handed = _recording_runtime(field, tmp_path)
+    rt.run(cycles=30)
+    disk = DiskFull(rec.writer)
+    disk.full = True
+    rt.run(cycles=60)
+    reply = rt._command({"cmd": "record_stop"})  # the control channel's stop: no exception out of it
+    assert reply["ok"] and rt.recorder is None
+    rt.close()  # and the runtime's own: neither
+    assert log.exists()
+
+
+def test_run_writes_its_stats_on_a_full_disk(tmp_path, monkeypatch):
+    import json
+
+    from onboard.logs import log_format
+
+    real = log_format.LogWriter.__init__
+
+    def failing_after_header(self, path, exclusive=False):
+        real(self, path, exclusive)
+        calls = [0]
+
+        def write(fd, data):
+            import errno
+            import os
+
+            calls[0] += 1
+            if calls[0] > 1:  # the header gets through, then the disk is full
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            return os.write(fd, data)
+
+        self._os_write = write
+
+    monkeypatch.setattr(log_format.LogWriter, "__init__", failing_after_header)
+    stats = tmp_path / "stats.json"
+    assert main(["run", "--hal", "sim://?seed=1", "--fast", "--telemetry", "none", "--cycles", "200",
+                 "--record", str(tmp_path / "r.log"), "--stats-json", str(stats), "--quiet"]) == 0
+    st = json.loads(stats.read_text())
+    assert st["record_errors"] >= 1 and st["recorded_on_disk"] == 0 and st["record_dropped"] > 0

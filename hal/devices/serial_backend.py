@@ -10,8 +10,18 @@ while the loop and the filter run on; outages are counted and timed.
 
 Parameters: `baud` (int, 115200), `timeout` (s without any good frame before
 the link is reported dead, default 1.0).
+
+A controller gone wrong (or a hostile one) can send valid frames faster than
+the loop can use them. Each poll therefore reads at most POLL_BYTES bytes and
+POLL_SECONDS of decoding (the rest waits in the port's buffer, so the sender
+is throttled by the OS), and when one poll holds more than FLOOD records of a
+kind only the newest goes on: the latest observations, joints and truth, and
+the poll's odometry composed into one increment. What was set aside is counted
+(`serial_superseded`). At the normal one record of a kind per cycle, or two
+after a late cycle, nothing changes.
 """
 
+import math
 import time
 
 import serial
@@ -19,10 +29,14 @@ import serial
 from hal.devices import serial_protocol as sp
 from hal.base import Backend
 from onboard.errors import HalError, LogError
+from onboard.filter.motion_model import compose
 from onboard.logs.log_format import LOG_VERSION, validate_record
 
 BACKOFF_START, BACKOFF_MAX = 0.1, 2.0  # s between reconnection attempts
-READ_CHUNK = 4096  # bytes per read call; a poll reads until the port is empty
+READ_CHUNK = 4096  # bytes per read call
+POLL_BYTES = 64 * 1024  # bytes one poll reads at most (1 Mbaud carries 3.3 kB per 30 Hz cycle)
+POLL_SECONDS = 0.003  # s of reading and decoding one poll may take
+FLOOD = 3  # more records of one kind in one poll than this: only the newest goes on
 
 _RECORD_TYPES = {sp.ODOMETRY: "odometry", sp.JOINT_STATE: "joints", sp.OBSERVATIONS: "landmarks", sp.TRUTH: "truth"}
 
@@ -40,6 +54,7 @@ class SerialBackend(Backend):
         self.outage_seconds = 0.0
         self.dropped_commands = 0
         self.bad_records = 0
+        self.superseded = 0  # records set aside in a flood (see the module's docstring)
         self._down_since = None
         self._backoff = BACKOFF_START
         self._next_attempt = 0.0
@@ -103,16 +118,31 @@ class SerialBackend(Backend):
             self._open()
             if self.port is None:
                 return []
-        out = []
+        out, read, deadline = [], 0, time.perf_counter() + POLL_SECONDS
         try:
-            while True:
+            while read < POLL_BYTES and time.perf_counter() < deadline:
                 chunk = self.port.read(READ_CHUNK)
                 if not chunk:
                     break
+                read += len(chunk)
                 out += self._decode(chunk)
         except (serial.SerialException, OSError):
             self._lost()
-        return out
+        return self._newest(out)
+
+    def _newest(self, records):
+        """The poll's records, thinned to the newest of each kind where a kind floods."""
+        counts = {}
+        for rec in records:
+            counts[rec["type"]] = counts.get(rec["type"], 0) + 1
+        flooded = {kind for kind, n in counts.items() if n > FLOOD}
+        if not flooded:
+            return records
+        self.superseded += sum(counts[kind] - 1 for kind in flooded)
+        odometry = [r for r in records if r["type"] == "odometry"] if "odometry" in flooded else []
+        last = {rec["type"]: k for k, rec in enumerate(records)}
+        out = [rec for k, rec in enumerate(records) if rec["type"] not in flooded or last[rec["type"]] == k]
+        return [merged_odometry(odometry) if rec["type"] == "odometry" and odometry else rec for rec in out]
 
     def _decode(self, chunk):
         """Records from a chunk of the byte stream (the protocol's part; subclasses
@@ -168,6 +198,7 @@ class SerialBackend(Backend):
             "serial_reconnects": self.reconnects,
             "serial_outage_seconds": round(down, 3),
             "serial_dropped_commands": self.dropped_commands,
+            "serial_superseded": self.superseded,
         }
 
     def close(self):
@@ -177,3 +208,15 @@ class SerialBackend(Backend):
             except (serial.SerialException, OSError):
                 pass
             self.port = None
+
+
+def merged_odometry(records):
+    """One odometry record for a run of them: their increments composed (eq. 1's
+    deterministic part), written as the one mid-point-heading step that ends at
+    the same pose; the time is the last record's."""
+    x = y = theta = 0.0
+    for r in records:
+        x, y, theta = compose(x, y, theta, r["dx"], r["dy"], r["dtheta"], wrap=lambda a: a)
+    c, s = math.cos(theta / 2), math.sin(theta / 2)
+    return {"type": "odometry", "t": records[-1]["t"], "dx": float(c * x + s * y), "dy": float(-s * x + c * y),
+            "dtheta": float(theta)}

@@ -63,8 +63,8 @@ class LogWriter:
         """The buffer onto the file; on an error the file is cut back to its last durable record."""
         done = 0
         try:
-            while done < len(self._buf):
-                done += self._os_write(self._fd, memoryview(self._buf)[done:])
+            while done < len(self._buf):  # (a copy, not a view: a failed write's traceback may keep its argument)
+                done += self._os_write(self._fd, bytes(self._buf[done:]) if done else self._buf)
         except OSError:
             self._cut_back()
             raise

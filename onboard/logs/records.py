@@ -21,6 +21,7 @@ STATS = "stats"  # the loop's timing and counters
 ERROR = "error"  # a bug caught by the last-resort handler: where, traceback
 INVALID = "invalid"  # a record that would not read back, kept as evidence (reason)
 RECORDING = "recording"  # the trailer: written, dropped, invalid
+GAP = "gap"  # recording resumed after a write error (a full disk): dropped (records missing here), reason
 
 SENSOR_RECORDS = (LANDMARKS, FRAME, SCAN)  # one camera frame or scan: each can give an estimate
 OUTPUT_RECORDS = (ESTIMATE, STATS, ERROR)  # the runtime writes these itself; it never re-records a log's

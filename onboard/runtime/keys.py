@@ -33,6 +33,11 @@ def _certificate(path):
     return public, secret
 
 
+def public_key(path):
+    """The public key (z85) of a .key file."""
+    return _certificate(Path(path))[0]
+
+
 def load_server_keys(secret_key_path):
     """(public, secret) of the robot's .key_secret file, refused when others can read it."""
     if not secret_key_path:

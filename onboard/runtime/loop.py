@@ -75,7 +75,7 @@ class Runtime:
         self.errors = LastResort()  # bugs in the loop's own stages (the driver has its own)
         self._control_records = []  # this cycle's control changes, recorded after its HAL records
         self._closing = []  # recorders stopped over the control channel, finishing in their own threads
-        self._record_error_reported = False
+        self._record_errors_reported = 0
         self.timings = {s: deque(maxlen=TIMING_WINDOW) for s in STAGES + ("total", "gc")}
         self.rate = None  # the FixedRate of `run`
         self._stop = False
@@ -158,8 +158,8 @@ class Runtime:
         controls, self._control_records = self._control_records, []
         if self.recorder is None:
             return
-        if self.recorder.error is not None and not self._record_error_reported:
-            self._record_error_reported = True  # once: on the console and telemetry, and in every stats
+        if self.recorder.errors > self._record_errors_reported:  # once an episode: console and telemetry
+            self._record_errors_reported = self.recorder.errors
             self._report_recording(self.recorder)
         for rec, step, valid in fed:
             if not (isinstance(rec, dict) and rec.get("type") in R.OUTPUT_RECORDS):
@@ -172,7 +172,8 @@ class Runtime:
             self.recorder.put({"type": R.STATS, "t": self.sensor_t, "stats": stats})
 
     def _report_recording(self, rec):
-        line = f"{rec.error}; {max(rec.on_disk - 1, 0)} records are on disk, the rest are counted as dropped"
+        line = (f"{rec.error}; {max(rec.on_disk - 1, 0)} records are on disk; until the disk takes writes again "
+                "the rest are counted as dropped")
         print(f"onboard: {line} (the loop goes on)", file=sys.stderr)
         if self.telemetry is not None:
             try:
@@ -215,7 +216,7 @@ class Runtime:
             # created, exclusively, by the writer thread: a hung disk must not hang the loop
             self.out.recorder = Recorder(path, self.out.record_header or {"type": "header", "t": 0.0},
                                          max_queue=self.cfg.record_queue, exclusive=True, open_in_thread=True)
-            self._record_error_reported = False
+            self._record_errors_reported = 0
             return {"ok": True, "path": path}
         elif cmd == "record_stop":
             if self.recorder is None:
@@ -323,7 +324,7 @@ class Runtime:
         if self.recorder is not None:
             r = self.recorder
             out.update(recorded=max(r.written - 1, 0), recorded_on_disk=max(r.on_disk - 1, 0),
-                       record_dropped=r.dropped, record_error=int(r.error is not None))
+                       record_dropped=r.dropped, record_errors=r.errors, record_suspended=int(r.suspended))
         out.update(memory_mb=round(resident_mb(), 2), peak_memory_mb=round(peak_resident_mb(), 2))
         for k, v in self.backend.status().items():
             if isinstance(v, (int, float)):

@@ -8,11 +8,14 @@ sensor data: a NaN bearing, a string for a time) is written as an `invalid`
 record saying why, so the log stays readable past it. `close()` drains the
 queue and writes a final `recording` record with the counters.
 
-A write error (a full disk, a pulled USB stick) stops the recording, not the
-loop: the log is cut back to its last record synced to disk (so it reads back
-whole), `error` says why in one line, and every record not on disk from then
-on is counted in `dropped`, so `on_disk + dropped` is what the loop handed in.
-No method raises for a disk's sake: `close()` on a full disk returns quietly.
+A write error (a full disk, a pulled USB stick) suspends the recording, not
+the loop: the log is cut back to its last record synced to disk (so it reads
+back whole), `error` says why in one line, `errors` counts the episodes, and
+every record not on disk meanwhile is counted in `dropped`, so the records on
+disk plus `dropped` are what the loop handed in. Every RETRY_SECONDS the
+writer tries again; once the disk takes writes, recording resumes with a `gap`
+record saying how many records are missing and why. No method raises for a
+disk's sake: `close()` on a full disk returns quietly.
 
 `open_in_thread`: the file is created by the writer thread, not the caller's
 (the control channel's record_start: a hung filesystem must not hang the
@@ -28,6 +31,7 @@ from onboard.errors import LogError
 from onboard.logs.log_format import LogWriter, validate_record
 
 _STOP = object()
+RETRY_SECONDS = 2.0  # between attempts to resume a suspended recording
 
 
 class Recorder:
@@ -35,8 +39,11 @@ class Recorder:
         self.path = path
         self.dropped = 0
         self.invalid = 0  # records written as `invalid` (they would not read back)
-        self.error = None  # the first open or write error (disk full...): recording stops, the loop does not
+        self.error = None  # the latest open or write error (disk full...), one line
+        self.errors = 0  # episodes: each suspends the recording until the disk takes writes again
+        self.suspended = False
         self.writer = None
+        self._lost_counted = 0  # of writer.lost
         self._header, self._exclusive = header, exclusive
         self._q = queue.Queue(maxsize=max_queue)
         self._flush_every = flush_every
@@ -67,7 +74,7 @@ class Recorder:
     def put(self, record, validated=False):
         """Queue one record; never blocks. Returns False when it had to be dropped.
         `validated`: the caller already checked it (validate_record), not checked again."""
-        if self.error is not None:
+        if self.suspended:
             self.dropped += 1
             return False
         try:
@@ -84,18 +91,23 @@ class Recorder:
             except OSError as e:
                 self._failed(e)
         last_flush, last_t, pending = time.monotonic(), 0.0, False
+        missing_from = 0  # `dropped` when the recording was suspended
         while True:
             try:
-                item = self._q.get(timeout=self._flush_every)
+                item = self._q.get(timeout=min(self._flush_every, RETRY_SECONDS) if self.suspended else self._flush_every)
             except queue.Empty:
                 item = None
             if item is _STOP:
-                self._finish()
+                self._finish(last_t)
                 return
-            if self.error is not None:
+            if self.suspended:
                 if item is not None:
-                    self.dropped += 1
+                    self.dropped += 1  # queued before the error: not on disk either
+                if self.writer is not None and time.monotonic() - last_flush >= RETRY_SECONDS:
+                    last_flush = time.monotonic()
+                    self._resume(last_t, missing_from)
                 continue
+            missing_from = self.dropped
             try:
                 if item is not None:
                     rec, validated = item
@@ -119,22 +131,41 @@ class Recorder:
                 self._failed(e)
 
     def _failed(self, exc):
-        """Recording stops: what was written but is not on disk is counted as dropped."""
+        """The recording is suspended: what was written but is not on disk is counted as dropped."""
         reason = getattr(exc, "strerror", None) or str(exc)
-        self.error = f"{self.path}: recording stopped: {reason}"
-        if self.writer is not None:
-            self.dropped += self.writer.lost  # the log was cut back to its last synced record
+        self.error = f"{self.path}: recording suspended: {reason}"
+        self.errors += 1
+        self.suspended = True
+        self._count_lost()
 
-    def _finish(self):
+    def _count_lost(self):
+        if self.writer is not None:  # the log was cut back to its last synced record
+            self.dropped += self.writer.lost - self._lost_counted
+            self._lost_counted = self.writer.lost
+
+    def _resume(self, t, missing_from):
+        """Try the disk again: a `gap` record, synced; on success the recording goes on."""
+        try:
+            self.writer.write({"type": "gap", "t": t, "dropped": self.dropped - missing_from, "reason": self.error})
+            self.writer.flush()
+        except OSError:
+            self._lost_counted += 1  # the gap record itself, cut back: not one the loop handed in
+            self._count_lost()
+            return
+        self.suspended = False
+
+    def _finish(self, last_t):
         """In the writer thread: the trailer, a last sync, the file closed."""
-        if self.error is None:
-            try:
-                self.writer.write({"type": "recording", "t": self._trailer_t or 0.0, "dropped": self.dropped,
+        if self.writer is not None:
+            try:  # a suspended recording too: the disk may take this much by now
+                self.writer.write({"type": "recording", "t": self._trailer_t or last_t, "dropped": self.dropped,
                                    "written": self.writer.records - 1, "invalid": self.invalid})
                 self.writer.flush()
             except OSError as e:
-                self._failed(e)
-        if self.writer is not None:
+                self._lost_counted += 1  # the trailer itself, cut back
+                if not self.suspended:
+                    self._failed(e)
+                self._count_lost()
             try:
                 self.writer.close()
             except OSError as e:  # nothing left to save: the log already reads back to its last synced record

@@ -10,9 +10,9 @@ KIND:
   connection-flood     200 idle TCP connections that never speak ZMTP, and 40
                        ZMQ subscribers that do, held open
   camera-oversize      a PUB bound at ENDPOINT sending 1280x720 frames (2.8 MB,
-                       over the camera's message limit), then good 208x160 ones
-  camera-multipart     a PUB bound at ENDPOINT sending 200-part messages of 1 MB
-                       parts, then good frames
+                       over the camera's message limit) for a third of the time,
+                       then good 208x160 ones
+  camera-multipart     the same with 200-part messages of 1 MB parts
 """
 
 import socket
@@ -78,7 +78,7 @@ def good_frame(t):
 
 
 def camera(endpoint, seconds, kind):
-    """Bad messages for the first half of `seconds`, good frames at 30 Hz for the rest."""
+    """Bad messages for the first third of `seconds`, good frames at 30 Hz for the rest."""
     s = zmq.Context.instance().socket(zmq.PUB)
     s.setsockopt(zmq.LINGER, 0)
     s.setsockopt(zmq.SNDHWM, 8)
@@ -87,7 +87,7 @@ def camera(endpoint, seconds, kind):
     big = msgpack.packb({"t": 0.0, "width": 1280, "height": 720, "format": "ycbcr", "data": bytes(1280 * 720 * 3)})
     part = bytes(1024 * 1024)
     while (now := time.monotonic() - start) < seconds:
-        if now < seconds / 2:
+        if now < seconds / 3:
             message = [b"frame", big] if kind == "camera-oversize" else [b"frame"] + [part] * 200
         else:
             message = good_frame(now)

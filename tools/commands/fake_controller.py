@@ -12,7 +12,9 @@ after its CRC was computed: the host must count it), `inject("bit-flip")` /
 `inject("byte-drop")` (the next frame sent has one bit flipped anywhere, or
 1-5 bytes missing: the link's own noise, below the framing), `yank()` / `restore()`
 (the link disappears and comes back on a new pty; `link` names a symlink that
-follows it, as udev's by-id links do for a re-plugged adapter).
+follows it, as udev's by-id links do for a re-plugged adapter), `flood(seconds)`
+(for that long every frame comes with FLOOD_COPIES more valid copies of its
+observations and zero-motion odometry: a controller gone wrong).
 
 `legged-mcl fake-controller` runs one until Ctrl-C and prints the device path.
 """
@@ -30,6 +32,9 @@ from onboard.landmarks.field import load_field
 
 
 
+FLOOD_COPIES = 30  # extra valid frames of each kind per frame while flooding
+
+
 class FakeController:
     def __init__(self, field, seed=0, sim_cfg=None, pose=(0.0, 0.0, 0.0), rate=None, corrupt=0.0, link=None,
                  send_truth=True):
@@ -45,6 +50,7 @@ class FakeController:
         self.pan = None
         self.sent = self.corrupted = self.dropped = self.commands = 0
         self.byte_faults = []  # pending link faults for the next frames sent
+        self.flood_until = -1.0  # sim time until which every frame is flooded
         self.master = self.slave = None
         self.path = None
         self._stop = threading.Event()
@@ -105,7 +111,12 @@ class FakeController:
             t = round(sim.t, 6)
             self._send(sp.ODOMETRY, {"t": t, "dx": dx, "dy": dy, "dtheta": dth})
             self._send(sp.JOINT_STATE, {"t": t, "joints": sim.joints()})
-            self._send(sp.OBSERVATIONS, {"t": t, "observations": sim.observe()})
+            observations = sim.observe()
+            self._send(sp.OBSERVATIONS, {"t": t, "observations": observations})
+            if sim.t < self.flood_until:
+                for _ in range(FLOOD_COPIES):
+                    self._send(sp.ODOMETRY, {"t": t, "dx": 0.0, "dy": 0.0, "dtheta": 0.0})
+                    self._send(sp.OBSERVATIONS, {"t": t, "observations": observations})
             if self.send_truth:
                 truth = truth_record(sim)
                 del truth["type"]
@@ -162,6 +173,11 @@ class FakeController:
             raise ValueError(f"unknown link fault '{kind}'")
         with self._lock:
             self.byte_faults.append(kind)
+
+    def flood(self, seconds):
+        """Valid frames far faster than the protocol's rate, for `seconds` of simulated time."""
+        with self._lock:
+            self.flood_until = self.sim.t + seconds
 
     def _link_fault(self, frame, kind):
         b = bytearray(frame)

@@ -27,8 +27,8 @@ from hal.base import Backend
 
 RECORD_FAULTS = ("frame-drop", "camera-stall", "clock-jump", "bad-odometry", "unknown-landmark", "bad-bearing",
                  "negative-distance", "garbage-record", "hal-exception")
-SERIAL_FAULTS = ("bit-flip", "byte-drop", "link-loss")
-TELEMETRY_FAULTS = ("stalled-subscriber",)
+SERIAL_FAULTS = ("bit-flip", "byte-drop", "link-loss", "serial-flood")
+TELEMETRY_FAULTS = ("stalled-subscriber", "subscription-flood", "connection-flood")
 FAULTS = RECORD_FAULTS + SERIAL_FAULTS + TELEMETRY_FAULTS
 DEFAULT_RATE = 6.0  # events per minute of loop time, each kind
 CAMERA = ("landmarks", "frame")
@@ -160,6 +160,8 @@ class SerialFaults:
                     continue  # already unplugged
                 self.fake.yank()
                 self.restore_at = now + float(self.rng.uniform(1.0, 3.0))
+            elif k == "serial-flood":
+                self.fake.flood(float(self.rng.uniform(1.0, 3.0)))
             else:
                 self.fake.inject(k)
             self.log.events.append((now, k))
