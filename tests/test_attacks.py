@@ -272,22 +272,7 @@ def test_a_silent_camera_is_reported():
 
 # -- 4. a full disk while recording -----------------------------------------------------
 
-class DiskFull:
-    """Makes a LogWriter's writes fail with ENOSPC while `full` is set."""
-
-    def __init__(self, writer):
-        import os
-
-        self.full, self._write = False, os.write
-        writer._os_write = self
-
-    def __call__(self, fd, data):
-        import errno
-        import os
-
-        if self.full:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        return self._write(fd, data)
+from tools.commands.faults import DiskFull  # noqa: E402  (the soak's disk-full fault)
 
 
 def _recording_runtime(field, tmp_path, cycles_before=60):
@@ -386,3 +371,45 @@ def test_run_writes_its_stats_on_a_full_disk(tmp_path, monkeypatch):
                  "--record", str(tmp_path / "r.log"), "--stats-json", str(stats), "--quiet"]) == 0
     st = json.loads(stats.read_text())
     assert st["record_errors"] >= 1 and st["recorded_on_disk"] == 0 and st["record_dropped"] > 0
+
+
+# -- also measured: a backward clock jump and the landmark history --------------------
+
+def test_a_backward_clock_jump_leaves_no_stale_history():
+    from onboard.landmarks.config import FilterConfig
+    from onboard.landmarks.landmark_history import LandmarkHistory
+
+    h = LandmarkHistory(FilterConfig().landmark_history, 6)
+    h.add(100.0, np.array([0, 1]), np.array([1.0, 2.0]), np.array([0.1, 0.2]), np.array([1.0, 1.0]))
+    h.expire(101.0)
+    assert len(h) == 2
+    h.expire(70.0)  # the clock jumped back 31 s: those observations are not 31 s in the future
+    assert len(h) == 0
+
+
+def test_a_fast_run_is_the_same_run_however_loaded_the_machine():
+    """--fast: the loop's time is its schedule's, not the machine's (a loaded CI box ran
+    late cycles, skipped deadlines, and turned the head elsewhere)."""
+    import time
+
+    from onboard.runtime.launcher import build, parse_launch
+
+    def run(slow):
+        rt, _ = build(parse_launch(["--hal", "sim://?seed=3&scenario=figure-8", "--fast", "--telemetry", "none"]))
+        poll = rt.backend.poll
+
+        def loaded_poll():
+            if slow and rt.cycles % 7 == 3:
+                time.sleep(0.05)  # this cycle runs late: over its 33 ms period
+            return poll()
+
+        rt.backend.poll = loaded_poll
+        rt.estimates = []
+        rt.run(cycles=150)
+        rt.close()
+        return rt.estimates, rt.rate.overruns
+
+    quick, _ = run(False)
+    loaded, overruns = run(True)
+    assert overruns > 10  # counted as they would be at the real rate ...
+    assert loaded == quick  # ... and the run is the same

@@ -20,8 +20,9 @@ def shift_vectors(px, py, dx, dy, dtheta):
 
 def expired(age, travel, turn, limits):
     """Eq. 10: True where an observation is too old (s), or the robot has walked
-    (m) or turned (rad) too far since it was made."""
-    return (age > limits.max_age) | (travel > limits.max_travel) | (turn > limits.max_turn)
+    (m) or turned (rad) too far since it was made. A negative age (the clock
+    jumped back past it) is stale too: how old it really is, nobody knows."""
+    return (age > limits.max_age) | (age < 0) | (travel > limits.max_travel) | (turn > limits.max_turn)
 
 
 def merge_observations(index, px, py, conf, n_landmarks):

@@ -114,7 +114,7 @@ class Runtime:
         marks.append(time.perf_counter())
         self._report_errors("filter", self.driver.errors)
 
-        now = self.clock() - self._t0
+        now = self.loop_time()
         try:
             if self.control is not None:
                 self.control.serve(self._command)
@@ -252,6 +252,13 @@ class Runtime:
         if now >= self._next_static:
             self._next_static = now + cfg.static_every
             tel.publish("static", self.out.static, t)
+
+    def loop_time(self):
+        """This cycle's time (s): its deadline's since `run` started pacing (so a --fast
+        run's behaviour depends on the cycle count alone), else the clock's since creation."""
+        if self.rate is not None:
+            return self.rate.k * self.rate.period
+        return self.clock() - self._t0
 
     # -- the loop --------------------------------------------------------------------
     def run(self, cycles=None, report=None, report_every=None, before_cycle=None, after_cycle=None):

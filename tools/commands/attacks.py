@@ -2,7 +2,7 @@
 tests (tests/test_attacks.py): each runs in its own process, so the memory it
 spends is not counted as the runtime's.
 
-    python tools/commands/attacks.py KIND ENDPOINT SECONDS   (it imports only zmq, msgpack, numpy)
+    python tools/commands/attacks.py KIND ENDPOINT SECONDS [RATE]   (it imports only zmq, msgpack, numpy)
 
 KIND:
   subscription-flood   distinct subscriptions as fast as ZMQ takes them: 40-byte
@@ -44,11 +44,12 @@ def subscription_flood(endpoint, seconds):
 
 
 def connection_flood(endpoint, seconds):
-    host, port = _host_port(endpoint)
+    source, host, port = _addresses(endpoint)
     idle = []
     for _ in range(200):
         try:
-            idle.append(socket.create_connection((host, port), timeout=1.0))
+            idle.append(socket.create_connection((host, port), timeout=1.0,
+                                                 source_address=(source, 0) if source else None))
         except OSError:
             break
     ctx = zmq.Context.instance()
@@ -66,9 +67,14 @@ def connection_flood(endpoint, seconds):
         c.close()
 
 
-def _host_port(endpoint):
+def _addresses(endpoint):
+    """(source host or None, host, port) of tcp://HOST:PORT or ZMQ's tcp://SOURCE:0;HOST:PORT."""
+    source = None
+    if ";" in endpoint:
+        first, rest = endpoint.split(";", 1)
+        source, endpoint = urlsplit(first).hostname, "tcp://" + rest
     parts = urlsplit(endpoint)
-    return parts.hostname, parts.port
+    return source, parts.hostname, parts.port
 
 
 def good_frame(t):
@@ -77,8 +83,8 @@ def good_frame(t):
     return [b"frame", msgpack.packb({"t": t, "width": 208, "height": 160, "format": "ycbcr", "data": data})]
 
 
-def camera(endpoint, seconds, kind):
-    """Bad messages for the first third of `seconds`, good frames at 30 Hz for the rest."""
+def camera(endpoint, seconds, kind, rate=30.0):
+    """Bad messages for the first third of `seconds`, good frames at `rate` Hz for the rest."""
     s = zmq.Context.instance().socket(zmq.PUB)
     s.setsockopt(zmq.LINGER, 0)
     s.setsockopt(zmq.SNDHWM, 8)
@@ -95,27 +101,29 @@ def camera(endpoint, seconds, kind):
             s.send_multipart(message, zmq.NOBLOCK)
         except zmq.Again:
             pass
-        time.sleep(1 / 30)
+        time.sleep(1 / 30 if now < seconds / 3 else 1 / rate)
     s.close(0)
 
 
 def main(argv):
     kind, endpoint, seconds = argv[0], argv[1], float(argv[2])
+    rate = float(argv[3]) if len(argv) > 3 else 30.0
     if kind == "subscription-flood":
         subscription_flood(endpoint, seconds)
     elif kind == "connection-flood":
         connection_flood(endpoint, seconds)
     elif kind in ("camera-oversize", "camera-multipart"):
-        camera(endpoint, seconds, kind)
+        camera(endpoint, seconds, kind, rate)
     else:
         raise SystemExit(f"unknown attack {kind!r} (known: {', '.join(KINDS)})")
 
 
-def launch(kind, endpoint, seconds):
-    """The attack in a new process (subprocess.Popen); wait() for it."""
+def launch(kind, endpoint, seconds, rate=30.0):
+    """The attack in a new process (subprocess.Popen); wait() for it. `rate`: the good
+    camera frames' (Hz)."""
     import subprocess
 
-    return subprocess.Popen([sys.executable, __file__, kind, endpoint, str(seconds)])
+    return subprocess.Popen([sys.executable, __file__, kind, endpoint, str(seconds), str(rate)])
 
 
 if __name__ == "__main__":

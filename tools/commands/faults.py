@@ -16,8 +16,17 @@ polls that follow). Kinds at the HAL's record level:
   hal-exception      poll() raises
 
 and on the serial link (`SerialFaults`, with the fake controller): bit-flip,
-byte-drop, link-loss (the cable pulled for 1-3 s), and on telemetry
-stalled-subscriber (a subscriber that connects and never reads).
+byte-drop, link-loss (the cable pulled for 1-3 s), serial-flood (1-3 s of
+valid frames 30 times faster than the protocol's rate). From outside the
+process (`ExternalFaults`; tools/commands/attacks.py runs each attack in its
+own process, so its memory is not the loop's), for 3 s each:
+
+  stalled-subscriber   a telemetry subscriber that connects and never reads (20 s)
+  subscription-flood   distinct subscriptions as fast as ZMQ takes them
+  connection-flood     200 idle TCP connections and 40 subscribers at once
+  camera-oversize      the zmq:// camera's publisher sends 2.8 MB frames, then good ones
+  camera-multipart     ... 200-part messages of 1 MB parts, then good ones
+  disk-full            the recording's writes fail with ENOSPC for 1-3 s
 """
 
 import math
@@ -29,7 +38,10 @@ RECORD_FAULTS = ("frame-drop", "camera-stall", "clock-jump", "bad-odometry", "un
                  "negative-distance", "garbage-record", "hal-exception")
 SERIAL_FAULTS = ("bit-flip", "byte-drop", "link-loss", "serial-flood")
 TELEMETRY_FAULTS = ("stalled-subscriber", "subscription-flood", "connection-flood")
-FAULTS = RECORD_FAULTS + SERIAL_FAULTS + TELEMETRY_FAULTS
+CAMERA_FAULTS = ("camera-oversize", "camera-multipart")
+RECORDING_FAULTS = ("disk-full",)
+EXTERNAL_FAULTS = TELEMETRY_FAULTS + CAMERA_FAULTS + RECORDING_FAULTS
+FAULTS = RECORD_FAULTS + SERIAL_FAULTS + EXTERNAL_FAULTS
 DEFAULT_RATE = 6.0  # events per minute of loop time, each kind
 CAMERA = ("landmarks", "frame")
 
@@ -38,7 +50,7 @@ def parse_spec(spec, serial=False):
     """`all`, or `kind[:rate],...` (rate in events per minute) -> {kind: rate}.
     Serial faults need the serial path; `all` includes them only then."""
     if spec.strip() == "all":
-        kinds = RECORD_FAULTS + TELEMETRY_FAULTS + (SERIAL_FAULTS if serial else ())
+        kinds = RECORD_FAULTS + EXTERNAL_FAULTS + (SERIAL_FAULTS if serial else ())
         return {k: DEFAULT_RATE for k in kinds}
     out = {}
     for part in filter(None, (p.strip() for p in spec.split(","))):
@@ -169,3 +181,93 @@ class SerialFaults:
     def close(self):
         if self.restore_at is not None:
             self.fake.restore()
+
+
+ATTACK_SECONDS = 3.0  # each external attack's length
+STALLED_SECONDS = 20.0  # how long a stalled subscriber stays connected
+
+
+class DiskFull:
+    """A LogWriter whose writes fail with ENOSPC while `full` (the disk-full fault)."""
+
+    def __init__(self, writer):
+        import os
+
+        self.full, self._write, self.writer = False, os.write, writer
+        writer._os_write = self
+
+    def __call__(self, fd, data):
+        import errno
+        import os
+
+        if self.full:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return self._write(fd, data)
+
+
+class ExternalFaults:
+    """Faults from outside the loop, fired by `tick(now, runtime)` (loop time s): attack
+    processes against telemetry and the zmq:// camera (`camera_endpoint`, where
+    the attacker binds), stalled subscribers, and a full disk under the recording."""
+
+    def __init__(self, rates, rng, log, rate_hz, camera_endpoint=None):
+        self.rng, self.log, self.camera_endpoint = rng, log, camera_endpoint
+        self.p = {k: r / 60.0 / rate_hz for k, r in rates.items() if k in EXTERNAL_FAULTS}
+        self.running = {}  # kind -> (process or socket, until)
+        self.disk = None
+
+    def tick(self, now, rt):
+        for kind, (what, until) in list(self.running.items()):
+            if now >= until:
+                self._end(kind, what)
+        for kind, p in self.p.items():
+            if self.rng.random() >= p or kind in self.running \
+                    or kind in CAMERA_FAULTS and any(k in self.running for k in CAMERA_FAULTS):  # one publisher at a time
+                continue
+            started = self._start(kind, rt)
+            if started is not None:
+                self.running[kind] = (started, now + (STALLED_SECONDS if kind == "stalled-subscriber"
+                                                      else float(self.rng.uniform(1.0, 3.0)) if kind == "disk-full"
+                                                      else ATTACK_SECONDS))
+                self.log.events.append((now, kind))
+
+    def _start(self, kind, rt):
+        from tools.commands.attacks import launch
+
+        if kind == "disk-full":
+            if rt.recorder is None or rt.recorder.writer is None:
+                return None
+            if self.disk is None or self.disk.writer is not rt.recorder.writer:
+                self.disk = DiskFull(rt.recorder.writer)
+            self.disk.full = True
+            return self.disk
+        if kind in CAMERA_FAULTS:
+            return launch(kind, self.camera_endpoint, ATTACK_SECONDS, rate=2.0) if self.camera_endpoint else None
+        if rt.telemetry is None:
+            return None
+        if kind == "stalled-subscriber":
+            import zmq
+
+            s = zmq.Context.instance().socket(zmq.SUB)
+            s.setsockopt(zmq.RCVHWM, 1)
+            s.setsockopt(zmq.LINGER, 0)
+            s.connect(rt.telemetry.endpoint)
+            s.setsockopt(zmq.SUBSCRIBE, b"")
+            return s  # connected, never read
+        port = rt.telemetry.endpoint.rsplit(":", 1)[1]
+        return launch(kind, f"tcp://127.0.0.2:0;127.0.0.1:{port}", ATTACK_SECONDS)  # from "another machine"
+
+    def _end(self, kind, what):
+        del self.running[kind]
+        if kind == "disk-full":
+            what.full = False
+        elif kind == "stalled-subscriber":
+            what.close(0)
+        else:
+            what.wait()
+
+    def close(self):
+        for kind, (what, _) in list(self.running.items()):
+            if kind not in ("disk-full", "stalled-subscriber"):
+                what.kill()
+            self._end(kind, what)

@@ -15,6 +15,7 @@ distance correction is fitted on a separate simulated run, as the demo's is.
 import dataclasses
 import json
 import math
+import os
 import sys
 import tempfile
 import time
@@ -34,20 +35,30 @@ def add_arguments(p):
     p.add_argument("--fast", action="store_true", help="a virtual clock: as fast as the CPU allows")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", metavar="LOG", help="keep the recording here (default: a temporary file)")
+    p.add_argument("--force", action="store_true", help="let --record replace an existing file")
     p.add_argument("--json", metavar="PATH", help="also write the results as JSON")
+
+
+ATTRIBUTION_SECONDS = 3.0  # an overrun within this long after a fault (or while it lasts) is that fault's
+PROGRESS_SECONDS = 10.0  # wall time between progress lines
 
 
 class Soak:
     """One soak run: build, run with faults, check the recording."""
 
-    def __init__(self, minutes, rates, serial=False, fast=False, seed=0, record=None):
+    def __init__(self, minutes, rates, serial=False, fast=False, seed=0, record=None, progress=None):
+        import socket
+
+        from hal.combined import CombinedBackend
+        from hal.devices.zmq_camera_backend import ZmqCameraBackend
         from hal.registry import open_backend
         from onboard.landmarks.field import load_field
         from onboard.runtime.launcher import build, parse_launch
-        from tools.commands.faults import FaultLog, FaultyBackend, SerialFaults
+        from tools.commands.faults import CAMERA_FAULTS, ExternalFaults, FaultLog, FaultyBackend, SerialFaults
         from tools.experiments.sim_calibration import simulated_calibration
 
         self.minutes, self.rates, self.serial, self.fast = minutes, rates, serial, fast
+        self.progress = progress  # a file to print a progress line to every PROGRESS_SECONDS, or None
         self.rng = np.random.default_rng(seed)
         self.log = FaultLog()
         self._tmp = None
@@ -63,44 +74,57 @@ class Soak:
             hal = f"serial://{self.fake.device}?baud=1000000"
         else:
             hal = f"sim://?seed={seed}&scenario=figure-8"
-        argv = ["--hal", hal, "--task", "figure-8", "--record", record, "--telemetry", "tcp://127.0.0.1:*",
+        argv = ["--hal", hal, "--task", "figure-8", "--record", record, "--force", "--telemetry", "tcp://127.0.0.1:*",
                 "--seed", str(seed)] + (["--fast"] if fast else [])
         # the distance correction fitted on a separate simulated run, as the demo does; recorded in the log's header
         launch = dataclasses.replace(parse_launch(argv), calibration=simulated_calibration(load_field()))
         rate = launch.robot.runtime.rate
-        self.backend = FaultyBackend(open_backend(hal, field=load_field()), rates, self.rng, self.log, rate)
-        self.runtime, self.warnings = build(launch, backend=self.backend)
+        self.faulty = FaultyBackend(open_backend(hal, field=load_field()), rates, self.rng, self.log, rate)
+        backend, camera_endpoint = self.faulty, None
+        if any(rates.get(k) for k in CAMERA_FAULTS):  # a zmq:// camera beside, for its publisher to attack
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", 0))
+                camera_endpoint = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+            backend = CombinedBackend(self.faulty, ZmqCameraBackend(camera_endpoint))
+        self.runtime, self.warnings = build(launch, backend=backend)
         self.serial_faults = SerialFaults(self.fake, rates, self.rng, self.log, rate) if self.fake else None
-        self.stalled = []  # subscribers that never read
-        self.subscriber_p = rates.get("stalled-subscriber", 0.0) / 60.0 / rate
+        self.external = ExternalFaults(rates, self.rng, self.log, rate, camera_endpoint)
         self.crashes, self.crash_messages = 0, []
         self.errors = []  # (loop time, error m) after each cycle with truth
+        self.overruns = []  # (loop time, deadlines missed, the cycle's slowest stage)
+        self.memory = []  # (loop time, resident MB) after each cycle
         self.handed = 0  # records given to the recorder
         self.cycles_target = int(round(minutes * 60.0 * rate))
+        self._overruns_seen = 0
+        self._next_progress = time.perf_counter() + PROGRESS_SECONDS
 
     def _before(self, rt):
         now = rt.cycles / rt.cfg.rate
-        self.backend.tick(now)
+        self.faulty.tick(now)
         if self.serial_faults is not None:
             self.serial_faults.tick(now)
-        if self.subscriber_p and self.rng.random() < self.subscriber_p:
-            self._stall_a_subscriber(rt)
-            self.log.events.append((now, "stalled-subscriber"))
-
-    def _stall_a_subscriber(self, rt):
-        import zmq
-
-        s = zmq.Context.instance().socket(zmq.SUB)
-        s.setsockopt(zmq.RCVHWM, 1)
-        s.setsockopt(zmq.LINGER, 0)
-        s.connect(rt.telemetry.endpoint)
-        s.setsockopt(zmq.SUBSCRIBE, b"")
-        self.stalled.append(s)  # connected, never read
+        self.external.tick(now, rt)
 
     def _after(self, rt):
+        from onboard.runtime.loop import resident_mb
+
+        now = rt.cycles / rt.cfg.rate
+        self.memory.append((now, resident_mb()))
         if rt.truth is not None:
             e = rt.estimate
-            self.errors.append((rt.cycles / rt.cfg.rate, math.hypot(e.x - rt.truth[0], e.y - rt.truth[1])))
+            self.errors.append((now, math.hypot(e.x - rt.truth[0], e.y - rt.truth[1])))
+        if rt.rate is not None and rt.rate.overruns > self._overruns_seen:
+            from onboard.runtime.loop import STAGES
+
+            stage = max(STAGES + ("gc",), key=lambda s: rt.timings[s][-1] if rt.timings[s] else 0.0)
+            self.overruns.append((now, rt.rate.overruns - self._overruns_seen, stage))
+            self._overruns_seen = rt.rate.overruns
+        if self.progress is not None and time.perf_counter() >= self._next_progress:
+            self._next_progress += PROGRESS_SECONDS
+            st = rt.stats()
+            print(f"soak: {now / 60:.1f} of {self.minutes:g} min loop time, {rt.cycles} cycles, "
+                  f"{len(self.log.events)} faults, {self.crashes} crashes, {st.get('overruns', 0)} overruns, "
+                  f"{st['memory_mb']:.1f} MB", file=self.progress, flush=True)
 
     def run(self):
         rt = self.runtime
@@ -122,10 +146,9 @@ class Soak:
                     rt.cycles += 1
         finally:
             self.wall = time.perf_counter() - start
+            self.external.close()
             stats = rt.stats()
             rt.close()
-            for s in self.stalled:
-                s.close(0)
             if self.serial_faults is not None:
                 self.serial_faults.close()
             if self.fake is not None:
@@ -133,91 +156,133 @@ class Soak:
         return self.results(stats)
 
     def _recovery(self):
-        """Worst time (s) until the estimate is back after a fault; and how many never were."""
+        """Per fault kind: the worst time (s) until the estimate was back after one, and
+        how many it never came back from by the end."""
+        out = {}
         if not self.errors:
-            return None, 0
+            return out
         t = np.array([a for a, _ in self.errors])
         err = np.array([b for _, b in self.errors])
-        worst, never = 0.0, 0
-        for tf, _ in self.log.events:
+        for tf, kind in self.log.events:
             k = np.searchsorted(t, tf)
             if k >= len(t):
                 continue
+            worst, never = out.get(kind, (0.0, 0))
             target = max(RECOVERED, err[max(k - 1, 0)])
             back = np.flatnonzero(err[k:] <= target)
             if len(back) == 0:
-                never += 1
-                worst = max(worst, float(t[-1] - tf))
+                out[kind] = (max(worst, float(t[-1] - tf)), never + 1)
             else:
-                worst = max(worst, float(t[k + back[0]] - tf))
-        return worst, never
+                out[kind] = (max(worst, float(t[k + back[0]] - tf)), never)
+        return out
+
+    def _near(self, t):
+        """The fault kinds fired in the ATTRIBUTION_SECONDS before loop time t, or ["no fault"]."""
+        return sorted({k for tf, k in self.log.events if t - ATTRIBUTION_SECONDS <= tf <= t}) or ["no fault"]
+
+    def _attributed_overruns(self):
+        """Deadlines missed, by the fault kinds fired in the ATTRIBUTION_SECONDS before
+        (or "no fault"), and by the cycle's slowest stage."""
+        by_fault, by_stage = {}, {}
+        for t, missed, stage in self.overruns:
+            for kind in self._near(t):
+                by_fault[kind] = by_fault.get(kind, 0) + missed
+            by_stage[stage] = by_stage.get(stage, 0) + missed
+        return by_fault, by_stage
+
+    def _attributed_memory(self):
+        """The peak resident memory (MB) after each cycle, by the fault kinds fired in the
+        ATTRIBUTION_SECONDS before (or "no fault"): which fault costs memory, and what the
+        loop takes when none just struck."""
+        out = {}
+        for t, mb in self.memory:
+            for kind in self._near(t):
+                out[kind] = round(max(out.get(kind, 0.0), mb), 1)
+        return out
 
     def _read_back(self):
-        """Records in the log (header and trailer excluded), and the trailer."""
-        from onboard.logs.log_format import read_log
+        """Records in the log the loop handed in (header, trailer and gap records excluded), and the trailer."""
+        from onboard.logs.log_format import LogReader
 
-        n, trailer, warning = 0, None, None
-        try:
-            for rec in read_log(self.record):
-                if rec["type"] == "recording":
-                    trailer = rec
-                elif rec["type"] != "header":
-                    n += 1
-        except LogError as e:
-            warning = str(e)
-        return n, trailer, warning
+        n, trailer, gaps = 0, None, 0
+        reader = LogReader(self.record)
+        for rec in reader:
+            if rec["type"] == "recording":
+                trailer = rec
+            elif rec["type"] == "gap":
+                gaps += 1
+            else:
+                n += 1
+        return n, trailer, reader.damage, gaps
 
     def results(self, stats):
-        in_log, trailer, warning = self._read_back()
+        in_log, trailer, warning, gaps = self._read_back()
         dropped = self.runtime.recorder.dropped
-        worst, never = self._recovery()
+        recovery = self._recovery()
+        worst = max((w for w, _ in recovery.values()), default=None)
+        never = sum(n for _, n in recovery.values())
+        by_fault, by_stage = self._attributed_overruns()
+        memory = self._attributed_memory()
         err = np.array([b for _, b in self.errors]) if self.errors else np.zeros(0)
         return {"minutes": self.minutes, "serial": self.serial, "fast": self.fast, "wall_seconds": round(self.wall, 1),
                 "cycles": stats["cycles"], "frames": stats["frames"], "overruns": stats.get("overruns", 0),
                 "late_cycles": stats.get("late_cycles", 0), "crashes": self.crashes,
                 "crash_messages": self.crash_messages[:5], "faults": self.log.counts(),
                 "faults_total": len(self.log.events), "worst_recovery_s": worst, "not_recovered": never,
+                "recovery_by_fault": {k: {"worst_s": round(w, 2), "not_recovered": n} for k, (w, n) in recovery.items()},
+                "overruns_by_fault": by_fault, "overruns_by_stage": by_stage, "memory_by_fault": memory,
                 "bad_records": stats["bad_records"], "hal_errors": stats["hal_errors"],
                 "internal_errors": stats["internal_errors"], "internal_error": self.runtime.errors.last or self.runtime.driver.errors.last,
                 "rejected_observations": stats.get("rejected_observations", 0),
                 "unusable_distances": stats.get("unusable_distances", 0),
-                "telemetry_sent": stats.get("telemetry_sent", 0),
-                "telemetry_dropped": stats.get("telemetry_dropped", 0),
+                "nonfinite_resets": stats.get("nonfinite_resets", 0),
+                **{k: v for k, v in stats.items() if k.startswith(("telemetry_", "camera_", "serial_", "record_"))},
                 "records_handed": self.handed, "records_in_log": in_log, "records_dropped_counted": dropped,
-                "records_lost": self.handed - in_log - dropped, "log_warning": warning,
+                "records_lost": self.handed - in_log - dropped, "recording_gaps": gaps, "log_warning": warning,
                 "trailer": trailer, "mean_error_m": float(err.mean()) if len(err) else None,
-                "total_ms_p99": stats.get("total_ms_p99"), "peak_memory_mb": stats.get("peak_memory_mb"),
-                **({"serial_" + k[len("serial_"):]: v for k, v in stats.items() if k.startswith("serial_")})}
+                "total_ms_p99": stats.get("total_ms_p99"), "peak_memory_mb": stats.get("peak_memory_mb")}
 
 
 def table(r):
-    lines = ["| fault | injected |", "|---|---:|"]
-    lines += [f"| {k} | {v} |" for k, v in sorted(r["faults"].items())]
+    lines = [f"| fault | injected | worst recovery | not recovered | overruns within {ATTRIBUTION_SECONDS:g} s | "
+             f"peak memory within {ATTRIBUTION_SECONDS:g} s |", "|---|---:|---:|---:|---:|---:|"]
+    rec, over, mem = r["recovery_by_fault"], r["overruns_by_fault"], r["memory_by_fault"]
+    for k, v in sorted(r["faults"].items()):
+        w = rec.get(k, {})
+        lines.append(f"| {k} | {v} | {w['worst_s']:.1f} s |" if "worst_s" in w else f"| {k} | {v} | - |")
+        lines[-1] += f" {w.get('not_recovered', 0)} | {over.get(k, 0)} | {mem.get(k, '-')} MB |"
+    lines.append(f"| (no fault in the {ATTRIBUTION_SECONDS:g} s before) | | | | {over.get('no fault', 0)} | "
+                 f"{mem.get('no fault', '-')} MB |")
     lines += ["", "| measure | value |", "|---|---:|"]
+    stages = ", ".join(f"{k} {v}" for k, v in sorted(r["overruns_by_stage"].items())) or "-"
     rows = [("loop time", f"{r['minutes']:g} min ({'virtual clock' if r['fast'] else 'real time'}, "
                           f"{r['wall_seconds']:g} s wall)"),
             ("path", "fake serial controller" if r["serial"] else "simulator backend"),
-            ("cycles run", r["cycles"]), ("overruns", r["overruns"]), ("crashes", r["crashes"]),
+            ("cycles run", r["cycles"]), ("overruns (deadlines missed)", r["overruns"]),
+            ("overruns by the cycle's slowest stage", stages), ("crashes", r["crashes"]),
             ("worst recovery after a fault", "-" if r["worst_recovery_s"] is None else f"{r['worst_recovery_s']:.1f} s"),
             ("faults not recovered from by the end", r["not_recovered"]),
             ("bad records counted", r["bad_records"]), ("HAL exceptions counted", r["hal_errors"]),
             ("internal errors caught (bugs)", r["internal_errors"]),
+            ("non-finite particle sets reset", r["nonfinite_resets"]),
             ("observations rejected", r["rejected_observations"]),
-            ("distances unusable (kept as bearings)", r["unusable_distances"]), ("telemetry messages dropped", r["telemetry_dropped"]),
+            ("distances unusable (kept as bearings)", r["unusable_distances"]),
             ("records to the recorder", r["records_handed"]), ("records in the log", r["records_in_log"]),
             ("records dropped (counted)", r["records_dropped_counted"]), ("records lost", r["records_lost"]),
+            ("recording gaps (resumed after a full disk)", r["recording_gaps"]),
             ("cycle time p99", f"{r['total_ms_p99']:.2f} ms" if r["total_ms_p99"] is not None else "-"),
-            ("peak memory", f"{r['peak_memory_mb']:.1f} MB" if r["peak_memory_mb"] else "-")]
-    if r["serial"]:
-        rows += [(k, v) for k, v in r.items() if k.startswith("serial_") and isinstance(v, (int, float))]
+            ("peak memory of the soak process (loop, simulator or fake controller, bookkeeping)",
+             f"{r['peak_memory_mb']:.1f} MB" if r["peak_memory_mb"] else "-")]
+    rows += [(k, v) for k, v in sorted(r.items()) if k.startswith(("telemetry_", "camera_", "serial_", "record_"))
+             and isinstance(v, (int, float)) and not isinstance(v, bool)]
     lines += [f"| {k} | {v} |" for k, v in rows]
     return "\n".join(lines)
 
 
 def run(args):
-    from tools.commands.faults import parse_spec
+    from tools.commands.faults import SERIAL_FAULTS, parse_spec
 
-    if not args.minutes > 0:
+    if not (args.minutes > 0 and math.isfinite(args.minutes)):
         raise LeggedMclError(f"--minutes must be > 0, got {args.minutes}")
     try:
         rates = parse_spec(args.faults, serial=args.serial)
@@ -225,9 +290,15 @@ def run(args):
         raise LeggedMclError(f"--faults: {e}") from None
     if args.serial and args.fast:
         raise LeggedMclError("--serial runs in real time (the fake controller keeps the wall clock); drop --fast")
-    soak = Soak(args.minutes, rates, args.serial, args.fast, args.seed, args.record)
+    if args.faults.strip() == "all" and not args.serial:
+        print(f"note: --faults all without --serial leaves out the serial-link faults ({', '.join(SERIAL_FAULTS)}); "
+              "add --serial to include them", file=sys.stderr)
+    if args.record and not args.force and os.path.lexists(args.record):  # before the run, not after it
+        raise LeggedMclError(f"{args.record}: exists; give --force to record over it")
+    soak = Soak(args.minutes, rates, args.serial, args.fast, args.seed, args.record, progress=sys.stderr)
     for w in soak.warnings:
         print(f"warning: {w}", file=sys.stderr)
+    print(f"soak: {args.minutes:g} min of loop time, faults: {', '.join(sorted(rates))}", file=sys.stderr, flush=True)
     r = soak.run()
     print(table(r))
     if args.json:
