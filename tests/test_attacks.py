@@ -413,3 +413,341 @@ def test_a_fast_run_is_the_same_run_however_loaded_the_machine():
     loaded, overruns = run(True)
     assert overruns > 10  # counted as they would be at the real rate ...
     assert loaded == quick  # ... and the run is the same
+
+
+# -- 7 and 9. paths named by input; the viewer --------------------------------------------
+
+@pytest.mark.parametrize("target", ["/dev/zero", "fifo"])
+def test_a_log_header_naming_a_device_or_a_fifo_is_refused_quickly(tmp_path, target, capsys):
+    import os
+    import time
+
+    if target == "fifo":
+        target = str(tmp_path / "map.yaml")
+        os.mkfifo(target)
+    log = tmp_path / "laser.log"
+    with LogWriter(log) as w:
+        w.write({"type": "header", "t": 0.0, "version": 1, "map": target})
+    t0 = time.monotonic()
+    assert main(["replay", str(log)]) == 2
+    assert time.monotonic() - t0 < 5
+    err = capsys.readouterr().err
+    assert "not a regular file" in err and "Traceback" not in err
+
+
+def test_a_config_naming_a_fifo_is_refused(tmp_path, capsys):
+    import os
+
+    fifo = tmp_path / "robot.toml"
+    os.mkfifo(fifo)
+    assert main(["run", "--config", str(fifo), "--cycles", "1"]) == 2
+    assert "not a regular file" in capsys.readouterr().err
+
+
+def _live_viewer(messages):
+    """A LiveSource fed `messages` (topic, payload) by a local publisher; its state after."""
+    import time
+
+    import zmq
+
+    from onboard.runtime.telemetry import Telemetry
+    from tools.viewer.view_cmd import LiveSource
+
+    tel = Telemetry("tcp://127.0.0.1:*")
+    src = LiveSource(tel.endpoint)
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        tel.serve()
+        time.sleep(0.02)
+    for topic, payload in messages:
+        tel.publish(topic, payload, 1.0)
+    tel.publish("pose", {"x": 1.0, "y": 0.0, "theta": 0.0, "confidence": 1.0}, 1.0)
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end and src.seq == 0:
+        time.sleep(0.02)
+    alive = src.thread.is_alive()
+    meta = src.meta()
+    src.close()
+    tel.close()
+    del zmq
+    return alive, src, meta
+
+
+@pytest.mark.parametrize("static", [{"map": 5}, {"map": "/dev/zero"}, {"map": ["x"]}, {"field": "nope"}])
+def test_a_hostile_static_message_opens_nothing_and_stops_nothing(static):
+    alive, src, meta = _live_viewer([("static", static)])
+    assert alive and src.seq == 1 and src.world is None  # the pose after it still arrived
+    if static.get("map") == "/dev/zero":
+        assert "not opened from the network" in meta["warning"]
+
+
+def _get(url, path, host=None):
+    import http.client
+    from urllib.parse import urlsplit
+
+    u = urlsplit(url)
+    c = http.client.HTTPConnection(u.hostname, u.port, timeout=5)
+    c.putrequest("GET", path, skip_host=True)
+    c.putheader("Host", host or u.netloc)
+    c.endheaders()
+    r = c.getresponse()
+    body = r.read()
+    c.close()
+    return r.status, body
+
+
+def test_the_viewer_checks_the_host_header_paths_and_idle_connections(tmp_path, monkeypatch):
+    import socket
+    import time
+
+    from tools.viewer import view_cmd
+    from tools.viewer.view_cmd import LogSource, serve
+
+    monkeypatch.setattr(view_cmd.Handler, "timeout", 1.0)  # (10 s on the robot's laptop)
+    log = tmp_path / "v.log"
+    assert main(["sim", "--seconds", "1", "--record", str(log)]) == 0
+    server, url = serve(LogSource(str(log)), port=0)
+    try:
+        assert _get(url, "/api/meta")[0] == 200
+        assert _get(url, "/api/meta", host=f"localhost:{server.server_address[1]}")[0] == 200
+        assert _get(url, "/api/meta", host="evil.example:80")[0] == 403  # DNS rebinding
+        assert _get(url, "/%00")[0] == 400 and _get(url, "/a\x00b".replace("\x00", "%00"))[0] == 400
+        idle = socket.create_connection(server.server_address)
+        idle.settimeout(15)
+        t0 = time.monotonic()
+        assert idle.recv(1) == b""  # the server hung up on a connection that said nothing
+        assert time.monotonic() - t0 < 5
+        idle.close()
+    finally:
+        server.shutdown()
+
+
+def test_a_silent_sensor_is_reported_once_and_its_return_too(field, capsys):
+    backend = ListBackend([[{"type": "landmarks", "t": 0.1, "observations": []}]])
+    rt = _runtime(field, backend)
+    rt.run(cycles=100)  # 3.3 s with no camera frame after the first
+    err = capsys.readouterr().err
+    assert err.count("no camera frame or scan for") == 1
+    st = rt.stats()
+    assert st["sensor_silent"] == 1 and st["sensor_silent_s"] > 2.0 and st["sensor_silences"] == 1
+    backend.polls.append([{"type": "landmarks", "t": 4.0, "observations": []}])
+    backend.k = len(backend.polls) - 1
+    rt.run(cycles=rt.cycles + 2)
+    assert "the sensor is back" in capsys.readouterr().err and rt.stats()["sensor_silent"] == 0
+
+
+# -- 6. a flood of valid serial frames --------------------------------------------------
+
+def test_a_flood_of_valid_serial_frames_neither_stalls_the_poll_nor_floods_the_filter(field):
+    import os
+    import time
+
+    from hal.devices import serial_protocol as sp
+    from hal.devices.serial_backend import POLL_SECONDS, SerialBackend
+
+    master, slave = os.openpty()
+    import tty
+
+    tty.setraw(slave)
+    backend = SerialBackend(os.ttyname(slave), baud=1_000_000)
+    os.set_blocking(master, False)
+    frames = b"".join(sp.encode_frame(sp.OBSERVATIONS, k & 0xFF, {"t": 1.0 + k * 1e-3, "observations": [
+        {"landmark": "goal-blue", "bearing": 0.1, "distance": 2.0}]}) +
+        sp.encode_frame(sp.ODOMETRY, k & 0xFF, {"t": 1.0 + k * 1e-3, "dx": 0.001, "dy": 0.0, "dtheta": 0.0})
+        for k in range(2000))
+    written, worst, got = 0, 0.0, []
+    for _ in range(100):  # the controller keeps the port full for 100 polls
+        try:
+            written += os.write(master, frames[written % len(frames):][:16384])
+        except BlockingIOError:
+            pass
+        t0 = time.perf_counter()
+        got += backend.poll()
+        worst = max(worst, time.perf_counter() - t0)
+    backend.close()
+    os.close(master)
+    os.close(slave)
+    per_poll = len(got) / 100
+    assert worst < POLL_SECONDS + 0.01, f"a poll took {worst * 1e3:.1f} ms"
+    assert per_poll <= 2.0  # at most the newest observations and one composed odometry per poll
+    assert backend.superseded > 100
+    odo = [r for r in got if r["type"] == "odometry"]
+    assert all(r["dx"] > 0.001 for r in odo[1:])  # composed: several 1 mm steps in each
+
+
+def test_merged_odometry_ends_where_the_steps_do():
+    from hal.devices.serial_backend import merged_odometry
+    from onboard.filter.motion_model import compose
+
+    steps = [{"type": "odometry", "t": k, "dx": 0.01, "dy": -0.003, "dtheta": 0.07} for k in range(9)]
+    x = y = th = 0.0
+    for r in steps:
+        x, y, th = compose(x, y, th, r["dx"], r["dy"], r["dtheta"])
+    m = merged_odometry(steps)
+    assert compose(0.0, 0.0, 0.0, m["dx"], m["dy"], m["dtheta"]) == pytest.approx((x, y, th), abs=1e-12)
+    assert m["t"] == 8 and all(type(m[k]) is float for k in ("dx", "dy", "dtheta"))
+
+
+# -- 8. the control channel's keys and recordings ----------------------------------------
+
+@pytest.fixture
+def key_dir(tmp_path):
+    d = tmp_path / "keys"
+    for name in ("robot", "laptop"):
+        assert main(["keys", "--out", str(d), "--name", name]) == 0
+    clients = d / "clients"
+    clients.mkdir()
+    (clients / "laptop.key").write_bytes((d / "laptop.key").read_bytes())
+    return d
+
+
+def test_keys_are_created_private_from_the_start(key_dir, monkeypatch):
+    import os
+    import stat
+
+    assert stat.S_IMODE(os.stat(key_dir / "robot.key_secret").st_mode) == 0o600
+    assert stat.S_IMODE(os.stat(key_dir / "robot.key").st_mode) == 0o644
+    seen = []  # every os.open the key writer makes: the secret never exists with a wider mode
+    real_open = os.open
+
+    def spy(path, flags, mode=0o777, **kw):
+        seen.append((str(path), mode))
+        return real_open(path, flags, mode, **kw)
+
+    monkeypatch.setattr(os, "open", spy)
+    assert main(["keys", "--out", str(key_dir), "--name", "other"]) == 0
+    assert (str(key_dir / "other.key_secret"), 0o600) in seen
+
+
+def test_a_secret_key_others_can_read_is_refused(key_dir):
+    from onboard.errors import ConfigError
+    from onboard.runtime.keys import load_server_keys
+
+    (key_dir / "robot.key_secret").chmod(0o644)
+    with pytest.raises(ConfigError, match="accessible by others.*chmod 600"):
+        load_server_keys(key_dir / "robot.key_secret")
+
+
+def test_a_broken_client_key_is_a_startup_error_naming_it(key_dir):
+    from onboard.errors import ConfigError
+    from onboard.runtime.control import ControlServer
+
+    (key_dir / "clients" / "broken.key").write_text("not a key\n")
+    with pytest.raises(ConfigError, match="broken.key: not a CURVE key file"):
+        ControlServer("tcp://127.0.0.1:*", key_dir / "robot.key_secret", key_dir / "clients")
+
+
+def test_a_client_directory_named_star_is_a_directory_not_any_key(key_dir, tmp_path, monkeypatch):
+    """pyzmq's configure_curve reads location "*" as "allow any client"."""
+    from onboard.runtime.control import ControlServer, request
+
+    star = tmp_path / "*"
+    star.mkdir()
+    (star / "laptop.key").write_bytes((key_dir / "laptop.key").read_bytes())
+    main(["keys", "--out", str(tmp_path / "k2"), "--name", "stranger"])
+    monkeypatch.chdir(tmp_path)
+    server = ControlServer("tcp://127.0.0.1:*", key_dir / "robot.key_secret", "*")
+    try:
+        import threading
+
+        stop = threading.Event()
+
+        def serve():
+            while not stop.is_set():
+                server.serve(lambda req: {"ok": True})
+                stop.wait(0.01)
+
+        threading.Thread(target=serve, daemon=True).start()
+        assert request(server.endpoint, {"cmd": "status"}, key_dir / "robot.key", key_dir / "laptop.key_secret",
+                       timeout=3) == {"ok": True}
+        assert request(server.endpoint, {"cmd": "status"}, key_dir / "robot.key",
+                       tmp_path / "k2" / "stranger.key_secret", timeout=1) is None
+        stop.set()
+    finally:
+        server.close()
+
+
+def test_static_telemetry_does_not_say_where_the_keys_are(key_dir, tmp_path):
+    from onboard.runtime.launcher import build, parse_launch
+
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(f'[runtime]\ncontrol = "tcp://127.0.0.1:*"\ncontrol_secret_key = "{key_dir / "robot.key_secret"}"\n'
+                   f'control_clients = "{key_dir / "clients"}"\n')
+    rt, _ = build(parse_launch(["--config", str(cfg), "--hal", "sim://?seed=1", "--telemetry", "none"]))
+    try:
+        text = repr(rt.out.static)
+        assert str(key_dir) not in text and rt.out.static["robot"]["runtime"]["control_secret_key"] is True
+    finally:
+        rt.close()
+
+
+@pytest.mark.parametrize("name", ["../escape", "/etc/passwd", ".hidden", "a/b", "", "x" * 300, 5, None])
+def test_record_start_takes_only_a_plain_name(field, tmp_path, name):
+    rt = _runtime(field, ListBackend([]))
+    rt.cfg = __import__("dataclasses").replace(rt.cfg, recordings=str(tmp_path / "rec"))
+    with pytest.raises(ValueError, match="plain file name"):
+        rt._command({"cmd": "record_start", "name": name})
+    assert rt.recorder is None
+
+
+def test_record_start_never_replaces_a_file_nor_blocks_on_a_fifo(field, tmp_path):
+    import os
+    import time
+
+    rt = _runtime(field, ListBackend([]))
+    rec_dir = tmp_path / "rec"
+    rec_dir.mkdir()
+    rt.cfg = __import__("dataclasses").replace(rt.cfg, recordings=str(rec_dir))
+    (rec_dir / "keep.log").write_text("a user's log")
+    os.mkfifo(rec_dir / "pipe.log")
+    for name in ("keep", "pipe.log"):
+        t0 = time.monotonic()
+        with pytest.raises(ValueError, match="exists"):
+            rt._command({"cmd": "record_start", "name": name})
+        assert time.monotonic() - t0 < 0.5
+    assert (rec_dir / "keep.log").read_text() == "a user's log"
+    assert rt._command({"cmd": "record_start", "name": "new"})["ok"]
+    rt.run(cycles=5)
+    stop = rt._command({"cmd": "record_stop"})
+    rt.close()
+    assert stop["ok"] and stop["error"] is None and (rec_dir / "new.log").stat().st_size > 0
+
+
+# -- telemetry with CURVE ------------------------------------------------------------------
+
+def test_curve_telemetry_admits_listed_clients_only(key_dir, tmp_path):
+    import time
+
+    import zmq
+
+    from onboard.runtime.keys import load_client_keys, load_server_keys, public_key
+    from onboard.runtime.telemetry import Telemetry
+
+    tel = Telemetry("tcp://127.0.0.1:*", curve=(*load_server_keys(key_dir / "robot.key_secret"),
+                                                load_client_keys(key_dir / "clients")))
+    main(["keys", "--out", str(tmp_path / "k2"), "--name", "stranger"])
+    subs = {}
+    for who, secret in (("laptop", key_dir / "laptop.key_secret"), ("stranger", tmp_path / "k2" / "stranger.key_secret"),
+                        ("plain", None)):
+        s = zmq.Context.instance().socket(zmq.SUB)
+        s.setsockopt(zmq.LINGER, 0)
+        if secret is not None:
+            pub, sec = load_server_keys(secret)
+            s.curve_serverkey, s.curve_publickey, s.curve_secretkey = public_key(key_dir / "robot.key"), pub, sec
+        s.connect(tel.endpoint)
+        s.setsockopt(zmq.SUBSCRIBE, b"pose")
+        subs[who] = s
+    got = dict.fromkeys(subs, 0)
+    end = time.monotonic() + 1.5
+    while time.monotonic() < end:
+        tel.serve()
+        tel.publish("pose", {"x": 1.0}, 0.0)
+        for who, s in subs.items():
+            while s.poll(0):
+                s.recv_multipart()
+                got[who] += 1
+        time.sleep(0.02)
+    for s in subs.values():
+        s.close(0)
+    tel.close()
+    assert got["laptop"] > 20 and got["stranger"] == 0 and got["plain"] == 0

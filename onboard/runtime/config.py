@@ -51,12 +51,13 @@ class RuntimeConfig:
     telemetry_secret_key: str = ""  # with telemetry_clients: CURVE on telemetry (the robot's .key_secret)
     telemetry_clients: str = ""  # a directory of the client public keys telemetry admits
     recordings: str = "recordings"  # where control-channel recordings go (record_start names a file in it)
+    sensor_silence: float = 2.0  # s without a camera frame or scan before the loop reports the sensor silent
     max_odometry_step: float = 1.0  # m: the most one walk-engine odometry record may move (beyond: damage, not a step)
     max_odometry_turn: float = 3.141592653589793  # rad: the most one odometry record may turn
 
     def validate(self):
         check_positive(self, "rate", "particles_rate", "stats_rate", "static_every", "thumbnail_rate",
-                       "max_odometry_step", "max_odometry_turn")
+                       "max_odometry_step", "max_odometry_turn", "sensor_silence")
         if self.task not in TASKS:
             raise ValueError(f"task must be one of {', '.join(TASKS)}, got '{self.task}'")
         if self.particles_count < 1 or self.record_queue < 1:

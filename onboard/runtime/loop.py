@@ -75,6 +75,9 @@ class Runtime:
         self.errors = LastResort()  # bugs in the loop's own stages (the driver has its own)
         self._control_records = []  # this cycle's control changes, recorded after its HAL records
         self._closing = []  # recorders stopped over the control channel, finishing in their own threads
+        self._last_sensor = None  # loop time of the latest sensor record (None: none yet)
+        self.sensor_silent = False  # no camera frame or scan for [runtime] sensor_silence s
+        self.silences = 0
         self._record_errors_reported = 0
         self.timings = {s: deque(maxlen=TIMING_WINDOW) for s in STAGES + ("total", "gc")}
         self.rate = None  # the FixedRate of `run`
@@ -115,6 +118,7 @@ class Runtime:
         self._report_errors("filter", self.driver.errors)
 
         now = self.loop_time()
+        self._watch_sensor(now, step is not None)
         try:
             if self.control is not None:
                 self.control.serve(self._command)
@@ -170,6 +174,24 @@ class Runtime:
             self.recorder.put(rec)
         if stats is not None:  # the loop's own timing, for viewers and plots of the log
             self.recorder.put({"type": R.STATS, "t": self.sensor_t, "stats": stats})
+
+    def _watch_sensor(self, now, sensed):
+        """The sensor's silence: reported once when it starts (console and telemetry) and
+        once when it ends; `sensor_silent_s` in every stats."""
+        if sensed or self._last_sensor is None:
+            if self.sensor_silent:
+                print(f"onboard: the sensor is back after {now - self._last_sensor:.1f} s", file=sys.stderr)
+            self._last_sensor, self.sensor_silent = now, False
+            return
+        if not self.sensor_silent and now - self._last_sensor >= self.cfg.sensor_silence:
+            self.sensor_silent, self.silences = True, self.silences + 1
+            line = f"no camera frame or scan for {now - self._last_sensor:.1f} s (the filter runs on odometry)"
+            print(f"onboard: {line}", file=sys.stderr)
+            if self.telemetry is not None:
+                try:
+                    self.telemetry.publish("error", {"stage": "hal", "error": line, "traceback": ""}, self.sensor_t)
+                except Exception:
+                    self.telemetry_errors += 1
 
     def _report_recording(self, rec):
         line = (f"{rec.error}; {max(rec.on_disk - 1, 0)} records are on disk; until the disk takes writes again "
@@ -315,7 +337,9 @@ class Runtime:
     # -- reporting -------------------------------------------------------------------
     def stats(self):
         """A flat map of numbers: timing percentiles (ms), counters, memory (MB)."""
+        silent = 0.0 if self._last_sensor is None or not self.sensor_silent else self.loop_time() - self._last_sensor
         out = {"cycles": self.cycles, "hal_errors": self.hal_errors, "nonfinite_commands": self.nonfinite_commands,
+               "sensor_silent": int(self.sensor_silent), "sensor_silent_s": round(silent, 2), "sensor_silences": self.silences,
                **self.driver.counters()}
         out["internal_errors"] += self.errors.count  # the driver's and the loop's own
         if self.rate is not None:

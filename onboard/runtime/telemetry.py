@@ -14,7 +14,7 @@ Whoever can reach the port is assumed hostile (docs/reliability.md):
 - subscriptions are the application's (XPUB_MANUAL): `serve()`, once per
   cycle, reads at most SUBSCRIPTIONS_PER_CYCLE of them and takes only those
   that are a prefix of a known topic, so no peer can grow the socket's
-  subscription trie; one longer than MAX_SUBSCRIPTION bytes drops that peer;
+  subscription trie; a message longer than MAX_MESSAGE_IN bytes drops that peer;
 - more than that in one cycle is a flood: the socket is bound afresh and the
   flooding address refused for a while (see Telemetry);
 - a ZAP handler in this socket's own context admits at most `max_subscribers`
@@ -37,7 +37,7 @@ from onboard.safe_msgpack import unpack
 
 SCHEMA_VERSION = 1
 TOPICS = ("pose", "particles", "observations", "stats", "static", "truth", "thumbnail", "error")
-MAX_SUBSCRIPTION = 64  # bytes: the longest topic is 12
+MAX_MESSAGE_IN = 512  # bytes a peer may send in one message: the longest topic is 12, a CURVE handshake's ~300
 SUBSCRIPTIONS_PER_CYCLE = 64  # more in one cycle is a flood: an honest subscriber sends a handful, once
 AUTH_PER_CYCLE = 16  # connection requests answered per serve()
 HANDSHAKE_SECONDS = 2.0
@@ -82,7 +82,7 @@ class Telemetry:
         """A new XPUB socket, bound unless not asked; returns the endpoint it got (the real port of ':*')."""
         sock = self._ctx.socket(zmq.XPUB)
         for opt, value in ((zmq.SNDHWM, self._hwm), (zmq.RCVHWM, 16), (zmq.LINGER, 0), (zmq.XPUB_MANUAL, 1),
-                           (zmq.MAXMSGSIZE, MAX_SUBSCRIPTION + 1), (zmq.HANDSHAKE_IVL, int(HANDSHAKE_SECONDS * 1000)),
+                           (zmq.MAXMSGSIZE, MAX_MESSAGE_IN), (zmq.HANDSHAKE_IVL, int(HANDSHAKE_SECONDS * 1000)),
                            (zmq.HEARTBEAT_IVL, int(HEARTBEAT_SECONDS * 1000)),
                            (zmq.HEARTBEAT_TIMEOUT, int(HEARTBEAT_TIMEOUT * 1000))):
             sock.setsockopt(opt, value)

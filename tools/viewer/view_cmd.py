@@ -18,7 +18,7 @@ import threading
 from functools import partial
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import parse_qs, unquote, urlsplit
 
 from onboard.errors import LeggedMclError
 
@@ -95,6 +95,7 @@ class LiveSource:
         self.socket.setsockopt(zmq.SUBSCRIBE, b"")
         self.latest, self.seq, self.world = {}, 0, None
         self.received = self.bad = 0
+        self.refused_map = None  # a map path the robot named that the viewer would not open
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._receive, daemon=True)
@@ -106,30 +107,38 @@ class LiveSource:
                 continue
             try:
                 topic, payload, t = self._decode(self.socket.recv_multipart())
-            except ValueError:  # a malformed message is counted, never fatal
+                world = self._world(payload) if topic == "static" else None
+            except Exception:  # a malformed message, or one our code chokes on: counted, never fatal
                 self.bad += 1
                 continue
             with self.lock:
                 self.received += 1
                 if topic == "static":
-                    self.world = self._world(payload) or self.world
+                    self.world = world or self.world
                 else:
                     self.latest[topic] = dict(payload, t=t)
                     if topic == "pose":
                         self.seq += 1
 
     def _world(self, static):
+        """The world a `static` message describes: its inline field, or a map. The robot
+        names its map, but the viewer opens only a map shipped with legged-mcl or the
+        one given with --map: a path from the network is never opened (it could
+        name /dev/zero, a FIFO, or a file the viewer's user would not show)."""
         from onboard.landmarks.field import field_from_dict
         from tools.viewer.timeline import world_of_field, world_of_map
 
         try:
             if isinstance(static.get("field"), dict):
                 return world_of_field(field_from_dict(static["field"]))
-            if static.get("map") or self.map_path:
+            named = static.get("map")
+            if self.map_path or _shipped_map(named):
                 from onboard.laser.occupancy_map import load_map
 
-                path = self.map_path or static["map"]
+                path = self.map_path or named
                 return world_of_map(load_map(path), path)
+            if named is not None:
+                self.refused_map = str(named)[:200]
         except LeggedMclError:
             return None
         return None
@@ -137,7 +146,9 @@ class LiveSource:
     def meta(self):
         with self.lock:
             return {"source": "live", "name": self.name, "world": self.world, "received": self.received,
-                    "bad": self.bad}
+                    "bad": self.bad,
+                    "warning": f"the robot's map {self.refused_map!r} is not opened from the network: give --map"
+                    if self.world is None and self.refused_map else None}
 
     def live(self):
         with self.lock:
@@ -149,15 +160,58 @@ class LiveSource:
         self.socket.close(0)
 
 
+def _shipped_map(named):
+    """Whether a map name from the network is one shipped with legged-mcl (by name, or
+    a path into the package's maps; the name is looked at, never opened)."""
+    from onboard.resources import shipped_names, shipped_path
+
+    if not isinstance(named, str) or "\x00" in named or len(named) > 4096:
+        return False
+    if named in shipped_names("maps"):
+        return True
+    return Path(named).resolve().parent == Path(str(shipped_path("maps", "x.yaml"))).resolve().parent
+
+
+IDLE_SECONDS = 10.0  # a connection that sends nothing this long is closed
+
+
 class Handler(SimpleHTTPRequestHandler):
-    def __init__(self, *args, source=None, **kw):
-        self.source = source
+    """Static files and the JSON API. Only requests whose Host header names this
+    server (localhost, a loopback address, or the --host address) are answered: a
+    web page elsewhere cannot read the API through DNS rebinding. Idle connections
+    time out; a path that is not a plain one is a 400, never an exception."""
+
+    timeout = IDLE_SECONDS
+
+    def __init__(self, *args, source=None, hosts=(), **kw):
+        self.source, self.hosts = source, hosts
         super().__init__(*args, directory=str(STATIC), **kw)
 
     def log_message(self, *args):  # quiet: a page polls 30 times a second
         pass
 
+    def _allowed(self):
+        host = (self.headers.get("Host") or "").strip().lower()
+        name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
+        return name.strip("[]") in self.hosts
+
+    def do_HEAD(self):
+        if self._refused():
+            return
+        return super().do_HEAD()
+
+    def _refused(self):
+        if not self._allowed():
+            self.send_error(403, "unknown Host")
+            return True
+        if "\x00" in unquote(self.path) or not self.path.startswith("/"):
+            self.send_error(400, "bad path")
+            return True
+        return False
+
     def do_GET(self):
+        if self._refused():
+            return
         url = urlsplit(self.path)
         if not url.path.startswith("/api/"):
             return super().do_GET()
@@ -201,8 +255,9 @@ def open_source(source, map_path=None, seed=None):
 
 def serve(source, host="127.0.0.1", port=8765):
     """A started server on its own thread: (server, url)."""
+    hosts = frozenset({"localhost", "127.0.0.1", "::1", host.lower()})
     try:
-        server = ThreadingHTTPServer((host, port), partial(Handler, source=source))
+        server = ThreadingHTTPServer((host, port), partial(Handler, source=source, hosts=hosts))
     except OSError as e:
         raise LeggedMclError(f"{host}:{port}: cannot serve: {e.strerror}") from None
     server.daemon_threads = True
