@@ -751,3 +751,42 @@ def test_curve_telemetry_admits_listed_clients_only(key_dir, tmp_path):
         s.close(0)
     tel.close()
     assert got["laptop"] > 20 and got["stranger"] == 0 and got["plain"] == 0
+
+
+# -- commands that lost a user's data -------------------------------------------------------
+
+def test_a_failed_replay_keeps_an_existing_output(tmp_path, capsys):
+    keep = tmp_path / "keep.jsonl"
+    keep.write_text("line\n" * 900)
+    assert main(["replay", str(tmp_path / "nope.log"), "--out", str(keep)]) == 2
+    assert keep.read_text() == "line\n" * 900
+    assert "estimates before it were written" not in capsys.readouterr().err
+    assert [p.name for p in tmp_path.iterdir()] == ["keep.jsonl"]  # no temporary left behind
+
+
+def test_sim_record_never_overwrites_without_force(tmp_path, capsys):
+    log = tmp_path / "mine.log"
+    log.write_bytes(b"a user's log")
+    assert main(["sim", "--seconds", "1", "--record", str(log)]) == 2
+    assert "exists; give --force" in capsys.readouterr().err and log.read_bytes() == b"a user's log"
+    assert main(["sim", "--seconds", "1", "--record", str(log), "--force"]) == 0
+    assert list(read_log(log))[0]["type"] == "header"
+    assert main(["run", "--hal", "sim://?seed=1", "--fast", "--telemetry", "none", "--cycles", "3",
+                 "--record", str(log)]) == 2  # the runtime's --record too
+    assert "exists; give --force" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("seconds", ["0", "-5", "nan"])
+def test_demo_refuses_a_duration_that_is_not_one(seconds, capsys):
+    assert main(["demo", "--seconds", seconds]) == 2
+    assert "--seconds must be a number > 0" in capsys.readouterr().err
+
+
+def test_soak_says_what_all_leaves_out_and_reports_progress(monkeypatch, capsys):
+    from tools.commands import soak
+
+    monkeypatch.setattr(soak, "PROGRESS_SECONDS", 0.5)
+    assert main(["soak", "--minutes", "0.1", "--fast", "--faults", "all"]) == 0
+    err = capsys.readouterr().err
+    assert "leaves out the serial-link faults (bit-flip, byte-drop, link-loss, serial-flood)" in err
+    assert err.count("soak: ") >= 3  # the start line and progress lines

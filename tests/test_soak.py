@@ -4,7 +4,7 @@ should see the fault does."""
 
 import pytest
 
-from tools.commands.faults import FAULTS, RECORD_FAULTS, parse_spec
+from tools.commands.faults import EXTERNAL_FAULTS, FAULTS, RECORD_FAULTS, parse_spec
 from tools.commands.soak import Soak
 
 
@@ -25,22 +25,43 @@ EFFECT = {  # the simulator gives one camera frame per cycle
     "garbage-record": lambda r: r["bad_records"] > 0,
     "hal-exception": lambda r: r["hal_errors"] > 0,
     "stalled-subscriber": lambda r: r["telemetry_sent"] >= r["cycles"],  # a pose every cycle: it never waited
+    "subscription-flood": lambda r: r["telemetry_floods"] + r["telemetry_refused_subscriptions"] > 0,
+    "connection-flood": lambda r: r["telemetry_refused_connections"] > 0,
+    "camera-oversize": lambda r: r["camera_reconnects"] >= 1,
+    "camera-multipart": lambda r: r["camera_reconnects"] >= 1,
+    "disk-full": lambda r: r["record_errors"] >= 1 and r["records_dropped_counted"] > 0,
 }
+# attack processes take seconds of wall time: they are soaked in real time (slow; tests/test_attacks.py
+# has a fast test of each attack itself)
+ATTACKS = ("subscription-flood", "connection-flood", "camera-oversize", "camera-multipart")
+IN_PROCESS = tuple(k for k in RECORD_FAULTS + EXTERNAL_FAULTS if k not in ATTACKS)
 
 
-@pytest.mark.parametrize("kind", RECORD_FAULTS + ("stalled-subscriber",))
-def test_each_fault_kind_is_survived(kind):
-    r = _soak(f"{kind}:60")
-    assert r["faults"].get(kind, 0) >= 10
+def _survived(r, kind, fired):
+    assert r["faults"].get(kind, 0) >= fired
     assert r["crashes"] == 0, r["crash_messages"]
-    assert r["records_lost"] == 0 and r["records_in_log"] == r["records_handed"]
+    assert r["records_lost"] == 0  # every record handed in is in the log or counted as dropped
+    if kind != "disk-full":
+        assert r["records_in_log"] == r["records_handed"]
     assert r["trailer"] is not None and r["trailer"]["dropped"] == r["records_dropped_counted"]
     assert EFFECT[kind](r), r
 
 
+@pytest.mark.parametrize("kind", IN_PROCESS)
+def test_each_fault_kind_is_survived(kind):
+    _survived(_soak(f"{kind}:60"), kind, 2 if kind == "disk-full" else 10)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ATTACKS)
+def test_each_attack_is_survived_in_real_time(kind):
+    r = Soak(20 / 60, parse_spec(f"{kind}:30"), fast=False, seed=1).run()
+    _survived(r, kind, 1)
+
+
 def test_all_faults_at_once_and_the_estimate_recovers():
     r = _soak("all", minutes=1.0, seed=2)
-    assert set(r["faults"]) == set(RECORD_FAULTS) | {"stalled-subscriber"}
+    assert set(IN_PROCESS) <= set(r["faults"]) <= set(RECORD_FAULTS) | set(EXTERNAL_FAULTS)
     assert r["crashes"] == 0 and r["records_lost"] == 0
     assert r["worst_recovery_s"] is not None and r["worst_recovery_s"] < 15.0
 
@@ -48,10 +69,12 @@ def test_all_faults_at_once_and_the_estimate_recovers():
 def test_serial_link_faults_are_counted_and_survived():
     """Through the fake controller on a pty, in real time (20 s): bit flips and
     dropped bytes fail the CRC or the framing, a pulled cable is an outage."""
-    r = _soak("bit-flip:40,byte-drop:40,link-loss:6", minutes=20 / 60, serial=True)
+    r = _soak("bit-flip:40,byte-drop:40,link-loss:6,serial-flood:10", minutes=20 / 60, serial=True)
     assert r["crashes"] == 0 and r["records_lost"] == 0
     assert r["faults"].get("bit-flip", 0) > 0 and r["faults"].get("byte-drop", 0) > 0
     assert r["serial_bad_crc"] + r["serial_bad_cobs"] > 0
+    if r["faults"].get("serial-flood"):
+        assert r["serial_superseded"] > 0
     if r["faults"].get("link-loss"):
         assert r["serial_outages"] >= 1 and r["serial_reconnects"] >= 1
 

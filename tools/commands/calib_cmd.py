@@ -13,7 +13,7 @@ from onboard.landmarks.field import load_field
 from onboard.runtime.driver import sensor_steps
 from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
 from onboard.logs.log_format import LogReader
-from tools.common import warn_damage
+from tools.common import atomic_path, warn_damage
 
 
 
@@ -73,7 +73,8 @@ def from_log(args):
         warn_damage(records)
         samples += found
         print(f"{path}: {len(found)} samples")
-    write_samples(args.out, samples)
+    with atomic_path(args.out) as tmp:  # an existing CSV is replaced only by a whole new one
+        write_samples(tmp, samples)
     print(f"wrote {len(samples)} samples to {args.out}")
 
 

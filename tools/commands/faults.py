@@ -208,27 +208,33 @@ class DiskFull:
 class ExternalFaults:
     """Faults from outside the loop, fired by `tick(now, runtime)` (loop time s): attack
     processes against telemetry and the zmq:// camera (`camera_endpoint`, where
-    the attacker binds), stalled subscribers, and a full disk under the recording."""
+    the attacker binds), stalled subscribers, and a full disk under the recording.
+    One of a kind at a time (one camera publisher at a time), but stalled
+    subscribers pile up (more than telemetry admits); nothing here waits."""
 
     def __init__(self, rates, rng, log, rate_hz, camera_endpoint=None):
         self.rng, self.log, self.camera_endpoint = rng, log, camera_endpoint
         self.p = {k: r / 60.0 / rate_hz for k, r in rates.items() if k in EXTERNAL_FAULTS}
-        self.running = {}  # kind -> (process or socket, until)
+        self.running = []  # (kind, process, socket or DiskFull, until in loop time)
         self.disk = None
 
+    def _busy(self, kind):
+        kinds = CAMERA_FAULTS if kind in CAMERA_FAULTS else (kind,)
+        return kind != "stalled-subscriber" and any(k in kinds for k, _, _ in self.running)
+
     def tick(self, now, rt):
-        for kind, (what, until) in list(self.running.items()):
-            if now >= until:
-                self._end(kind, what)
+        for entry in list(self.running):
+            kind, what, until = entry
+            if now >= until and self._end(kind, what):
+                self.running.remove(entry)
         for kind, p in self.p.items():
-            if self.rng.random() >= p or kind in self.running \
-                    or kind in CAMERA_FAULTS and any(k in self.running for k in CAMERA_FAULTS):  # one publisher at a time
+            if self.rng.random() >= p or self._busy(kind):
                 continue
             started = self._start(kind, rt)
             if started is not None:
-                self.running[kind] = (started, now + (STALLED_SECONDS if kind == "stalled-subscriber"
-                                                      else float(self.rng.uniform(1.0, 3.0)) if kind == "disk-full"
-                                                      else ATTACK_SECONDS))
+                seconds = (STALLED_SECONDS if kind == "stalled-subscriber" else
+                           float(self.rng.uniform(1.0, 3.0)) if kind == "disk-full" else ATTACK_SECONDS)
+                self.running.append((kind, started, now + seconds))
                 self.log.events.append((now, kind))
 
     def _start(self, kind, rt):
@@ -258,16 +264,20 @@ class ExternalFaults:
         return launch(kind, f"tcp://127.0.0.2:0;127.0.0.1:{port}", ATTACK_SECONDS)  # from "another machine"
 
     def _end(self, kind, what):
-        del self.running[kind]
+        """End a fault; False while an attack process is still running (never waited for)."""
         if kind == "disk-full":
             what.full = False
         elif kind == "stalled-subscriber":
             what.close(0)
-        else:
-            what.wait()
+        elif what.poll() is None:
+            return False
+        return True
 
     def close(self):
-        for kind, (what, _) in list(self.running.items()):
+        for kind, what, _ in self.running:
             if kind not in ("disk-full", "stalled-subscriber"):
                 what.kill()
-            self._end(kind, what)
+                what.wait()
+            else:
+                self._end(kind, what)
+        self.running = []
