@@ -790,3 +790,44 @@ def test_soak_says_what_all_leaves_out_and_reports_progress(monkeypatch, capsys)
     err = capsys.readouterr().err
     assert "leaves out the serial-link faults (bit-flip, byte-drop, link-loss, serial-flood)" in err
     assert err.count("soak: ") >= 3  # the start line and progress lines
+
+
+def test_a_curve_camera_takes_frames_from_its_publisher_only(key_dir, tmp_path):
+    import time
+
+    import zmq
+
+    from hal.registry import open_backend
+    from onboard.runtime.keys import load_server_keys
+    from tools.commands.attacks import good_frame
+
+    main(["keys", "--out", str(tmp_path / "k"), "--name", "camera"])
+    (tmp_path / "k" / "camera.key_secret").chmod(0o600)
+    def url(port):
+        return f"zmq://127.0.0.1:{port}?server_key={tmp_path / 'k' / 'camera.key'}&key={key_dir / 'robot.key_secret'}"
+
+    pub = zmq.Context.instance().socket(zmq.PUB)
+    pub.setsockopt(zmq.LINGER, 0)
+    pub.curve_publickey, pub.curve_secretkey = load_server_keys(tmp_path / "k" / "camera.key_secret")
+    pub.curve_server = True
+    port = pub.bind_to_random_port("tcp://127.0.0.1")
+    cam = open_backend(url(port))
+    got, end = [], time.monotonic() + 2.0
+    while time.monotonic() < end and len(got) < 3:
+        pub.send_multipart(good_frame(time.monotonic()))
+        got += cam.poll()
+        time.sleep(0.05)
+    cam.close()
+    pub.close(0)
+    assert len(got) >= 3  # frames from the publisher whose key it was given
+    stranger = zmq.Context.instance().socket(zmq.PUB)  # a publisher without the key: never connects
+    stranger.setsockopt(zmq.LINGER, 0)
+    cam = open_backend(url(stranger.bind_to_random_port("tcp://127.0.0.1")))
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        stranger.send_multipart(good_frame(0.0))
+        got_now = cam.poll()
+        assert got_now == []
+        time.sleep(0.05)
+    cam.close()
+    stranger.close(0)

@@ -52,7 +52,8 @@ class SerialBackend(Backend):
         self.reconnects = 0
         self.outages = 0
         self.outage_seconds = 0.0
-        self.dropped_commands = 0
+        self.dropped_commands = 0  # commands the open port could not take at once
+        self.commands_while_down = 0  # commands not sent while the link was down (2 per cycle of an outage)
         self.bad_records = 0
         self.superseded = 0  # records set aside in a flood (see the module's docstring)
         self._down_since = None
@@ -168,7 +169,7 @@ class SerialBackend(Backend):
 
     def _send(self, msg_type, payload):
         if self.port is None:
-            self.dropped_commands += 1
+            self.commands_while_down += 1  # the link is down: nothing to send them on
             return
         frame = sp.encode_frame(msg_type, self.seq, payload)
         self.seq = (self.seq + 1) & 0xFF
@@ -198,6 +199,7 @@ class SerialBackend(Backend):
             "serial_reconnects": self.reconnects,
             "serial_outage_seconds": round(down, 3),
             "serial_dropped_commands": self.dropped_commands,
+            "serial_commands_while_down": self.commands_while_down,
             "serial_superseded": self.superseded,
         }
 

@@ -160,6 +160,7 @@ def _check_observation(o):
 _REQUIRED = {  # field -> its range
     "odometry": {"dx": LENGTH_LIMIT, "dy": LENGTH_LIMIT, "dtheta": ANGLE_LIMIT},
     "truth": {"x": LENGTH_LIMIT, "y": LENGTH_LIMIT, "theta": ANGLE_LIMIT},
+    "estimate": {"x": LENGTH_LIMIT, "y": LENGTH_LIMIT, "theta": ANGLE_LIMIT, "confidence": 1.0},
 }
 
 

@@ -21,7 +21,6 @@ Reply: {"ok": true, ...} or {"ok": false, "error": "one line"}. The loop
 serves at most a few requests per cycle, never waiting for one.
 """
 
-import os
 
 import msgpack
 import zmq

@@ -48,7 +48,8 @@ def add_arguments(p):
     p.add_argument("--scanner", metavar="URL", help="a separate range scanner, e.g. sicks300:///dev/ttyUSB1?baud=500000")
     p.add_argument("--map", metavar="YAML", help="localize by laser in this map_server map instead of on the field "
                                                  "(default: the backend's map, e.g. sim://?map=...)")
-    p.add_argument("--telemetry", metavar="ENDPOINT", help="ZMQ PUB endpoint, e.g. tcp://*:5556; 'none' disables")
+    p.add_argument("--telemetry", metavar="ENDPOINT", help="ZMQ bind address (default [runtime].telemetry, tcp://127.0.0.1:5556: "
+                                                            "this machine only; tcp://*:5556 for every interface); 'none' disables")
     p.add_argument("--record", metavar="LOG", help="record every HAL input (and seed, config) to LOG")
     p.add_argument("--force", action="store_true", help="let --record replace an existing file")
     p.add_argument("--seed", type=int, help="filter seed (default 0; a replay uses the recorded one)")

@@ -185,21 +185,20 @@ class Runtime:
             return
         if not self.sensor_silent and now - self._last_sensor >= self.cfg.sensor_silence:
             self.sensor_silent, self.silences = True, self.silences + 1
-            line = f"no camera frame or scan for {now - self._last_sensor:.1f} s (the filter runs on odometry)"
-            print(f"onboard: {line}", file=sys.stderr)
-            if self.telemetry is not None:
-                try:
-                    self.telemetry.publish("error", {"stage": "hal", "error": line, "traceback": ""}, self.sensor_t)
-                except Exception:
-                    self.telemetry_errors += 1
+            self._announce("hal", f"no camera frame or scan for {now - self._last_sensor:.1f} s "
+                                  "(the filter runs on odometry)")
 
     def _report_recording(self, rec):
-        line = (f"{rec.error}; {max(rec.on_disk - 1, 0)} records are on disk; until the disk takes writes again "
-                "the rest are counted as dropped")
-        print(f"onboard: {line} (the loop goes on)", file=sys.stderr)
+        self._announce("recording", f"{rec.error}; {max(rec.on_disk - 1, 0)} records are on disk; until the disk "
+                                    "takes writes again the rest are counted as dropped (the loop goes on)")
+
+    def _announce(self, stage, line, traceback_text="", console=None):
+        """One line on the console (`console` when it says more) and on the `error` telemetry topic."""
+        print(f"onboard: {console or line}", file=sys.stderr)
         if self.telemetry is not None:
             try:
-                self.telemetry.publish("error", {"stage": "recording", "error": line, "traceback": ""}, self.sensor_t)
+                self.telemetry.publish("error", {"stage": stage, "error": line, "traceback": traceback_text},
+                                       self.sensor_t)
             except Exception:
                 self.telemetry_errors += 1
 
@@ -207,15 +206,10 @@ class Runtime:
         """The tracebacks a LastResort has not written out yet, each once: an `error`
         record in the log, the `error` telemetry topic, and stderr."""
         for line, text in errors.take():
-            error = {"stage": stage, "error": line, "traceback": text}
             if self.recorder is not None:
-                self.recorder.put({"type": R.ERROR, "t": self.sensor_t, **error})
-            if self.telemetry is not None:
-                try:
-                    self.telemetry.publish("error", error, self.sensor_t)
-                except Exception:
-                    self.telemetry_errors += 1
-            print(f"onboard: internal error in {stage} (the loop goes on): {line}", file=sys.stderr)
+                self.recorder.put({"type": R.ERROR, "t": self.sensor_t, "stage": stage, "error": line,
+                                   "traceback": text})
+            self._announce(stage, line, text, console=f"internal error in {stage} (the loop goes on): {line}")
 
     def _command(self, req):
         """One control-channel request (onboard.runtime.control); raises ValueError (or a LeggedMclError) for a bad one."""

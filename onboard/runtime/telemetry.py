@@ -43,6 +43,7 @@ AUTH_PER_CYCLE = 16  # connection requests answered per serve()
 HANDSHAKE_SECONDS = 2.0
 HEARTBEAT_SECONDS, HEARTBEAT_TIMEOUT = 2.0, 6.0
 BAN_SECONDS = 30.0  # a flooding peer's address is refused this long (doubling while it goes on)
+MAX_BANNED, BAN_MEMORY = 1024, 600.0  # addresses remembered; for how long after a ban ends (s), beyond that many
 _PREFIXES = frozenset(t[:k].encode() for t in TOPICS for k in range(len(t) + 1))  # what a subscription may be
 
 
@@ -103,6 +104,8 @@ class Telemetry:
         flooding addresses banned."""
         self.floods += 1
         now = self._clock()
+        if len(self._banned) > MAX_BANNED:  # many addresses: forget those whose ban has long run out
+            self._banned = {a: b for a, b in self._banned.items() if b[0] + BAN_MEMORY > now}
         for address in flooders:
             _, seconds = self._banned.get(address, (0.0, self.ban_seconds / 2))
             self._banned[address] = (now + 2 * seconds, 2 * seconds)

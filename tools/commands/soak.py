@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from onboard.errors import LeggedMclError, LogError
+from onboard.errors import LeggedMclError
 
 RECOVERED = 0.20  # m: the estimate is back once within this of the truth (or of its pre-fault error)
 
@@ -90,11 +90,13 @@ class Soak:
         self.serial_faults = SerialFaults(self.fake, rates, self.rng, self.log, rate) if self.fake else None
         self.external = ExternalFaults(rates, self.rng, self.log, rate, camera_endpoint)
         self.crashes, self.crash_messages = 0, []
-        self.errors = []  # (loop time, error m) after each cycle with truth
-        self.overruns = []  # (loop time, deadlines missed, the cycle's slowest stage)
-        self.memory = []  # (loop time, resident MB) after each cycle
-        self.handed = 0  # records given to the recorder
         self.cycles_target = int(round(minutes * 60.0 * rate))
+        # per cycle, preallocated (the soak's own bookkeeping must not look like the loop's memory):
+        # loop time, position error (m; NaN without truth), resident memory (MB)
+        self.trace = np.full((self.cycles_target + 1, 3), np.nan)
+        self._traced = 0
+        self.overruns = []  # (loop time, deadlines missed, the cycle's slowest stage)
+        self.handed = 0  # records given to the recorder
         self._overruns_seen = 0
         self._next_progress = time.perf_counter() + PROGRESS_SECONDS
 
@@ -109,10 +111,11 @@ class Soak:
         from onboard.runtime.loop import resident_mb
 
         now = rt.cycles / rt.cfg.rate
-        self.memory.append((now, resident_mb()))
-        if rt.truth is not None:
-            e = rt.estimate
-            self.errors.append((now, math.hypot(e.x - rt.truth[0], e.y - rt.truth[1])))
+        if self._traced < len(self.trace):
+            e, truth = rt.estimate, rt.truth
+            err = math.hypot(e.x - truth[0], e.y - truth[1]) if truth is not None else math.nan
+            self.trace[self._traced] = (now, err, resident_mb())
+            self._traced += 1
         if rt.rate is not None and rt.rate.overruns > self._overruns_seen:
             from onboard.runtime.loop import STAGES
 
@@ -159,10 +162,9 @@ class Soak:
         """Per fault kind: the worst time (s) until the estimate was back after one, and
         how many it never came back from by the end."""
         out = {}
-        if not self.errors:
+        t, err = self._errors()
+        if not len(t):
             return out
-        t = np.array([a for a, _ in self.errors])
-        err = np.array([b for _, b in self.errors])
         for tf, kind in self.log.events:
             k = np.searchsorted(t, tf)
             if k >= len(t):
@@ -175,6 +177,12 @@ class Soak:
             else:
                 out[kind] = (max(worst, float(t[k + back[0]] - tf)), never)
         return out
+
+    def _errors(self):
+        """(loop times, position errors) of the cycles with truth."""
+        trace = self.trace[: self._traced]
+        known = np.isfinite(trace[:, 1])
+        return trace[known, 0], trace[known, 1]
 
     def _near(self, t):
         """The fault kinds fired in the ATTRIBUTION_SECONDS before loop time t, or ["no fault"]."""
@@ -194,10 +202,17 @@ class Soak:
         """The peak resident memory (MB) after each cycle, by the fault kinds fired in the
         ATTRIBUTION_SECONDS before (or "no fault"): which fault costs memory, and what the
         loop takes when none just struck."""
-        out = {}
-        for t, mb in self.memory:
-            for kind in self._near(t):
-                out[kind] = round(max(out.get(kind, 0.0), mb), 1)
+        t, mb = self.trace[: self._traced, 0], self.trace[: self._traced, 2]
+        out, any_near = {}, np.zeros(len(t), bool)
+        for kind in sorted({k for _, k in self.log.events}):
+            fired = np.array([tf for tf, k in self.log.events if k == kind])  # in time order
+            i = np.searchsorted(fired, t, side="right")
+            near = (i > 0) & (t - fired[np.maximum(i - 1, 0)] <= ATTRIBUTION_SECONDS)
+            any_near |= near
+            if near.any():
+                out[kind] = round(float(mb[near].max()), 1)
+        if (~any_near).any():
+            out["no fault"] = round(float(mb[~any_near].max()), 1)
         return out
 
     def _read_back(self):
@@ -223,7 +238,7 @@ class Soak:
         never = sum(n for _, n in recovery.values())
         by_fault, by_stage = self._attributed_overruns()
         memory = self._attributed_memory()
-        err = np.array([b for _, b in self.errors]) if self.errors else np.zeros(0)
+        _, err = self._errors()
         return {"minutes": self.minutes, "serial": self.serial, "fast": self.fast, "wall_seconds": round(self.wall, 1),
                 "cycles": stats["cycles"], "frames": stats["frames"], "overruns": stats.get("overruns", 0),
                 "late_cycles": stats.get("late_cycles", 0), "crashes": self.crashes,
