@@ -831,3 +831,17 @@ def test_a_curve_camera_takes_frames_from_its_publisher_only(key_dir, tmp_path):
         time.sleep(0.05)
     cam.close()
     stranger.close(0)
+
+
+def test_a_subscriber_leaving_is_no_error():
+    """libzmq hands the XPUB an unsubscription, without a sender, for a peer that left."""
+    from onboard.runtime.telemetry import Telemetry
+
+    tel = Telemetry("tcp://127.0.0.1:*")
+    sub = _subscriber(tel)
+    _serve_for(tel, 0.5)
+    sub.close(0)
+    _serve_for(tel, 0.5)  # raised ZMQError (Invalid argument) reading the leaver's address
+    c = tel.counters()
+    tel.close()
+    assert c["telemetry_connections"] == 0 and c["telemetry_floods"] == 0

@@ -143,8 +143,10 @@ class Runtime:
         if self.telemetry is not None:
             try:
                 self._publish(now, step, stats)
-            except Exception:  # telemetry must never stop the robot: counted
+            except Exception as e:  # telemetry must never stop the robot: counted, and a bug: reported once
                 self.telemetry_errors += 1
+                self.errors.caught(e)
+                self._report_errors("telemetry", self.errors)
         marks.append(time.perf_counter())
 
         self._record(fed, stats)

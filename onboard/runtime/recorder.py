@@ -37,7 +37,8 @@ RETRY_SECONDS = 2.0  # between attempts to resume a suspended recording
 class Recorder:
     def __init__(self, path, header, max_queue=4096, flush_every=2.0, exclusive=False, open_in_thread=False):
         self.path = path
-        self.dropped = 0
+        self._dropped_put = 0  # by put(), in the caller's thread
+        self._dropped_writer = 0  # by the writer thread (each counter has one writer: no lost increments)
         self.invalid = 0  # records written as `invalid` (they would not read back)
         self.error = None  # the latest open or write error (disk full...), one line
         self.errors = 0  # episodes: each suspends the recording until the disk takes writes again
@@ -62,6 +63,11 @@ class Recorder:
         self.writer.flush()  # the header is on disk before anything else
 
     @property
+    def dropped(self):
+        """Records handed in that are not in the log (queue full, or a write error)."""
+        return self._dropped_put + self._dropped_writer
+
+    @property
     def written(self):
         """Records written to the log so far, the header included."""
         return self.writer.records if self.writer is not None else 0
@@ -75,13 +81,13 @@ class Recorder:
         """Queue one record; never blocks. Returns False when it had to be dropped.
         `validated`: the caller already checked it (validate_record), not checked again."""
         if self.suspended:
-            self.dropped += 1
+            self._dropped_put += 1
             return False
         try:
             self._q.put_nowait((record, validated))
             return True
         except queue.Full:
-            self.dropped += 1
+            self._dropped_put += 1
             return False
 
     def _run(self):
@@ -102,7 +108,7 @@ class Recorder:
                 return
             if self.suspended:
                 if item is not None:
-                    self.dropped += 1  # queued before the error: not on disk either
+                    self._dropped_writer += 1  # queued before the error: not on disk either
                 if self.writer is not None and time.monotonic() - last_flush >= RETRY_SECONDS:
                     last_flush = time.monotonic()
                     self._resume(last_t, missing_from)
@@ -140,7 +146,7 @@ class Recorder:
 
     def _count_lost(self):
         if self.writer is not None:  # the log was cut back to its last synced record
-            self.dropped += self.writer.lost - self._lost_counted
+            self._dropped_writer += self.writer.lost - self._lost_counted
             self._lost_counted = self.writer.lost
 
     def _resume(self, t, missing_from):

@@ -178,8 +178,13 @@ class Telemetry:
                 frame = self.socket.recv(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 return
-            message, address = frame.bytes, frame.get("Peer-Address")
-            senders[address] = senders.get(address, 0) + 1
+            message = frame.bytes
+            try:
+                address = frame.get("Peer-Address")
+            except zmq.ZMQError:  # libzmq's own unsubscriptions for a peer that left carry no metadata
+                address = None
+            if address is not None:
+                senders[address] = senders.get(address, 0) + 1
             topic = message[1:]
             if not message or message[0] not in (0, 1) or topic not in _PREFIXES:
                 self.refused_subscriptions += 1
