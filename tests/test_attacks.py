@@ -785,7 +785,7 @@ def test_demo_refuses_a_duration_that_is_not_one(seconds, capsys):
 def test_soak_says_what_all_leaves_out_and_reports_progress(monkeypatch, capsys):
     from tools.commands import soak
 
-    monkeypatch.setattr(soak, "PROGRESS_SECONDS", 0.5)
+    monkeypatch.setattr(soak, "PROGRESS_SECONDS", 0.0)  # a line after every cycle: deterministic
     assert main(["soak", "--minutes", "0.1", "--fast", "--faults", "all"]) == 0
     err = capsys.readouterr().err
     assert "leaves out the serial-link faults (bit-flip, byte-drop, link-loss, serial-flood)" in err

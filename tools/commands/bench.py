@@ -205,7 +205,7 @@ def bench_loop(args, cfg):
 
             def cmd(cycles):
                 return [sys.executable, "-m", "onboard", "--hal", f"replay://{log}", "--fast", "--quiet",
-                        "--telemetry", "tcp://127.0.0.1:*", "--record", os.path.join(tmp, "cg.log"),
+                        "--telemetry", "tcp://127.0.0.1:*", "--record", os.path.join(tmp, "cg.log"), "--force",
                         "--config", robot, "--cycles", str(cycles)]
 
             per_cycle = _differenced(cmd, n)
