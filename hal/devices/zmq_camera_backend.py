@@ -42,6 +42,7 @@ from onboard.vision.detector import FrameError, frame_from_record
 MAX_MESSAGE = 2 * 1024 * 1024  # bytes: a 208x160 YCbCr frame is 100 kB; a VGA one 0.9 MB
 SILENCE = 3.0  # s without a good frame before the socket is connected afresh
 MAX_BACKOFF = 30.0  # s between reconnections while the publisher keeps failing
+TRIM_AFTER = (0.05, 0.5, 2.0, 5.0)  # s after closing a socket at which freed memory is returned
 
 
 class ZmqCameraBackend(Backend):
@@ -57,6 +58,7 @@ class ZmqCameraBackend(Backend):
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._last_good = self._connected_at = time.monotonic()
+        self._trims = []  # when to hand freed memory back to the system after an offence
         self._socket = self._connect()  # a bad endpoint fails here, in the caller's thread
         self._thread = threading.Thread(target=self._receive, name="zmq-camera", daemon=True)
         self._thread.start()
@@ -105,6 +107,9 @@ class ZmqCameraBackend(Backend):
     def _receive(self):
         wait, parts = self.silence, []
         while not self._stop.is_set():
+            if self._trims and time.monotonic() >= self._trims[0]:
+                self._trims.pop(0)
+                _trim_memory()
             if self._socket is None:  # closed after an offence: reconnect once the wait is over
                 if time.monotonic() >= self._connected_at + wait:
                     self._reconnect()
@@ -154,9 +159,8 @@ class ZmqCameraBackend(Backend):
         hand the memory back to the system; the loop above reconnects after the wait."""
         self._socket.close(0)
         self._socket = None
-        self._connected_at = time.monotonic()
-        time.sleep(0.05)  # libzmq's reaper frees the pipe in its own thread
-        _trim_memory()
+        self._connected_at = now = time.monotonic()
+        self._trims = [now + d for d in TRIM_AFTER]  # libzmq's reaper frees the pipe in its own time
 
     def _reconnect(self):
         if self._socket is not None:

@@ -136,12 +136,16 @@ class Telemetry:
 
     # -- the peers: once per cycle, never blocking ----------------------------------
     def serve(self):
-        """Count connections, answer connection requests, take subscriptions (bounded work)."""
+        """Count connections, answer connection requests, take subscriptions (bounded work;
+        a socket with nothing waiting costs one EVENTS query, not a failed read)."""
         if not self._bound:
             self._bind()
-        self._count_connections()
-        self._admit()
-        self._subscribe()
+        if self._monitor.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+            self._count_connections()
+        if self._zap.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+            self._admit()
+        if self.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+            self._subscribe()
 
     def _count_connections(self):
         while True:
