@@ -240,22 +240,19 @@ def test_a_hostile_camera_publisher_costs_no_memory_and_the_camera_comes_back(at
     cam = ZmqCameraBackend(f"tcp://127.0.0.1:{port}", silence=1.0)
     before = resident_mb()
     attacker = launch(attack, f"tcp://127.0.0.1:{port}", 6)  # 3 s of bad messages, then 3 s of good frames
-    frames = []
+    frames, peak = [], 0.0
     end = time.monotonic() + 6.5
     while time.monotonic() < end:
         frames += cam.poll()  # never blocks, whatever arrives
+        peak = max(peak, resident_mb() - before)
         time.sleep(1 / 30)
     attacker.wait()
-    after = resident_mb() - before
     st = cam.status()
     cam.close()
-    # a multipart burst costs its size while libzmq holds it (docs/reliability.md); after, nothing stays
-    assert after < 10, f"{after:.0f} MB more after the {attack} attack"
+    # before: libzmq buffered each 200 MB multipart message whole (RSS +200 MB); a 2.8 MB part dropped the camera
+    assert peak < 10, f"{peak:.0f} MB more during the {attack} attack"
     assert len(frames) > 10, f"the camera did not come back: {st}"
-    if attack == "camera-multipart":
-        assert st["camera_multipart"] >= 1
-    else:
-        assert st["camera_reconnects"] >= 1
+    assert st["camera_multipart" if attack == "camera-multipart" else "camera_oversize"] >= 1
 
 
 def test_a_silent_camera_is_reported():

@@ -9,22 +9,22 @@ two frames [topic, msgpack map], the map a `frame` record of the log format
 blocks and returns the newest good frame since the last poll; older ones are
 counted as dropped, malformed ones as bad.
 
-The publisher is not trusted (docs/reliability.md). libzmq limits only each
-part of a message (MAXMSGSIZE) and buffers a multipart message whole before
-the first part can be read, so a 200-part message of 1 MB parts costs 200 MB
-for a moment, whatever the reader does. What this backend does: a receiver
-thread closes the socket at a message's third part (`camera_multipart`; no
-frame message has one), which frees it, returns the memory to the system, and
-waits before connecting again, so a hostile publisher costs one burst per
-wait, not a growing heap. To exclude strangers altogether, give the
-publisher's CURVE public key (`server_key=PATH`, with this robot's key pair
-`key=PATH.key_secret`): then nothing but that publisher can even connect.
-A part over `max_bytes` makes libzmq drop the
-connection without reconnecting; so when nothing good has arrived for
-`silence` s, the socket is closed and connected afresh (`camera_reconnects`,
-after a wait growing by `silence` up to 30 s while the publisher keeps failing), and
-`camera_silent_s` says for how long the camera has been silent (the loop
-reports the silence on telemetry and the console).
+The publisher is not trusted (docs/reliability.md). libzmq's SUB limits only
+each part of a message (MAXMSGSIZE) and buffers a multipart message whole
+before its first part can be read: a 200-part message of 1 MB parts would
+cost 200 MB whatever the reader did. So a receiver thread reads the wire
+protocol itself (hal/devices/zmtp_subscriber.py, ZMTP 3 with NULL security,
+which any libzmq PUB speaks): every frame header is seen before its body, a
+part over `max_bytes` (`camera_oversize`) or a third part (`camera_multipart`;
+no frame message has one) closes the connection before any of it is read, and
+memory is bounded by one part. It connects again after a wait that grows by
+`silence` up to 30 s while the publisher keeps failing (`camera_reconnects`),
+also when nothing good has come for `silence` s. `camera_silent_s` says for how
+long the camera has been silent (the loop reports the silence on telemetry and
+the console). With the publisher's CURVE public key (`server_key=PATH`, and
+this robot's key pair `key=PATH.key_secret`) the connection is libzmq's, with
+CURVE: nothing but that publisher can connect, and it is trusted with its
+message sizes.
 """
 
 import ctypes
@@ -34,13 +34,14 @@ import time
 import zmq
 
 from hal.base import Backend
+from hal.devices.zmtp_subscriber import ProtocolError, ZmtpSubscriber
 from onboard.errors import HalError, LogError
 from onboard.logs.log_format import LOG_VERSION, validate_record
 from onboard.safe_msgpack import unpack
 from onboard.vision.detector import FrameError, frame_from_record
 
 MAX_MESSAGE = 2 * 1024 * 1024  # bytes: a 208x160 YCbCr frame is 100 kB; a VGA one 0.9 MB
-SILENCE = 3.0  # s without a good frame before the socket is connected afresh
+SILENCE = 3.0  # s without a good frame before the camera is connected afresh
 MAX_BACKOFF = 30.0  # s between reconnections while the publisher keeps failing
 TRIM_AFTER = (0.05, 0.5, 2.0, 5.0)  # s after closing a socket at which freed memory is returned
 
@@ -53,13 +54,17 @@ class ZmqCameraBackend(Backend):
         self.header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": "robot", "field": "paper",
                        "camera": endpoint}
         self._ctx = context or zmq.Context.instance()
-        self.frames = self.dropped = self.bad = self.multipart = self.reconnects = 0
+        host, _, port = endpoint[len("tcp://"):].rpartition(":")
+        if not endpoint.startswith("tcp://") or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise HalError(f"{endpoint}: not tcp://host:port")
+        self.frames = self.dropped = self.bad = self.multipart = self.oversize = self.reconnects = 0
         self._newest = None  # the newest good frame not yet polled
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._last_good = self._connected_at = time.monotonic()
         self._trims = []  # when to hand freed memory back to the system after an offence
-        self._socket = self._connect()  # a bad endpoint fails here, in the caller's thread
+        self._conn, self._attempted = None, 0  # connected by the receiver thread (it may take a while)
+        self._connected_at = -1e9
         self._thread = threading.Thread(target=self._receive, name="zmq-camera", daemon=True)
         self._thread.start()
 
@@ -89,52 +94,54 @@ class ZmqCameraBackend(Backend):
         return cls(f"tcp://{params.netloc}", topic, max_bytes, silence, curve)
 
     def _connect(self):
-        s = self._ctx.socket(zmq.SUB)
-        s.setsockopt(zmq.MAXMSGSIZE, self.max_bytes)  # a bigger part drops the sender, unread
-        s.setsockopt(zmq.LINGER, 0)
-        s.setsockopt(zmq.RCVHWM, 4)
+        """A connection with `receive()` (one message's parts, or None) and `close()`."""
         if self._curve is not None:
-            s.curve_serverkey, s.curve_publickey, s.curve_secretkey = self._curve
-        try:
-            s.connect(self.endpoint)
-        except zmq.ZMQError as e:
-            s.close(0)
-            raise HalError(f"{self.endpoint}: cannot connect: {e}") from None
-        s.setsockopt(zmq.SUBSCRIBE, self.topic)
-        return s
+            return _LibzmqSubscriber(self._ctx, self.endpoint, self.topic, self.max_bytes, self._curve)
+        host, port = self.endpoint[len("tcp://"):].rsplit(":", 1)
+        return ZmtpSubscriber(host.strip("[]"), int(port), self.topic, self.max_bytes)
 
     # -- the receiver thread ----------------------------------------------------------
     def _receive(self):
-        wait, parts = self.silence, []
+        wait = self.silence
         while not self._stop.is_set():
             if self._trims and time.monotonic() >= self._trims[0]:
                 self._trims.pop(0)
                 _trim_memory()
-            if self._socket is None:  # closed after an offence: reconnect once the wait is over
-                if time.monotonic() >= self._connected_at + wait:
-                    self._reconnect()
-                else:
+            if self._conn is None:  # not connected, or dropped after an offence: again once the wait is over
+                if time.monotonic() < self._connected_at + wait:
                     self._stop.wait(0.05)
-                continue
-            if not self._socket.poll(50):
-                if time.monotonic() - max(self._last_good, self._connected_at) > wait:
-                    self._reconnect()  # silent: libzmq may have dropped an oversize sender for good
-                    parts, wait = [], min(wait + self.silence, MAX_BACKOFF)
-                continue
+                    continue
+                self._connected_at = time.monotonic()
+                self.reconnects += self._attempted  # every attempt after the first
+                self._attempted = 1
+                try:
+                    self._conn = self._connect()
+                except (OSError, ProtocolError, zmq.ZMQError):
+                    wait = min(wait + self.silence, MAX_BACKOFF)  # nobody there, or not a ZMTP publisher
+                    continue
             try:
-                part = self._socket.recv(zmq.NOBLOCK, copy=False)
-            except zmq.Again:
-                continue
-            parts.append(part)
-            if part.more:
-                if len(parts) >= 2:  # a third part: no frame message has one
+                message = self._conn.receive()
+            except (OSError, ProtocolError, zmq.ZMQError) as e:  # a broken limit or connection: dropped, unread
+                if "parts" in str(e):
                     self.multipart += 1
-                    parts, wait = [], min(wait + self.silence, MAX_BACKOFF)
-                    self._drop_socket()
+                elif "byte part" in str(e):
+                    self.oversize += 1
+                self._drop(wait)
+                wait = min(wait + self.silence, MAX_BACKOFF)
                 continue
-            message, parts = parts, []
-            if self._take(message[-1].bytes):
+            if message is None:
+                if time.monotonic() - max(self._last_good, self._connected_at) > wait:
+                    self._drop(wait)  # silent: connect afresh
+                    wait = min(wait + self.silence, MAX_BACKOFF)
+                continue
+            if self._take(message[-1]):
                 wait = self.silence
+
+    def _drop(self, wait):
+        self._conn.close()
+        self._conn = None
+        self._connected_at = now = time.monotonic()
+        self._trims = [now + d for d in TRIM_AFTER]  # what a closed libzmq socket held, back to the system
 
     def _take(self, payload):
         try:
@@ -154,21 +161,6 @@ class ZmqCameraBackend(Backend):
         self._last_good = time.monotonic()
         return True
 
-    def _drop_socket(self):
-        """Close the socket (libzmq frees what it buffered of the offending message) and
-        hand the memory back to the system; the loop above reconnects after the wait."""
-        self._socket.close(0)
-        self._socket = None
-        self._connected_at = now = time.monotonic()
-        self._trims = [now + d for d in TRIM_AFTER]  # libzmq's reaper frees the pipe in its own time
-
-    def _reconnect(self):
-        if self._socket is not None:
-            self._socket.close(0)
-        self._socket = self._connect()
-        self.reconnects += 1
-        self._connected_at = time.monotonic()  # the wait before the next attempt restarts with this one
-
     # -- the loop's side --------------------------------------------------------------
     def poll(self):
         with self._lock:
@@ -180,15 +172,42 @@ class ZmqCameraBackend(Backend):
 
     def status(self):
         return {"camera_frames": self.frames, "camera_dropped": self.dropped, "camera_bad": self.bad,
-                "camera_multipart": self.multipart, "camera_reconnects": self.reconnects,
+                "camera_multipart": self.multipart, "camera_oversize": self.oversize,
+                "camera_reconnects": self.reconnects,
                 "camera_silent_s": round(time.monotonic() - self._last_good, 2)}
 
     def close(self):
         if not self._stop.is_set():
             self._stop.set()
             self._thread.join()
-            if self._socket is not None:
-                self._socket.close(0)
+            if self._conn is not None:
+                self._conn.close()
+
+
+class _LibzmqSubscriber:
+    """libzmq's SUB (for CURVE, which the plain reader does not speak), behind the same
+    `receive()`: the publisher is then authenticated, and trusted with its message sizes."""
+
+    def __init__(self, ctx, endpoint, topic, max_bytes, curve):
+        s = ctx.socket(zmq.SUB)
+        s.setsockopt(zmq.MAXMSGSIZE, max_bytes)
+        s.setsockopt(zmq.LINGER, 0)
+        s.setsockopt(zmq.RCVHWM, 4)
+        s.curve_serverkey, s.curve_publickey, s.curve_secretkey = curve
+        s.connect(endpoint)
+        s.setsockopt(zmq.SUBSCRIBE, topic)
+        self.socket = s
+
+    def receive(self):
+        if not self.socket.poll(50):
+            return None
+        parts = self.socket.recv_multipart(zmq.NOBLOCK)
+        if len(parts) > 2:
+            raise ProtocolError(f"a message of {len(parts)} parts")
+        return parts
+
+    def close(self):
+        self.socket.close(0)
 
 
 def _trim_memory():

@@ -251,7 +251,7 @@ class Soak:
                 "rejected_observations": stats.get("rejected_observations", 0),
                 "unusable_distances": stats.get("unusable_distances", 0),
                 "nonfinite_resets": stats.get("nonfinite_resets", 0),
-                **{k: v for k, v in stats.items() if k.startswith(("telemetry_", "camera_", "serial_", "record_"))},
+                **{k: v for k, v in stats.items() if k.startswith(("telemetry_", "camera_", "serial_", "record_", "joint_"))},
                 "records_handed": self.handed, "records_in_log": in_log, "records_dropped_counted": dropped,
                 "records_lost": self.handed - in_log - dropped, "recording_gaps": gaps, "log_warning": warning,
                 "trailer": trailer, "mean_error_m": float(err.mean()) if len(err) else None,
@@ -288,7 +288,7 @@ def table(r):
             ("cycle time p99", f"{r['total_ms_p99']:.2f} ms" if r["total_ms_p99"] is not None else "-"),
             ("peak memory of the soak process (loop, simulator or fake controller, bookkeeping)",
              f"{r['peak_memory_mb']:.1f} MB" if r["peak_memory_mb"] else "-")]
-    rows += [(k, v) for k, v in sorted(r.items()) if k.startswith(("telemetry_", "camera_", "serial_", "record_"))
+    rows += [(k, v) for k, v in sorted(r.items()) if k.startswith(("telemetry_", "camera_", "serial_", "record_", "joint_"))
              and isinstance(v, (int, float)) and not isinstance(v, bool)]
     lines += [f"| {k} | {v} |" for k, v in rows]
     return "\n".join(lines)
