@@ -147,20 +147,22 @@ def test_a_non_finite_command_never_reaches_the_motors(field):
 # -- 1. telemetry: a subscription flood, a connection flood ---------------------------
 
 def _serve_for(tel, seconds, sub=None):
-    """The loop's telemetry work for `seconds` at 30 Hz: (longest serve() in s, pose messages a subscriber got)."""
+    """The loop's telemetry work for `seconds` at 30 Hz: (the most CPU one serve() took in s,
+    pose messages a subscriber got, poses published). CPU time, not wall time: a loaded machine
+    (CI, a soak beside) stretches the wall clock, while a flood would cost this thread's CPU."""
     import time
 
-    got, worst, end = 0, 0.0, time.monotonic() + seconds
+    got, worst, sent, end = 0, 0.0, 0, time.monotonic() + seconds
     while time.monotonic() < end:
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         tel.serve()
-        worst = max(worst, time.perf_counter() - t0)
-        tel.publish("pose", {"x": 1.0}, 0.0)
+        worst = max(worst, time.thread_time() - t0)
+        sent += tel.publish("pose", {"x": 1.0}, 0.0)
         while sub is not None and sub.poll(0):
             sub.recv_multipart()
             got += 1
         time.sleep(1 / 30)
-    return worst, got
+    return worst, got, sent
 
 
 def _subscriber(tel, topic=b"pose"):
@@ -188,7 +190,7 @@ def test_a_subscription_flood_grows_nothing_and_slows_nothing():
     _serve_for(tel, 0.5, sub)
     before = resident_mb()
     attacker = launch("subscription-flood", _from("127.0.0.2", tel), 4)
-    worst, got = _serve_for(tel, 4, sub)
+    worst, got, sent = _serve_for(tel, 4, sub)
     attacker.wait()
     grown = resident_mb() - before
     c = tel.counters()
@@ -197,7 +199,7 @@ def test_a_subscription_flood_grows_nothing_and_slows_nothing():
     assert grown < 8, f"the runtime grew {grown:.1f} MB under the flood"
     assert worst < 0.01, f"one serve() took {worst * 1e3:.1f} ms"
     assert c["telemetry_floods"] >= 1 and c["telemetry_banned"] == 1  # the attacker's address, not ours
-    assert got >= 0.8 * 4 * 30  # the honest subscriber (another address) kept getting its poses
+    assert got >= 0.8 * sent  # the honest subscriber (another address) kept getting its poses
 
 
 def test_a_connection_flood_is_held_to_the_limit():
@@ -214,7 +216,7 @@ def test_a_connection_flood_is_held_to_the_limit():
     fds = len(os.listdir("/proc/self/fd")) - fds_before
     attacker.wait()
     late = _subscriber(tel)
-    worst, got = _serve_for(tel, 2.0, late)
+    worst, got, _ = _serve_for(tel, 2.0, late)
     c = tel.counters()
     late.close(0)
     tel.close()
