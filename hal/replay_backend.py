@@ -50,7 +50,7 @@ class ReplayBackend(Backend):
             return next(self._records)
         except StopIteration:
             self.finished = True
-            self.warning = self._log.damage and f"{self.path}: {self._log.damage}"
+            self.warning = self._log.warning
         return None
 
     def poll(self):

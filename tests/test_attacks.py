@@ -100,8 +100,8 @@ def test_every_command_reads_a_poisoned_log(poisoned_log, tmp_path, capsys):
     assert main(["run", "--hal", f"replay://{poisoned_log}", "--fast", "--telemetry", "none"]) == 0
     from tools.viewer.timeline import log_timeline
 
-    timeline = log_timeline(str(poisoned_log))
-    assert timeline is not None
+    timeline = log_timeline(str(poisoned_log))  # view's and plot's replay
+    assert len(timeline.frames) == 90 and "2 bad record(s) skipped" in timeline.warning
 
 
 # -- 3. an odometry step the robot cannot make ------------------------------------------

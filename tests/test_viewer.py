@@ -206,8 +206,8 @@ def test_export_to_mcap_reads_back(run_log, tmp_path, encoding):
     from tools.commands.export_cmd import export
 
     out = tmp_path / f"run-{encoding}.mcap"
-    counts, warning = export(run_log, out, encoding)
-    assert warning is None
+    counts, reader = export(run_log, out, encoding)
+    assert reader.warning is None
     records = list(read_log(run_log))[1:]
     with out.open("rb") as f:
         reader = make_reader(f)

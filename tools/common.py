@@ -93,5 +93,5 @@ def atomic_output(path, mode="w", force=True):
 
 def warn_damage(reader):
     """The one line every command prints for a damaged log (docs/log-format.md, "Damaged logs")."""
-    if reader.damage:
-        print(f"warning: {reader.path}: {reader.damage}", file=sys.stderr)
+    if reader.warning:
+        print(f"warning: {reader.warning}", file=sys.stderr)

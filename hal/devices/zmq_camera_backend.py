@@ -27,7 +27,6 @@ CURVE: nothing but that publisher can connect, and it is trusted with its
 message sizes.
 """
 
-import ctypes
 import threading
 import time
 
@@ -43,7 +42,6 @@ from onboard.vision.detector import FrameError, frame_from_record
 MAX_MESSAGE = 2 * 1024 * 1024  # bytes: a 208x160 YCbCr frame is 100 kB; a VGA one 0.9 MB
 SILENCE = 3.0  # s without a good frame before the camera is connected afresh
 MAX_BACKOFF = 30.0  # s between reconnections while the publisher keeps failing
-TRIM_AFTER = (0.05, 0.5, 2.0, 5.0)  # s after closing a socket at which freed memory is returned
 
 
 class ZmqCameraBackend(Backend):
@@ -62,7 +60,6 @@ class ZmqCameraBackend(Backend):
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._last_good = self._connected_at = time.monotonic()
-        self._trims = []  # when to hand freed memory back to the system after an offence
         self._conn, self._attempted = None, 0  # connected by the receiver thread (it may take a while)
         self._connected_at = -1e9
         self._thread = threading.Thread(target=self._receive, name="zmq-camera", daemon=True)
@@ -104,9 +101,6 @@ class ZmqCameraBackend(Backend):
     def _receive(self):
         wait = self.silence
         while not self._stop.is_set():
-            if self._trims and time.monotonic() >= self._trims[0]:
-                self._trims.pop(0)
-                _trim_memory()
             if self._conn is None:  # not connected, or dropped after an offence: again once the wait is over
                 if time.monotonic() < self._connected_at + wait:
                     self._stop.wait(0.05)
@@ -140,8 +134,7 @@ class ZmqCameraBackend(Backend):
     def _drop(self, wait):
         self._conn.close()
         self._conn = None
-        self._connected_at = now = time.monotonic()
-        self._trims = [now + d for d in TRIM_AFTER]  # what a closed libzmq socket held, back to the system
+        self._connected_at = time.monotonic()
 
     def _take(self, payload):
         try:
@@ -209,10 +202,3 @@ class _LibzmqSubscriber:
     def close(self):
         self.socket.close(0)
 
-
-def _trim_memory():
-    """glibc keeps freed heap memory for reuse; a multipart burst's would stay resident."""
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):  # not glibc: the memory is reused, not returned
-        pass

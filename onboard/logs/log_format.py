@@ -309,6 +309,11 @@ class LogReader:
         return iter(self._next, None)
 
     @property
+    def warning(self):
+        """`LOG: damage`, the one line every command prints for a damaged log; None for an intact one."""
+        return self.damage and f"{self.path}: {self.damage}"
+
+    @property
     def damage(self):
         parts = []
         if self.skipped:

@@ -28,7 +28,6 @@ import numpy as np
 from onboard.vision.blobs import Blob, blobs
 from onboard.vision.camera import CameraModel, bearing_elevation, camera_position
 from onboard.errors import LeggedMclError
-from onboard.logs.log_format import ANGLE_LIMIT, MAX_IMAGE_SIDE
 from onboard.resources import shipped_path
 
 MIN_RANGE, MAX_RANGE = 0.1, 12.0  # m: raw distances outside are not landmarks
@@ -191,9 +190,6 @@ def frame_from_record(rec):
         pan, tilt = float(rec.get("pan", 0.0)), float(rec.get("tilt", 0.0))
     except (KeyError, TypeError, ValueError, OverflowError) as e:
         raise FrameError(f"frame record: missing or bad field ({type(e).__name__}: {e})") from None
-    if not (0 < w <= MAX_IMAGE_SIDE and 0 < h <= MAX_IMAGE_SIDE and abs(pan) <= ANGLE_LIMIT and abs(tilt) <= ANGLE_LIMIT):
-        raise FrameError(f"frame record: {w}x{h} px, pan {pan:g}, tilt {tilt:g} rad out of range "
-                         f"(sides 1..{MAX_IMAGE_SIDE} px, |angles| <= {ANGLE_LIMIT:.3g} rad)")
     if rec.get("format", "ycbcr") != "ycbcr":
         raise FrameError(f"frame record: unsupported format {rec.get('format')!r} (this reader reads ycbcr)")
     if not isinstance(data, (bytes, bytearray)) or len(data) != w * h * 3:

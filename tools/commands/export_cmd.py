@@ -13,13 +13,12 @@ The header goes into a metadata record named `legged-mcl header`.
 """
 
 import json
-import sys
 
 from onboard.errors import LeggedMclError
 from onboard.logs.log_format import LogReader
 from onboard.logs.records import ESTIMATE
 
-from tools.common import atomic_output, for_json
+from tools.common import atomic_output, for_json, warn_damage
 
 ENCODINGS = ("json", "msgpack")
 
@@ -82,7 +81,7 @@ class McapOut:
 
 def export(log, out_path, encoding="json", estimate=True):
     """Write the MCAP (replacing `out_path` only once it is complete); returns
-    (message counts per topic, the log's damage warning or None). A log whose
+    (message counts per topic, the LogReader: its `warning`). A log whose
     header cannot be read is an error before anything is written."""
     reader = LogReader(log)
     with atomic_output(out_path, "wb") as stream:
@@ -99,7 +98,7 @@ def export(log, out_path, encoding="json", estimate=True):
                 out.write("/estimate", {k: f[k] for k in ("x", "y", "theta", "confidence", "n", "ellipse")}
                           | {"error": f["error"], "truth": f["truth"]}, f["t"])
         out.finish()
-    return out.counts, reader.damage
+    return out.counts, reader
 
 
 def run(args):
@@ -107,9 +106,8 @@ def run(args):
 
     if importlib.util.find_spec("mcap") is None:
         raise LeggedMclError("export needs the mcap package: pip install -e '.[tools]'")
-    counts, damage = export(args.log, args.mcap, args.encoding, not args.no_estimate)
+    counts, reader = export(args.log, args.mcap, args.encoding, not args.no_estimate)
     summary = ", ".join(f"{topic} {n}" for topic, n in sorted(counts.items()))
     print(f"wrote {args.mcap} ({args.encoding}): {summary}")
-    if damage:
-        print(f"warning: {args.log}: {damage}", file=sys.stderr)
+    warn_damage(reader)
     return 0

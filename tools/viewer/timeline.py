@@ -103,7 +103,7 @@ def log_timeline(path, map_path=None, seed=None):
             _append(timeline, settings, driver, step, pending_ms)
             pending_ms = 0.0
         before = time.perf_counter()
-    timeline.warning = records.damage and f"{path}: {records.damage}"
+    timeline.warning = records.warning
     return timeline
 
 
