@@ -20,3 +20,7 @@ class LogError(LeggedMclError):
 
 class HalError(LeggedMclError):
     """A HAL backend URL is unknown or malformed, or a device cannot be opened."""
+
+
+class DeployError(LeggedMclError):
+    """A deployment bundle or installation is incomplete, altered or invalid."""

@@ -7,6 +7,7 @@ range checks live in each dataclass's `validate()` method.
 """
 
 import dataclasses
+import json
 import math
 import tomllib
 import typing
@@ -116,3 +117,35 @@ def check_positive(obj, *names):
     for n in names:
         if getattr(obj, n) <= 0:
             raise ValueError(f"{n} must be > 0, got {getattr(obj, n)}")
+
+
+def _toml_value(value, where):
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if value != value else ("inf" if value > 0 else "-inf"))
+    if isinstance(value, str):
+        return json.dumps(value)  # JSON's escapes are TOML basic-string escapes
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v, f"{where}[]") for v in value) + "]"
+    raise TypeError(f"{where}: cannot write {type(value).__name__} as TOML")  # a programming error
+
+
+def dumps(data: dict, comment="") -> str:
+    """TOML text of nested tables of numbers, strings, booleans and arrays of them
+    (a config's `dataclasses.asdict`); `tomllib.loads` gives `data` back."""
+    lines = [f"# {line}" for line in comment.splitlines()]
+
+    def table(name, values):
+        scalars = {k: v for k, v in values.items() if not isinstance(v, dict)}
+        if name and (scalars or not values):
+            lines.extend(["", f"[{name}]"])
+        lines.extend(f"{k} = {_toml_value(v, f'{name}.{k}')}" for k, v in scalars.items())
+        for k, v in values.items():
+            if isinstance(v, dict):
+                table(f"{name}.{k}" if name else k, v)
+
+    table("", data)
+    return "\n".join(lines).lstrip("\n") + "\n"

@@ -196,3 +196,49 @@ def test_sim_fitted_calibration_removes_the_bias(field, calibration):
     assert np.mean(raw_rel[far]) < -0.08  # the simulator underestimates far away (~10 % here)
     assert abs(np.mean(fixed_rel[inside & far])) < 0.03  # unbiased after correction
     assert np.sqrt(np.mean(fixed_rel[inside] ** 2)) < np.sqrt(np.mean(raw_rel[inside] ** 2))
+
+
+def test_files_a_robot_toml_names_are_found_beside_it(tmp_path):
+    """A robot's folder moves whole: its relative file paths are the TOML's folder's, its
+    recordings folder (an output) the working directory's, a shipped field a name."""
+    folder = tmp_path / "robot"
+    folder.mkdir()
+    (folder / "robot.toml").write_text('[runtime]\ncalibration = "cal.toml"\ncolour_table = "t/colours.msgpack"\n'
+                                       'field = "my-field.toml"\ntelemetry_secret_key = "/abs/robot.key_secret"\n'
+                                       'telemetry_clients = "clients"\n')
+    rt = load_robot_config(folder / "robot.toml").runtime
+    assert rt.calibration == str(folder / "cal.toml") and rt.colour_table == str(folder / "t" / "colours.msgpack")
+    assert rt.field == str(folder / "my-field.toml") and rt.telemetry_clients == str(folder / "clients")
+    assert rt.telemetry_secret_key == "/abs/robot.key_secret" and rt.recordings == "recordings"
+    (folder / "named.toml").write_text('[runtime]\nfield = "paper"\n')
+    assert load_robot_config(folder / "named.toml").runtime.field == "paper"
+
+
+def test_a_config_written_as_toml_reads_back_the_same():
+    import dataclasses
+    import tomllib
+
+    from onboard.runtime.settings import plain
+    from onboard.tomlconf import dumps
+
+    robot = load_robot_config("ers7")
+    robot = dataclasses.replace(robot, runtime=dataclasses.replace(robot.runtime, cpu_affinity=(0, 1),
+                                                                   hal='serial:///dev/tty"x"\\y?baud=1'))
+    text = dumps(plain(robot), "a comment\nof two lines")
+    assert text.startswith("# a comment\n# of two lines\n")
+    assert tomllib.loads(text) == plain(robot)
+    assert tomllib.loads(dumps({"t": {"a": float("inf"), "b": -float("inf"), "c": [1.5e-300, True]}})) == \
+        {"t": {"a": float("inf"), "b": -float("inf"), "c": [1.5e-300, True]}}
+
+
+@pytest.mark.parametrize("coefficients, valid_range, message", [
+    ([3.0, -0.5], [0.3, 5.0], "decreases between 0.30 and 5.00 m"),
+    ([0.0, 1.0, -0.2], [0.3, 5.0], r"decreases between 2\.[45]\d and 5\.00 m"),
+    ([-1.0, 1.0], [0.3, 5.0], "not positive at 0.30 m"),
+])
+def test_a_calibration_that_decreases_or_goes_negative_is_refused(tmp_path, coefficients, valid_range, message):
+    path = tmp_path / "cal.toml"
+    path.write_text(f"[calibration]\ncoefficients = {coefficients}\nvalid_range = {valid_range}\n")
+    with pytest.raises(ConfigError, match=message) as e:
+        load_calibration(path)
+    assert str(e.value).startswith(f"{path}: [calibration]: ")

@@ -25,6 +25,7 @@ ONBOARD_LAYERS = {
     "laser": {"filter", "logs"},
     "behaviour": set(),
     "runtime": {"filter", "logs", "landmarks", "vision", "laser", "behaviour"},
+    "deploy": {"runtime", "landmarks", "vision", "laser", "logs"},  # checks and installs what the runtime runs
 }
 SIMULATORS = ("hal.sim",)
 

@@ -3,6 +3,8 @@ path end to end over a pseudo-terminal with the fake controller."""
 
 import time
 
+import pytest
+
 from conftest import driver_of
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -132,3 +134,22 @@ def test_yanked_link_recovers(field, calibration, tmp_path):
     assert after["serial_reconnects"] == 1 and after["serial_outage_seconds"] >= 1.5
     assert runtime.driver.frames > frames_at_reconnect + 30  # data flows again
     assert after["hal_errors"] == 0
+
+
+def test_a_second_process_on_one_controller_is_refused_not_split():
+    """The port is locked: a `deploy check` beside the running service cannot steal half its frames."""
+    import os
+
+    from hal.registry import open_backend
+    from onboard.errors import HalError
+
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    first = open_backend(f"serial://{path}")
+    try:
+        with pytest.raises(HalError, match="another process has it open: is the service running"):
+            open_backend(f"serial://{path}")
+    finally:
+        first.close()
+        os.close(master)
+        os.close(slave)

@@ -81,10 +81,13 @@ class SerialBackend(Backend):
     # -- link management --------------------------------------------------------
     def _open(self, first=False):
         try:
-            self.port = serial.Serial(self.port_name, self.baud, timeout=0, write_timeout=0)
+            # exclusive: a second process on one controller (a `deploy check` beside the service) would
+            # split its frames between the two; the lock makes the second one fail to open instead
+            self.port = serial.Serial(self.port_name, self.baud, timeout=0, write_timeout=0, exclusive=True)
         except (serial.SerialException, OSError, ValueError) as e:
             if first:
-                raise HalError(f"{self.port_name}: cannot open: {e}") from None
+                busy = " (another process has it open: is the service running?)" if "lock" in str(e) else ""
+                raise HalError(f"{self.port_name}: cannot open: {e}{busy}") from None
             self._schedule_retry()
             return
         if self._down_since is not None:

@@ -70,7 +70,29 @@ def calibration_from_dict(data: dict, where: str) -> DistanceCorrection:
     hi = check_number(rng[1], f"{where}: [calibration].valid_range[1]", positive=True)
     if hi <= lo:
         raise ConfigError(f"{where}: [calibration].valid_range: max {hi} must exceed min {lo}")
-    return DistanceCorrection(coeffs, (lo, hi))
+    cal = DistanceCorrection(coeffs, (lo, hi))
+    check_monotonic(cal, where)
+    return cal
+
+
+MONOTONIC_SAMPLES = 256  # points of the valid range where a correction must be positive and increasing
+
+
+def check_monotonic(cal: DistanceCorrection, where: str):
+    """A distance correction grows with the measured distance and stays positive over
+    its valid range (beyond it, the tangent continues it); ConfigError otherwise: a
+    decreasing one would turn a far landmark into a near one."""
+    lo, hi = cal.valid_range
+    x = np.linspace(lo, hi, MONOTONIC_SAMPLES)
+    y, _ = cal.correct(x)
+    falls = np.flatnonzero(np.diff(y) <= 0)
+    if falls.size:
+        a, b = x[falls[0]], x[min(falls[-1] + 1, x.size - 1)]
+        raise ConfigError(f"{where}: [calibration]: the correction decreases between {a:.2f} and {b:.2f} m of its "
+                          f"valid range (it must grow with the measured distance)")
+    if y[x > 0].size and y[x > 0].min() <= 0:
+        raise ConfigError(f"{where}: [calibration]: the correction is not positive at {x[x > 0][np.argmin(y[x > 0])]:.2f} m "
+                          "of its valid range")
 
 
 def load_calibration(path) -> DistanceCorrection:

@@ -6,6 +6,7 @@ and the loop's [runtime]; validated on load.
 
 import dataclasses
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from onboard.behaviour.behaviour import BehaviourConfig
 from onboard.errors import ConfigError
@@ -54,6 +55,13 @@ class RuntimeConfig:
     sensor_silence: float = 2.0  # s without a camera frame or scan before the loop reports the sensor silent
     max_odometry_step: float = 1.0  # m: the most one walk-engine odometry record may move (beyond: damage, not a step)
     max_odometry_turn: float = 3.141592653589793  # rad: the most one odometry record may turn
+    camera: str = ""  # a separate camera backend URL (v4l2:///dev/video0, zmq://host:5557); "": the hal's own
+    scanner: str = ""  # a separate range scanner URL (sicks300:///dev/ttyUSB1); "": none
+    record_runs: bool = False  # every start records to recordings/run-<UTC time>.log (a service's black box)
+    recordings_budget_mb: float = 1024.0  # MB the recordings directory may hold; beyond, the oldest finished go; 0: no limit
+    watchdog: float = 2.0  # s: systemd's WatchdogSec in the unit `deploy install` writes (the loop pings at half)
+    nice: int = 0  # the service's nice level (-20..19), written into its unit
+    cycle_budget: float = 0.25  # share of the frame period the whole cycle may take (`deploy check`; the rest: walk, behaviour)
 
     def validate(self):
         check_positive(self, "rate", "particles_rate", "stats_rate", "static_every", "thumbnail_rate",
@@ -70,6 +78,13 @@ class RuntimeConfig:
             raise ValueError("telemetry CURVE needs both telemetry_secret_key and telemetry_clients")
         if self.telemetry_max_subscribers < 1:
             raise ValueError("telemetry_max_subscribers must be >= 1")
+        if self.recordings_budget_mb < 0 or not self.recordings:
+            raise ValueError("recordings must name a directory and recordings_budget_mb be >= 0")
+        check_positive(self, "watchdog")
+        if not -20 <= self.nice <= 19:
+            raise ValueError(f"nice must be in -20..19, got {self.nice}")
+        if not 0 < self.cycle_budget <= 1:
+            raise ValueError(f"cycle_budget must be in (0, 1], got {self.cycle_budget}")
         if self.odometry not in ODOMETRY_SOURCES:
             raise ValueError(f"odometry must be one of {', '.join(ODOMETRY_SOURCES)}, got '{self.odometry}'")
 
@@ -97,7 +112,25 @@ def load_robot_config(path=None) -> RobotConfig:
     for key in data:
         if key not in known or not isinstance(data[key], dict):
             raise ConfigError(f"{path}: unknown table '{key}' (known: {', '.join(known)})")
-    return from_table(RobotConfig, data, str(path))
+    robot = from_table(RobotConfig, data, str(path))
+    return dataclasses.replace(robot, runtime=files_beside(robot.runtime, Path(path).parent))
+
+
+INPUT_FILES = ("calibration", "colour_table", "control_secret_key", "control_clients", "telemetry_secret_key",
+               "telemetry_clients")  # [runtime] keys naming files the runtime reads (and `field`, when a path)
+
+
+def files_beside(rt: RuntimeConfig, folder: Path) -> RuntimeConfig:
+    """`rt` with the relative paths of the files it reads taken from `folder` (the
+    robot TOML's own), as a map's YAML names its image: a robot's folder moves whole.
+    `recordings`, an output, stays relative to the working directory."""
+    def beside(value):
+        return str(folder / value) if value and not Path(value).is_absolute() else value
+
+    changes = {k: beside(getattr(rt, k)) for k in INPUT_FILES}
+    if rt.field.endswith(".toml") or "/" in rt.field:  # a path, not a shipped field's name
+        changes["field"] = beside(rt.field)
+    return dataclasses.replace(rt, **changes)
 
 
 def load_config(path=None) -> FilterConfig:

@@ -16,7 +16,9 @@ scan and patrol.
 import dataclasses
 import json
 import math
+import os
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,6 +33,8 @@ from onboard.resources import portable
 from onboard.safe_files import read_regular
 from onboard.runtime.config import TASKS, RobotConfig, load_robot_config
 from onboard.runtime.recorder import Recorder
+from onboard.runtime.recordings import RecordingsBudget
+from onboard.runtime.service import ServiceNotifier
 from onboard.runtime.settings import (RunSettings, build_driver, settings_from_header, settings_header, with_overrides,
                                       world_of_header)
 from onboard.vision.colour_table import MAX_TABLE_BYTES
@@ -44,8 +48,9 @@ def add_arguments(p):
     p.add_argument("--hal", metavar="URL", help="backend: sim://?seed=N, replay://LOG, serial:///dev/ttyUSB0?baud=... "
                                                 "(default: [runtime].hal)")
     p.add_argument("--camera", metavar="URL", help="a separate camera backend, e.g. v4l2:///dev/video0 or "
-                                                   "zmq://host:5557 (default: the --hal backend's own camera)")
-    p.add_argument("--scanner", metavar="URL", help="a separate range scanner, e.g. sicks300:///dev/ttyUSB1?baud=500000")
+                                                   "zmq://host:5557 (default: [runtime].camera, else the --hal backend's own)")
+    p.add_argument("--scanner", metavar="URL", help="a separate range scanner, e.g. sicks300:///dev/ttyUSB1?baud=500000 "
+                                                     "(default: [runtime].scanner)")
     p.add_argument("--map", metavar="YAML", help="localize by laser in this map_server map instead of on the field "
                                                  "(default: the backend's map, e.g. sim://?map=...)")
     p.add_argument("--telemetry", metavar="ENDPOINT", help="ZMQ bind address (default [runtime].telemetry, tcp://127.0.0.1:5556: "
@@ -110,13 +115,7 @@ def build(launch: Launch, backend=None):
     field = load_field(rt.field)
     opened = []
     try:
-        if backend is None:
-            backend = open_backend(rt.hal, field=field)
-        opened.append(backend)
-        for extra in (launch.camera, launch.scanner):
-            if extra:
-                backend = CombinedBackend(backend, open_backend(extra, field=field))
-                opened.append(backend)
+        backend = open_sources(rt, field, opened, backend)
         settings, rt = _settings(launch, robot, rt, backend, field)
         runtime, warnings = _runtime(launch, settings, rt, backend, opened)
     except BaseException:
@@ -127,9 +126,22 @@ def build(launch: Launch, backend=None):
     return runtime, warnings
 
 
+def open_sources(rt, field, opened, backend=None):
+    """The HAL backend [runtime] hal names (or `backend`), combined with the camera and
+    the scanner [runtime] names; appends what it opens to `opened` (the caller closes them)."""
+    if backend is None:
+        backend = open_backend(rt.hal, field=field)
+    opened.append(backend)
+    for extra in (rt.camera, rt.scanner):
+        if extra:
+            backend = CombinedBackend(backend, open_backend(extra, field=field))
+            opened.append(backend)
+    return backend
+
+
 def _runtime_config(rt, launch):
-    changes = {k: v for k, v in (("hal", launch.hal), ("task", launch.task), ("telemetry", launch.telemetry))
-               if v is not None}
+    changes = {k: v for k, v in (("hal", launch.hal), ("task", launch.task), ("telemetry", launch.telemetry),
+                                 ("camera", launch.camera), ("scanner", launch.scanner)) if v is not None}
     if isinstance(launch.calibration, str):
         changes["calibration"] = launch.calibration
     if changes.get("telemetry") == "none":
@@ -201,10 +213,31 @@ def _runtime(launch, s, rt, backend, opened):
 
         outputs.control = ControlServer(rt.control, rt.control_secret_key, rt.control_clients)
         opened.append(outputs.control)
+    service = ServiceNotifier()
+    if service.active:  # started by systemd (Type=notify): READY, WATCHDOG, STOPPING
+        outputs.service = service
+        opened.append(service)
     runtime = Runtime(backend, driver, rt, s.robot.behaviour, outputs, **_clock(launch.fast))
-    if launch.record:  # last: nothing after it can fail and leave an empty log
-        outputs.recorder = _open_recorder(launch.record, rec_header, rt, launch.force)
+    record = launch.record
+    if record is None and rt.record_runs and not backend.replays_a_log:  # a service's black box
+        record = run_recording_path(rt.recordings)
+    if rt.record_runs or rt.control:  # recordings go under [runtime] recordings: keep its disk budget
+        outputs.budget = RecordingsBudget(rt.recordings, rt.recordings_budget_mb, current=runtime.recordings_in_progress)
+        opened.append(outputs.budget)
+    if record:  # last: nothing after it can fail and leave an empty log
+        outputs.recorder = _open_recorder(record, rec_header, rt, launch.force)
     return runtime, apply_scheduling(rt) + warnings
+
+
+def run_recording_path(directory, now=None):
+    """recordings/run-<UTC time>.log, a name no file has yet."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(now))
+    path = os.path.join(directory, f"run-{stamp}.log")
+    n = 1
+    while os.path.lexists(path):
+        n += 1
+        path = os.path.join(directory, f"run-{stamp}-{n}.log")
+    return path
 
 
 COPIED_HEADER_KEYS = ("seed", "rate", "disturbance", "scanner_max_range", "scenario", "camera")  # the source's own

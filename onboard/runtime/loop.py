@@ -50,12 +50,16 @@ THUMBNAIL_STEP = 4  # the `thumbnail` telemetry keeps every 4th pixel each way (
 @dataclass
 class Outputs:
     """What the loop writes to: telemetry (onboard.runtime.telemetry), the recorder,
-    the control channel (onboard.runtime.control), the `static` telemetry payload,
-    and the header for recordings started over the control channel."""
+    the control channel (onboard.runtime.control), the service manager
+    (onboard.runtime.service), the recordings' disk budget (onboard.runtime.recordings),
+    the `static` telemetry payload, and the header for recordings started over the
+    control channel."""
 
     telemetry: object = None
     recorder: object = None
     control: object = None
+    service: object = None
+    budget: object = None
     static: dict = field(default_factory=dict)
     record_header: dict | None = None
 
@@ -93,6 +97,7 @@ class Runtime:
     telemetry = property(lambda self: self.out.telemetry)
     recorder = property(lambda self: self.out.recorder)
     control = property(lambda self: self.out.control)
+    service = property(lambda self: self.out.service)
 
     # -- one cycle ---------------------------------------------------------------
     def cycle(self):
@@ -150,6 +155,7 @@ class Runtime:
         marks.append(time.perf_counter())
 
         self._record(fed, stats)
+        self._housekeeping(fed)
         marks.append(time.perf_counter())
 
         for stage, a, b in zip(STAGES, marks, marks[1:]):
@@ -176,6 +182,27 @@ class Runtime:
             self.recorder.put(rec)
         if stats is not None:  # the loop's own timing, for viewers and plots of the log
             self.recorder.put({"type": R.STATS, "t": self.sensor_t, "stats": stats})
+
+    def _housekeeping(self, fed):
+        """The service manager told once the HAL delivered and the filter estimated
+        from it (READY); the recordings budget's events said."""
+        if self.service is not None and not self.service.ready and any(valid for _, _, valid in fed):
+            self.service.send_ready(self._status_line())
+        if self.out.budget is not None:
+            for line in self.out.budget.take_events():
+                self._announce("recording", line)
+
+    def recordings_in_progress(self):
+        """The paths being written now (the recordings budget never removes them)."""
+        paths = [r.path for r in self._closing if r.alive]
+        if self.recorder is not None:
+            paths.append(self.recorder.path)
+        return paths
+
+    def _status_line(self):
+        e = self.estimate
+        return (f"cycle {self.cycles}: pose {e.x:+.2f} {e.y:+.2f} m {e.theta:+.2f} rad conf {e.confidence:.2f}; "
+                f"overruns {self.rate.overruns if self.rate is not None else 0}; bad records {self.driver.bad_records}")
 
     def _watch_sensor(self, now, sensed):
         """The sensor's silence: reported once when it starts (console and telemetry) and
@@ -296,6 +323,8 @@ class Runtime:
                     after_cycle(self)
                 if report is not None and self.cycles % report_every == 0:
                     report(self.stats())
+                if self.service is not None:  # from the loop itself: a hung loop stops pinging
+                    self.service.tick(time.monotonic(), self._status_line)
                 self._collect_garbage()
                 self.rate.wait()
         finally:
@@ -312,13 +341,16 @@ class Runtime:
         self.timings["gc"].append(time.perf_counter() - t)
 
     def close(self):
-        """Close the backend and the outputs (the recording drained and synced); safe to call twice."""
+        """Tell the service manager the loop is stopping, then close the backend and the
+        outputs (the recording drained and synced); safe to call twice."""
+        if self.service is not None:
+            self.service.send_stopping()
         self.backend.close()
         if self.recorder is not None:
             self.recorder.close(t=self.sensor_t)  # never raises, a full disk or not
         for rec in self._closing:
             rec.join()
-        for out in (self.telemetry, self.control):
+        for out in (self.telemetry, self.control, self.out.budget, self.service):
             if out is not None:
                 out.close()
 
@@ -352,6 +384,9 @@ class Runtime:
             r = self.recorder
             out.update(recorded=max(r.written - 1, 0), recorded_on_disk=max(r.on_disk - 1, 0),
                        record_dropped=r.dropped, record_errors=r.errors, record_suspended=int(r.suspended))
+        for part in (self.out.budget, self.service):
+            if part is not None:
+                out.update(part.counters())
         out.update(memory_mb=round(resident_mb(), 2), peak_memory_mb=round(peak_resident_mb(), 2))
         for k, v in self.backend.status().items():
             if isinstance(v, (int, float)):

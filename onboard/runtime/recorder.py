@@ -195,3 +195,8 @@ class Recorder:
 
     def join(self, timeout=None):
         self._thread.join(timeout)
+
+    @property
+    def alive(self) -> bool:
+        """Whether the writer thread still runs (the file is still being written)."""
+        return self._thread.is_alive()
