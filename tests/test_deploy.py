@@ -159,6 +159,19 @@ def test_a_bundle_for_a_foreign_platform(tmp_path, robot_files):
     assert manifest["target"]["platform"] == ["manylinux2014_aarch64"] and manifest["target"]["python"] == "3.11"
 
 
+def test_an_offline_laptop_bundles_from_wheels_it_has(tmp_path, bundle, robot_files):
+    _, robot, cal, _ = robot_files
+    out = tmp_path / "offline"
+    res = _cli("deploy", "bundle", "--robot", robot, "--calibration", cal, "--out", out, "--no-index",
+               "--find-links", bundle / "wheels", "--bench-seconds", 0.5)
+    assert res.returncode == 0, res.stderr + res.stdout
+    theirs = sorted(p.name for p in (bundle / "wheels").glob("*.whl") if not p.name.startswith("legged_mcl"))
+    assert sorted(p.name for p in (out / "wheels").glob("*.whl") if not p.name.startswith("legged_mcl")) == theirs
+    res = _cli("deploy", "bundle", "--robot", robot, "--calibration", cal, "--out", tmp_path / "none", "--no-index",
+               "--find-links", tmp_path / "empty-folder", "--bench-seconds", 0.5)
+    assert res.returncode == 2 and "numpy for this machine: " in res.stderr and not (tmp_path / "none").exists()
+
+
 # -- bad bundles: one line naming the file, and nothing the user had is lost ------------------
 
 def _damaged(bundle, tmp_path):

@@ -22,6 +22,11 @@ def add_arguments(p):
     b.add_argument("--platform", action="append", default=[], metavar="TAG",
                    help="the target's wheel platform, e.g. manylinux2014_aarch64 (repeatable; default: this machine)")
     b.add_argument("--python", metavar="X.Y", help="the target's Python version (default: this one's)")
+    b.add_argument("--index-url", metavar="URL", help="where pip finds the libraries' wheels (default: PyPI; e.g. "
+                                                      "https://www.piwheels.org/simple for 32-bit ARM)")
+    b.add_argument("--find-links", action="append", default=[], metavar="DIR",
+                   help="also look for wheels in DIR (repeatable)")
+    b.add_argument("--no-index", action="store_true", help="only --find-links: no index at all (an offline laptop)")
     b.add_argument("--out", required=True, metavar="DIR", help="the bundle's folder")
     b.add_argument("--force", action="store_true", help="replace an existing DIR (only once the new bundle is complete)")
     b.add_argument("--bench-seconds", type=float, default=4.0, help="seconds of simulated input for the self-benchmark")
@@ -31,6 +36,14 @@ def add_arguments(p):
 
 def run(args):
     return args.step(args)
+
+
+def _pip_sources(args):
+    """pip download's options for where the wheels come from."""
+    out = ["--index-url", args.index_url] if args.index_url else []
+    for folder in args.find_links:
+        out += ["--find-links", folder]
+    return out + (["--no-index"] if args.no_index else [])
 
 
 def _bundle(args):
@@ -43,7 +56,8 @@ def _bundle(args):
         raise DeployError("--bench-seconds must be in 0.5..60")
     manifest = make_bundle(args.robot, args.out, args.calibration, field=args.field, colours=args.colours,
                            map_yaml=args.map, platforms=args.platform, python=args.python, force=args.force,
-                           bench_seconds=args.bench_seconds, report=lambda line: print(line, flush=True))
+                           bench_seconds=args.bench_seconds, sources=_pip_sources(args),
+                           report=lambda line: print(line, flush=True))
     size = sum(e["bytes"] for e in manifest["files"].values()) + os.path.getsize(os.path.join(args.out, "manifest.json"))
     print(f"bundle {args.out}: {len(manifest['files'])} files, {size / 2**20:.1f} MB "
           f"(legged-mcl {manifest['package']['version']}, {manifest['code']['describe']})")

@@ -72,7 +72,7 @@ Step by step, and what check prints: docs/deploy.md in the project.
 
 
 def make_bundle(robot, out, calibration, field=None, colours=None, map_yaml=None, platforms=(), python=None,
-                force=False, bench_seconds=BENCH_SECONDS, report=print):
+                force=False, bench_seconds=BENCH_SECONDS, sources=(), report=print):
     """Build the bundle in OUT; returns its manifest."""
     out = Path(out).absolute()
     if out.exists() and not force:
@@ -83,8 +83,8 @@ def make_bundle(robot, out, calibration, field=None, colours=None, map_yaml=None
         shutil.rmtree(staging)
     staging.mkdir(parents=True)
     try:
-        manifest = _build(Path(resolve("configs", robot)), staging, calibration, field, colours, map_yaml, list(platforms), python,
-                          bench_seconds, report)
+        manifest = _build(Path(resolve("configs", robot)), staging, calibration, field, colours, map_yaml,
+                          list(platforms), python, bench_seconds, list(sources), report)
         _move_into_place(staging, out)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
@@ -92,7 +92,7 @@ def make_bundle(robot, out, calibration, field=None, colours=None, map_yaml=None
     return manifest
 
 
-def _build(robot_path, folder, calibration, field, colours, map_yaml, platforms, python, bench_seconds, report):
+def _build(robot_path, folder, calibration, field, colours, map_yaml, platforms, python, bench_seconds, index, report):
     robot = load_robot_config(robot_path)
     rt = robot.runtime
     sources = {"robot": robot_path}
@@ -128,7 +128,7 @@ def _build(robot_path, folder, calibration, field, colours, map_yaml, platforms,
 
     wheels = folder / "wheels"
     wheel = _project_wheel(wheels, report)
-    versions = _library_wheels(wheels, platforms, python, report)
+    versions = _library_wheels(wheels, platforms, python, index, report)
 
     bench_dir = folder / "bench"
     bench_dir.mkdir()
@@ -237,9 +237,10 @@ def _requirement(name):
     return name
 
 
-def _library_wheels(wheels, platforms, python, report):
-    """The four libraries' wheels for the target; {name: version bundled}."""
-    target = []
+def _library_wheels(wheels, platforms, python, index, report):
+    """The four libraries' wheels for the target; {name: version bundled}. `index`:
+    pip's own options for where to look (--index-url, --find-links, --no-index)."""
+    target = list(index)
     for tag in platforms:
         target += ["--platform", tag]
     if platforms or python != f"{sys.version_info.major}.{sys.version_info.minor}":
