@@ -24,15 +24,24 @@ def fit_polynomial(measured, actual, degree=3, min_samples=10, reject_sigma=3.0)
         raise CalibrationError(f"too few samples to fit degree {degree}: {int(kept.sum())} (need {need})")
     poly = np.polynomial.Polynomial.fit(x[kept], y[kept], degree)
     r = np.where(kept, y - poly(np.where(kept, x, 0.0)), np.inf)
-    med = np.median(r[kept])
-    mad = 1.4826 * np.median(np.abs(r[kept] - med))
-    if mad > 0:
-        kept &= np.abs(r - med) <= reject_sigma * mad
-        poly = np.polynomial.Polynomial.fit(x[kept], y[kept], degree)
+    kept &= inliers(r, kept, reject_sigma)
+    poly = np.polynomial.Polynomial.fit(x[kept], y[kept], degree)
     coeffs = poly.convert().coef
     coeffs = np.pad(coeffs, (0, max(0, degree + 1 - len(coeffs))))
     cal = DistanceCorrection(tuple(float(c) for c in coeffs), (float(x[kept].min()), float(x[kept].max())))
     return cal, kept
+
+
+def inliers(residuals, usable, reject_sigma=3.0):
+    """The samples whose residual lies within `reject_sigma` robust standard deviations
+    (1.4826 x the median absolute deviation) of the median residual: the one
+    outlier rule `fit` and `check` share."""
+    r = np.asarray(residuals, float)
+    if not usable.any():
+        return usable
+    med = np.median(r[usable])
+    mad = 1.4826 * np.median(np.abs(r[usable] - med))
+    return usable & (np.abs(r - med) <= reject_sigma * mad) if mad > 0 else usable
 
 
 MIN_SPAN = 1.0  # m: a measured range narrower than this cannot pin a cubic
@@ -106,14 +115,71 @@ def fit_statistics(cal, measured, actual):
     return error_statistics(measured, actual), error_statistics(cal.correct(measured)[0], actual)
 
 
-def calibration_toml(cal, samples, before, after, provenance: dict) -> str:
-    """The calibration file: [calibration] (what the runtime reads), [statistics]
-    (`before` / `after` from fit_statistics over the `samples` the fit kept) and
-    [provenance]."""
-    lines = [cal.to_toml(), "[statistics]", f"samples = {samples}"]
-    lines += [f"{k}_before = {v:.6f}" for k, v in before.items()]
-    lines += [f"{k}_after = {v:.6f}" for k, v in after.items()]
-    lines += ["", "[provenance]"]
-    for k, v in provenance.items():
-        lines.append(f"{k} = {v!r}" if not isinstance(v, str) else f'{k} = "{v}"')
-    return "\n".join(lines) + "\n"
+def calibration_toml(cal, statistics: dict, provenance: dict) -> str:
+    """The calibration file: [calibration] (what the runtime reads: the shared polynomial
+    and one table per kind), [statistics] (per polynomial: samples kept, `before` /
+    `after` from fit_statistics) and [provenance]."""
+    from onboard.tomlconf import dumps
+
+    return dumps({"calibration": cal.to_dict(), "statistics": statistics, "provenance": provenance})
+
+
+MIN_KIND_SAMPLES = 20  # a landmark kind with fewer samples takes the shared polynomial
+
+
+def fit_group(measured, actual, degree):
+    """One polynomial: (DistanceCorrection, kept mask, degree used, cross-validation RMS or None).
+    `degree` 1..3 or "auto"; CalibrationError when the samples cannot give one."""
+    if measured.size < 10:
+        raise CalibrationError(f"too few samples ({measured.size}; need at least 10)")
+    check_range(measured)
+    rms = None
+    if degree == "auto":
+        degree, rms = choose_degree(measured, actual)
+    cal, kept = fit_polynomial(measured, actual, degree=int(degree))
+    check_monotonic(cal)
+    return cal, kept, int(degree), rms
+
+
+def fit_by_kind(measured, actual, kinds, degree="3", min_samples=MIN_KIND_SAMPLES):
+    """A polynomial shared by all samples, and one per landmark kind with at least
+    `min_samples` samples that can be fitted. Returns (DistanceCorrection, fits, skipped):
+    fits {name: (cal, kept, degree, rms)} ("shared" and each kind), skipped {kind: why}."""
+    fits = {"shared": fit_group(measured, actual, degree)}
+    skipped = {}
+    for kind in sorted(set(kinds.tolist())):
+        mine = kinds == kind
+        if mine.sum() < min_samples:
+            skipped[kind] = f"{int(mine.sum())} samples (a kind needs {min_samples})"
+            continue
+        try:
+            fits[kind] = fit_group(measured[mine], actual[mine], degree)
+        except CalibrationError as e:
+            skipped[kind] = str(e)
+    shared = fits["shared"][0]
+    own = tuple((k, f[0]) for k, f in fits.items() if k != "shared")
+    return DistanceCorrection(shared.coefficients, shared.valid_range, own), fits, skipped
+
+
+def judge(cal, measured, actual, kinds, tolerance_percent, min_band=5):
+    """Whether `cal` holds on samples: per polynomial (each kind with its own, then
+    "shared" for the rest), the samples inside its valid range, outliers left out by
+    the rule `fit` uses (`inliers`), and each 0.5 m band of actual distance with at
+    least `min_band` samples; it holds when no band's median error passes the tolerance.
+    Returns (holds, rows, worst %): rows (name, polynomial, its samples, inside, kept, bands) as masks over the samples."""
+    own = [k for k, _ in cal.kinds]
+    groups = [(k, kinds == k) for k in own] + [("shared", ~np.isin(kinds, own))]
+    rows, worst, judged = [], 0.0, 0
+    for name, mine in groups:
+        if not mine.any() or (name == "shared" and not cal.has_shared):
+            continue
+        poly = cal.for_kind(name)
+        lo, hi = poly.valid_range
+        inside = mine & (measured >= lo) & (measured <= hi)
+        kept = inliers(poly.correct(measured)[0] - actual, inside)
+        bands = range_bins(measured[kept], actual[kept], poly) if kept.any() else []
+        judged_bands = [b for b in bands if b[2] >= min_band]
+        judged += len(judged_bands)
+        worst = max([worst] + [abs(b[3]) for b in judged_bands])
+        rows.append((name, poly, mine, inside, kept, bands))
+    return judged > 0 and 100 * worst <= tolerance_percent, rows, 100 * worst

@@ -72,11 +72,12 @@ def test_file_round_trip(tmp_path, capsys):
     assert main(["calib", "fit", str(samples), "--degree", "auto", "--out", str(out), "--robot", "ers7-3",
                  "--plot", str(tmp_path / "fit.png")]) == 0
     text = out.read_text()
-    assert "[statistics]" in text and 'robot = "ers7-3"' in text and "degree = " in text
+    assert "[statistics.shared]" in text and "[statistics.goal]" in text and 'robot = "ers7-3"' in text
+    assert "degree = " in text and "[calibration.goal]" in text  # the goal kind's own polynomial
     cal = load_calibration(out)
     assert cal.valid_range[0] == pytest.approx(_biased(actual).min(), abs=1e-6)
     report = capsys.readouterr().out
-    assert "per actual-distance band" in report and (tmp_path / "fit.png").stat().st_size > 1000
+    assert "per band: n, median / max error" in report and (tmp_path / "fit.png").stat().st_size > 1000
 
 
 def _averaged_samples(field, bias_far=0.20, positions=40, seed=0):
@@ -139,3 +140,87 @@ def test_collect_on_the_simulator(tmp_path, monkeypatch, capsys):
                  "--out", str(out)]) == 0
     assert "not in view" in capsys.readouterr().out
     assert len(read_samples(out)) == 2  # nothing lost, nothing added
+
+
+def _kinds(field, n, kind="goal"):
+    return np.array([kind] * n)
+
+
+def test_check_agrees_with_fit_on_the_fits_own_samples_and_another_days(tmp_path, capsys):
+    """The issue's first finding: `fit` left outliers out and `check` did not, so a fit's own
+    samples did not hold. Now both use one rule and one banding."""
+    logs = {}
+    for seed in (1000003, 1000004):
+        logs[seed] = tmp_path / f"day{seed}.log"
+        assert main(["sim", "--scenario", "random-walk", "--seconds", "60", "--seed", str(seed), "--record",
+                     str(logs[seed])]) == 0
+        assert main(["calib", "from-log", str(logs[seed]), "--out", str(tmp_path / f"day{seed}.csv")]) == 0
+    cal = tmp_path / "cal.toml"
+    assert main(["calib", "fit", str(tmp_path / "day1000003.csv"), "--degree", "auto", "--out", str(cal)]) == 0
+    fitted = capsys.readouterr().out
+    assert main(["calib", "check", str(cal), str(tmp_path / "day1000003.csv")]) == 0
+    checked = capsys.readouterr().out
+    band_lines = [ln for ln in checked.splitlines() if ln.startswith("    ")]
+    assert band_lines and all(ln in fitted for ln in band_lines)  # the very same bands, the same numbers
+    assert main(["calib", "check", str(cal), str(tmp_path / "day1000004.csv")]) == 0
+    assert "HOLDS" in capsys.readouterr().out
+
+
+def test_the_tolerance_is_in_percent_and_named_so(field, tmp_path, capsys):
+    s = _averaged_samples(field, seed=1)
+    fit_on = _write(tmp_path / "a.csv", s[:, 0], s[:, 1])
+    assert main(["calib", "fit", str(fit_on), "--out", str(tmp_path / "cal.toml")]) == 0
+    drifted = _write(tmp_path / "b.csv", s[:, 0] * 0.9, s[:, 1])
+    assert main(["calib", "check", str(tmp_path / "cal.toml"), str(drifted), "--tolerance-percent", "5"]) == 1
+    assert main(["calib", "check", str(tmp_path / "cal.toml"), str(drifted), "--tolerance-percent", "20"]) == 0
+    # the old spelling is an abbreviation of the new option: 5 now means 5 %, never 500 %
+    assert main(["calib", "check", str(tmp_path / "cal.toml"), str(drifted), "--tolerance", "5"]) == 1
+    assert main(["calib", "check", str(tmp_path / "cal.toml"), str(drifted), "--tolerance-percent", "500"]) == 2
+
+
+def test_checks_power_against_a_drifting_bias(field):
+    """How often `check` (5 % per band) flags the camera reading 3, 5 and 10 % shorter than on
+    the day it was calibrated, on 20 other days of averaged samples (40 positions, as the
+    how-to takes them); and how often it holds on an unchanged robot. Measured rates:
+    unchanged 0/20 flagged, 3 % 6/20, 5 % 20/20, 10 % 20/20 (docs/calibration.md)."""
+    from calib.fit import fit_by_kind, judge
+
+    base = _averaged_samples(field, seed=1)
+    cal, _, _ = fit_by_kind(base[:, 0], base[:, 1], _kinds(field, len(base)), degree="3")
+    days = [_averaged_samples(field, seed=100 + i) for i in range(20)]
+    flagged = {}
+    for drift in (0.0, 0.03, 0.05, 0.10):
+        flagged[drift] = sum(not judge(cal, d[:, 0] * (1 - drift), d[:, 1], _kinds(field, len(d)), 5.0)[0] for d in days)
+    assert flagged[0.0] <= 1  # an unchanged robot holds (a false alarm at most 1 day in 20)
+    assert 2 <= flagged[0.03] <= 12  # 3 %, inside the 5 % tolerance with the fit's own residuals: sometimes
+    assert flagged[0.05] >= 17 and flagged[0.10] == 20
+
+
+def test_per_kind_polynomials_beat_a_shared_one_on_frames_through_vision(field):
+    """Rendered frames through vision: beacons read shorter than goals, so one polynomial for
+    both over-corrects the goals; one per kind keeps every band within 3 % on another run."""
+    from calib.fit import fit_by_kind, range_bins
+    from calib.samples import as_arrays, samples_from_records
+    from hal.sim.scenarios import simulate
+    from onboard.landmarks.distance_correction import DistanceCorrection
+
+    def samples(seed):
+        s = samples_from_records(simulate(field, "random-walk", 60.0, seed=seed, camera="frames"), field)
+        m, a = as_arrays(s)
+        return m, a, np.array([field.landmarks[field.index[x.landmark]].kind for x in s])
+
+    m, a, k = samples(1000003)
+    per_kind, fits, skipped = fit_by_kind(m, a, k, degree="3")
+    assert {"beacon", "goal"} <= set(fits) and not skipped
+    shared = DistanceCorrection(per_kind.coefficients, per_kind.valid_range)
+    m, a, k = samples(2000003)
+
+    def worst(cal, kind):
+        poly = cal.for_kind(kind)
+        mine = (k == kind) & (m >= poly.valid_range[0]) & (m <= poly.valid_range[1])
+        bands = [b for b in range_bins(m[mine], a[mine], DistanceCorrection(poly.coefficients, poly.valid_range))
+                 if b[2] >= 20]
+        return max(abs(b[3]) for b in bands)
+
+    assert worst(per_kind, "beacon") <= 0.03 and worst(per_kind, "goal") <= 0.03
+    assert worst(shared, "goal") > 0.05 > worst(per_kind, "goal")  # measured: shared +9.2 %, per kind +2.1 %

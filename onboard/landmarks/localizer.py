@@ -63,6 +63,7 @@ class Localizer:
         self.pf = ParticleFilter(cfg.particles, self.rng, field.carpet, kld=cfg.kld)
         self.history = LandmarkHistory(cfg.landmark_history, len(field.landmarks)) if cfg.history else None
         self.unique = np.array([lm.unique for lm in field.landmarks])
+        self._kinds = np.array([lm.kind for lm in field.landmarks])  # for the per-kind distance correction
         self.look_alikes = [field.look_alikes(i) for i in range(len(field.landmarks))]
         self.fit = 1.0  # smoothed per-observation likelihood of the particle set (the interface's fit)
         self.augmented = AugmentedMcl(cfg.augmented) if cfg.augmented.enabled else None
@@ -176,7 +177,8 @@ class Localizer:
         )
         if self._corrects_distances and len(obs):
             ranged = np.isfinite(obs.distance)
-            corrected, in_range = self.calibration.correct(np.where(ranged, obs.distance, 1.0))
+            corrected, in_range = self.calibration.correct(np.where(ranged, obs.distance, 1.0),
+                                                           self._kinds[obs.index])  # each kind its polynomial
             # a correction extrapolated far below its range can reach zero: no distance then
             obs.distance = np.where(ranged & (corrected > 0), corrected, np.nan)
             outside = ranged & ~in_range

@@ -58,7 +58,7 @@ def plain(value):
 def settings_header(s: RunSettings) -> dict:
     """The header keys that let `settings_from_header` rebuild `s` exactly."""
     out = {"robot": plain(s.robot), "localizer_seed": s.seed, "package_version": __version__,
-           "particles": s.particles(), "calibration": None if s.calibration.is_identity else plain(s.calibration),
+           "particles": s.particles(), "calibration": None if s.calibration.is_identity else s.calibration.to_dict(),
            "colour_table": s.colour_table}
     if s.kind == "laser":
         out.update(map=str(s.map), map_sha256=s.map_sha256)

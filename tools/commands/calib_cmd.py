@@ -4,8 +4,9 @@ least-squares polynomial fit written as a calibration file."""
 import datetime
 import time
 
-from calib.fit import (CalibrationError, calibration_toml, check_monotonic, check_range, choose_degree,
-                       fit_polynomial, fit_statistics, range_bins)
+import numpy as np
+
+from calib.fit import CalibrationError, calibration_toml, fit_by_kind, fit_statistics, judge, range_bins
 from calib.samples import as_arrays, read_samples, samples_from_steps, write_samples
 from onboard.landmarks.distance_correction import load_calibration
 from onboard.errors import LeggedMclError
@@ -13,7 +14,7 @@ from onboard.landmarks.field import load_field
 from onboard.runtime.driver import sensor_steps
 from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
 from onboard.logs.log_format import LogReader
-from tools.common import atomic_path, warn_damage
+from tools.common import atomic_output, atomic_path, warn_damage
 
 
 
@@ -32,17 +33,21 @@ def add_arguments(p):
     q.add_argument("--frames", type=int, default=30, help="sightings averaged per sample")
     q.add_argument("--field", help="field name or TOML (default: the paper's)")
     q.set_defaults(step=collect)
-    q = sub.add_parser("fit", help="fit actual = a0 + a1 X + a2 X^2 + a3 X^3 to samples")
+    q = sub.add_parser("fit", help="fit actual = a0 + a1 X + a2 X^2 + a3 X^3 to samples: one per landmark kind, "
+                                   "and a shared one")
     q.add_argument("samples", metavar="SAMPLES.csv")
     q.add_argument("--degree", default="3", choices=("1", "2", "3", "auto"), help="or auto: by cross-validation")
     q.add_argument("--out", metavar="CAL.toml", required=True)
     q.add_argument("--robot", default="unknown", help="robot id recorded in the file")
+    q.add_argument("--field", help="the field the samples were taken on (their landmarks' kinds; default: the paper's)")
     q.add_argument("--plot", metavar="FIT.png", help="samples, fit and residuals (needs the tools extra)")
     q.set_defaults(step=fit)
     q = sub.add_parser("check", help="does a calibration still hold on other samples?")
     q.add_argument("calibration", metavar="CAL.toml")
     q.add_argument("samples", metavar="SAMPLES.csv")
-    q.add_argument("--tolerance", type=float, default=0.05, help="largest median relative error allowed per 0.5 m band")
+    q.add_argument("--tolerance-percent", type=float, default=5.0, metavar="PERCENT",
+                   help="largest median error allowed in a 0.5 m band, in percent (default 5)")
+    q.add_argument("--field", help="the field the samples were taken on (default: the paper's)")
     q.set_defaults(step=check)
     q = sub.add_parser("colors", help="learn a colour table from labelled frames; confusion on held-out ones")
     q.add_argument("samples", nargs="*", metavar="LABELLED.npz",
@@ -78,46 +83,77 @@ def from_log(args):
     print(f"wrote {len(samples)} samples to {args.out}")
 
 
+def _kinds(samples, field, path):
+    """The landmark kind of each sample (its landmark in the field); an unknown landmark names its row."""
+    import numpy as np
+
+    out = []
+    for row, sample in enumerate(samples, start=2):
+        i = field.index.get(sample.landmark)
+        if i is None:
+            raise CalibrationError(f"{path}: row {row}: landmark '{sample.landmark}' is not on field {field.name} "
+                                   "(give the field the samples were taken on: --field)")
+        out.append(field.landmarks[i].kind)
+    return np.array(out)
+
+
 def fit(args):
+    import tomllib
+
+    from onboard.landmarks.distance_correction import calibration_from_dict
+
     samples = read_samples(args.samples)
+    field = load_field(args.field)
     measured, actual = as_arrays(samples)
-    if len(samples) < 10:
-        raise CalibrationError(f"{args.samples}: too few samples ({len(samples)}; need at least 10)")
-    check_range(measured)
-    if args.degree == "auto":
-        degree, rms = choose_degree(measured, actual)
-        print("degree by 5-fold cross-validation: " + ", ".join(f"{d}: robust RMS {100 * r:.2f} cm" for d, r in rms.items())
-              + f" -> {degree}")
-    else:
-        degree = int(args.degree)
-    cal, kept = fit_polynomial(measured, actual, degree=degree)
-    check_monotonic(cal)
-    lo, hi = cal.valid_range
-    before, after = fit_statistics(cal, measured[kept], actual[kept])
-    provenance = {"robot": args.robot, "date": datetime.date.today().isoformat(), "samples": len(samples),
-                  "outliers": int((~kept).sum()), "degree": degree, "source": args.samples}
+    kinds = _kinds(samples, field, args.samples)
     try:
-        with open(args.out, "w") as f:
-            f.write(calibration_toml(cal, int(kept.sum()), before, after, provenance))
-    except OSError as e:
-        raise LeggedMclError(f"{args.out}: cannot write: {e.strerror}") from None
-    print(f"actual = {' + '.join(f'{c:.5g} X^{k}' for k, c in enumerate(cal.coefficients))}  "
-          f"(valid for measured {lo:.2f}..{hi:.2f} m; {int(kept.sum())} samples, {int((~kept).sum())} outliers left out)")
-    for name, s in (("before", before), ("after", after)):
-        print(f"  {name:6s} RMS {100 * s['rms']:.1f} cm, max {100 * s['max_abs']:.1f} cm, max relative {100 * s['max_rel']:.1f} %")
-    print_bins(measured[kept], actual[kept], cal)
+        cal, fits, skipped = fit_by_kind(measured, actual, kinds, degree=args.degree)
+    except CalibrationError as e:
+        raise CalibrationError(f"{args.samples}: {e}") from None
+    statistics = {}
+    for name, (poly, kept, degree, rms) in fits.items():
+        mine = np.ones(measured.size, bool) if name == "shared" else kinds == name
+        m, a = measured[mine][kept], actual[mine][kept]
+        before, after = fit_statistics(poly, m, a)
+        statistics[name] = {"samples": int(kept.sum()), "outliers": int((~kept).sum()), "degree": degree,
+                            **{f"{k}_before": round(v, 6) for k, v in before.items()},
+                            **{f"{k}_after": round(v, 6) for k, v in after.items()}}
+        lo, hi = poly.valid_range
+        label = "all kinds (the shared fallback)" if name == "shared" else f"kind {name}"
+        auto = (" (5-fold cross-validation: " + ", ".join(f"{d}: {100 * r:.2f} cm" for d, r in rms.items()) + ")") \
+            if rms else ""
+        print(f"{label}: actual = {' + '.join(f'{c:.5g} X^{k}' for k, c in enumerate(poly.coefficients))}, degree "
+              f"{degree}{auto}; valid for measured {lo:.2f}..{hi:.2f} m; {int(kept.sum())} samples, "
+              f"{int((~kept).sum())} outliers left out")
+        for key, st in (("before", before), ("after", after)):
+            print(f"  {key:6s} RMS {100 * st['rms']:.1f} cm, max {100 * st['max_abs']:.1f} cm, "
+                  f"max relative {100 * st['max_rel']:.1f} %")
+    for kind, why in skipped.items():
+        print(f"kind {kind}: no polynomial of its own ({why}): it takes the shared one")
+    provenance = {"robot": args.robot, "date": datetime.date.today().isoformat(), "samples": len(samples),
+                  "field": field.name, "source": str(args.samples), "kinds": sorted(k for k in fits if k != "shared")}
+    text = calibration_toml(cal, statistics, provenance)
+    calibration_from_dict(tomllib.loads(text), str(args.out))  # what every loader will check, before writing
+    holds, rows, worst = judge(cal, measured, actual, kinds, 100.0)
+    print_judged(rows, measured, actual)
+    with atomic_output(args.out, "w", force=True) as f:
+        f.write(text)
     if args.plot:
-        plot_fit(args.plot, measured, actual, kept, cal)
+        shared, kept = fits["shared"][0], fits["shared"][1]
+        plot_fit(args.plot, measured, actual, kept, shared)
         print(f"wrote {args.plot}")
     print(f"wrote {args.out}")
 
 
-def print_bins(measured, actual, cal):
-    print("  per actual-distance band: n, median / max relative error before -> after")
-    for (lo, hi, n, med0, max0), (_, _, _, med1, max1) in zip(range_bins(measured, actual),
-                                                             range_bins(measured, actual, cal)):
-        print(f"    {lo:.1f}-{hi:.1f} m  {n:4d}  {100 * med0:+6.1f} % / {100 * max0:5.1f} %  ->  "
-              f"{100 * med1:+6.1f} % / {100 * max1:5.1f} %")
+def print_judged(rows, measured, actual):
+    """Per polynomial, per 0.5 m band of actual distance: n, median / max relative error before -> after
+    (the samples `check` judges: inside the valid range, outliers left out)."""
+    for name, poly, mine, inside, kept, bands in rows:
+        print(f"  {name}: {int(kept.sum())} samples judged ({int((inside & ~kept).sum())} outliers, "
+              f"{int((mine & ~inside).sum())} outside the valid range); per band: n, median / max error raw -> corrected")
+        for (lo, hi, n, med0, max0), (_, _, _, med1, max1) in zip(range_bins(measured[kept], actual[kept]), bands):
+            print(f"    {lo:.1f}-{hi:.1f} m  {n:4d}  {100 * med0:+6.1f} % / {100 * max0:5.1f} %  ->  "
+                  f"{100 * med1:+6.1f} % / {100 * max1:5.1f} %")
 
 
 def plot_fit(path, measured, actual, kept, cal):
@@ -152,27 +188,21 @@ def plot_fit(path, measured, actual, kept, cal):
 
 def check(args):
     """Exit 0 when the calibration holds on the samples, 1 when it does not."""
-    import numpy as np
-
+    if not 0 < args.tolerance_percent < 100:
+        raise LeggedMclError(f"--tolerance-percent must be in (0, 100), got {args.tolerance_percent}")
     cal = load_calibration(args.calibration)
     samples = read_samples(args.samples)
+    field = load_field(args.field)
     measured, actual = as_arrays(samples)
-    lo, hi = cal.valid_range
-    inside = (measured >= lo) & (measured <= hi)
-    if inside.sum() < 5:
-        raise CalibrationError(f"{args.samples}: only {int(inside.sum())} samples inside the calibration's valid "
-                               f"range {lo:.2f}..{hi:.2f} m (need 5)")
-    m, a = measured[inside], actual[inside]
-    bins = [b for b in range_bins(m, a, cal) if b[2] >= 5]
-    print(f"{args.calibration} on {args.samples}: {int(inside.sum())} samples inside {lo:.2f}..{hi:.2f} m "
-          f"({int((~inside).sum())} outside, not judged)")
-    print_bins(m, a, cal)
-    worst = max((abs(b[3]) for b in bins), default=0.0)
-    rel = np.abs(cal.correct(m)[0] - a) / a
-    holds = bool(bins) and worst <= args.tolerance
-    print(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: worst band median error {100 * worst:.1f} % "
-          f"(tolerance {100 * args.tolerance:.0f} %), individual errors median {100 * np.median(rel):.1f} %, "
-          f"max {100 * rel.max():.1f} %")
+    kinds = _kinds(samples, field, args.samples)
+    holds, rows, worst = judge(cal, measured, actual, kinds, args.tolerance_percent)
+    if not any(kept.sum() >= 5 for _, _, _, _, kept, _ in rows):
+        raise CalibrationError(f"{args.samples}: fewer than 5 samples inside the valid range of any of "
+                               f"{args.calibration}'s polynomials")
+    print(f"{args.calibration} on {args.samples} (the same outlier rule and bands as `calib fit`):")
+    print_judged(rows, measured, actual)
+    print(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: worst band median error {worst:.1f} % "
+          f"(tolerance {args.tolerance_percent:g} %)")
     return 0 if holds else 1
 
 

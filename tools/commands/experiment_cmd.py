@@ -192,7 +192,7 @@ def run(args):
     else:
         from tools.experiments.experiment_report import write_report
 
-        meta.update(minutes=minutes, calibration=dataclasses.asdict(setups["paper"].calibration))
+        meta.update(minutes=minutes, calibration=setups["paper"].calibration.to_dict())
         checks = write_report(out, results, meta)
     print(f"wrote {out / 'report.md'}, {out / 'results.json'} and plots in {elapsed:.0f} s")
     for line in checks:
