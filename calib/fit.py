@@ -2,8 +2,9 @@
 
 import numpy as np
 
+from onboard.errors import ConfigError, LeggedMclError
 from onboard.landmarks.distance_correction import DistanceCorrection
-from onboard.errors import LeggedMclError
+from onboard.landmarks.distance_correction import check_monotonic as load_time_checks
 
 
 class CalibrationError(LeggedMclError):
@@ -56,16 +57,13 @@ def check_range(measured):
                                f"{MIN_SPAN:g} m and a factor {MIN_RATIO:g} (near to far)")
 
 
-def check_monotonic(cal, points=200):
-    """Refuse a correction that is not increasing over its valid range (it would map
-    two measured distances to one actual one)."""
-    lo, hi = cal.valid_range
-    x = np.linspace(lo, hi, points)
-    y, _ = cal.correct(x)
-    if np.any(np.diff(y) <= 0):
-        bad = float(x[1:][np.diff(y) <= 0][0])
-        raise CalibrationError(f"the fitted correction is not monotonic over {lo:.2f}..{hi:.2f} m (it turns near "
-                               f"{bad:.2f} m): take more samples there, or fit a lower degree")
+def check_monotonic(cal):
+    """Refuse a correction that every loader would refuse (onboard's load-time check: not
+    increasing or not positive over its valid range, a nonsense slope at an end)."""
+    try:
+        load_time_checks(cal, "the fitted correction")
+    except ConfigError as e:
+        raise CalibrationError(f"{e}; take more samples there, or fit a lower degree") from None
 
 
 def choose_degree(measured, actual, degrees=(1, 2, 3), folds=5, seed=0):

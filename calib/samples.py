@@ -7,14 +7,17 @@ CSV columns: landmark, measured, actual, bearing, count, spread, time
 """
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from onboard.errors import LeggedMclError
+from onboard.safe_files import read_regular
 from onboard.vision.detector import CameraReader
 
+MAX_SAMPLES_BYTES = 256 * 1024 * 1024  # a day of single-frame samples is a few MB
 COLUMNS = ("landmark", "measured", "actual", "bearing", "count", "spread", "time")
 
 
@@ -98,10 +101,13 @@ def write_samples(path, samples, append=False):
 def read_samples(path):
     """Read a samples CSV; SamplesError names the row and column at fault."""
     try:
-        f = open(path, newline="")
+        text = read_regular(path, MAX_SAMPLES_BYTES, text=True)
+    except UnicodeDecodeError:
+        raise SamplesError(f"{path}: not a samples CSV (binary, not text: a log? `legged-mcl calib from-log LOG "
+                           "--out SAMPLES.csv` makes samples from it)") from None
     except OSError as e:
-        raise SamplesError(f"{path}: cannot open: {e.strerror}") from None
-    with f:
+        raise SamplesError(f"{path}: cannot open: {e.strerror or e}") from None
+    with io.StringIO(text, newline="") as f:
         reader = csv.reader(f)
         header = next(reader, None)
         if header is None or [h.strip() for h in header[: len(COLUMNS)]] != list(COLUMNS):

@@ -35,12 +35,12 @@ def test_refusals(tmp_path, capsys):
     assert main(["calib", "fit", str(_write(tmp_path / "wavy.csv", x, wavy)), "--out", str(tmp_path / "c.toml")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3
-    assert "too few samples" in err[0] and "too narrow" in err[1] and "not monotonic" in err[2]
+    assert "too few samples" in err[0] and "too narrow" in err[1] and "decreases between" in err[2]
     assert not (tmp_path / "c.toml").exists()  # nothing written when refused
     with pytest.raises(CalibrationError):
         check_range(np.array([3.0, 3.4]))
     cal, _ = fit_polynomial(x, wavy, degree=2)
-    with pytest.raises(CalibrationError, match="not monotonic"):
+    with pytest.raises(CalibrationError, match="the fitted correction: the correction decreases between"):
         check_monotonic(cal)
 
 

@@ -140,7 +140,8 @@ def test_the_header_records_the_run(tmp_path):
     log = tmp_path / "run.log"
     record_run(["--hal", "sim://?seed=2&scenario=figure-8", "--seed", "7"], 5, log)
     h = next(read_log(log))
-    assert h["localizer_seed"] == 7 and h["condition"] == "all" and h["particles"] == 400
+    assert h["localizer_seed"] == 7 and h["particles"] == 400
+    assert h["condition"] == "hst" and "no distance calibration" in h["notes"][0]  # without a calibration: no distances
     assert isinstance(h["colour_table"], bytes) and h["robot"]["runtime"]["odometry"] == "walk-engine"
     assert h["package_version"] and isinstance(h["field"], dict)
 

@@ -258,8 +258,9 @@ def _entries(path):
             try:
                 yield validate_record(rec, index), None
             except LogError as e:
-                if index == 0:
-                    raise LogError(f"{path}: {e}") from None  # no valid header: not a log this reader reads
+                if index == 0:  # no valid header: not a log this reader reads
+                    what = "" if isinstance(rec, dict) else " (not a legged-mcl log: its first record is no header)"
+                    raise LogError(f"{path}: {e}{what}") from None
                 yield None, e
             index += 1
         if index == 0:

@@ -35,8 +35,8 @@ from onboard.runtime.config import TASKS, RobotConfig, load_robot_config
 from onboard.runtime.recorder import Recorder
 from onboard.runtime.recordings import RecordingsBudget
 from onboard.runtime.service import ServiceNotifier
-from onboard.runtime.settings import (RunSettings, build_driver, settings_from_header, settings_header, with_overrides,
-                                      world_of_header)
+from onboard.runtime.settings import (RunSettings, build_driver, settings_from_header, settings_header,
+                                      with_overrides, without_uncorrected_distances, world_of_header)
 from onboard.vision.colour_table import MAX_TABLE_BYTES
 from onboard.vision.detector import SIM_COLOUR_TABLE
 
@@ -162,6 +162,9 @@ def _settings(launch, robot, rt, backend, field):
             calibration = load_calibration(rt.calibration)
         s = with_overrides(s, robot=robot if launch.robot_given else None, calibration=calibration, seed=launch.seed,
                            map=launch.map)
+        if "robot" not in header or launch.robot_given:  # a robot's recording runs as it ran
+            s, note = without_uncorrected_distances(s)
+            s = dataclasses.replace(s, notes=(note,) if note else ())
         if launch.robot_given:
             s = dataclasses.replace(s, robot=dataclasses.replace(s.robot, runtime=rt))
         else:  # the recorded loop, with this launch's outputs and task
@@ -182,8 +185,9 @@ def _settings(launch, robot, rt, backend, field):
     except OSError as e:
         raise ConfigError(f"{table}: cannot read the colour table: {e.strerror}") from None
     robot = dataclasses.replace(robot, runtime=rt)
-    return RunSettings(robot=robot, seed=launch.seed or 0, calibration=calibration, colour_table=colour_table,
-                       **world), rt
+    s, note = without_uncorrected_distances(RunSettings(robot=robot, seed=launch.seed or 0, calibration=calibration,
+                                                        colour_table=colour_table, **world))
+    return dataclasses.replace(s, notes=(note,) if note else ()), rt
 
 
 def _runtime(launch, s, rt, backend, opened):
@@ -194,11 +198,7 @@ def _runtime(launch, s, rt, backend, opened):
     if s.kind == "laser":
         if rt.task not in MAP_TASKS:
             raise LeggedMclError(f"task '{rt.task}' needs a field; in a map the tasks are {', '.join(MAP_TASKS)}")
-    else:
-        f = s.robot.filter
-        if f.distance_updates and f.distance_correction and s.calibration.is_identity:
-            warnings.append("no distance calibration: distances are used uncorrected, which the paper found worse "
-                            "than bearings alone; fit one with `legged-mcl calib` and set [runtime] calibration")
+    warnings += list(s.notes)  # what the settings chose for the user (also in the log's header)
     driver = build_driver(s)
     settings = settings_header(s)
     static = static_settings(settings)

@@ -33,6 +33,7 @@ class RunSettings:
     map_sha256: str | None = None  # what the map was when recorded (None: not checked)
     calibration: DistanceCorrection = IDENTITY
     colour_table: bytes | None = None  # vision's colour table file; None: the simulator's
+    notes: tuple = ()  # one-line notes on what was chosen for the user (e.g. no calibration: no distances)
 
     @property
     def kind(self) -> str:
@@ -60,6 +61,8 @@ def settings_header(s: RunSettings) -> dict:
     out = {"robot": plain(s.robot), "localizer_seed": s.seed, "package_version": __version__,
            "particles": s.particles(), "calibration": None if s.calibration.is_identity else s.calibration.to_dict(),
            "colour_table": s.colour_table}
+    if s.notes:
+        out["notes"] = list(s.notes)
     if s.kind == "laser":
         out.update(map=str(s.map), map_sha256=s.map_sha256)
     else:
@@ -156,6 +159,23 @@ def with_overrides(s: RunSettings, robot=None, condition=None, calibration=None,
     if map is not None:
         out = dataclasses.replace(out, map=str(map), map_sha256=None, field=None)
     return out
+
+
+UNCALIBRATED = ("no distance calibration: distance updates are off (bearings and landmark history only: "
+                "uncorrected distances localize worse than no distances); fit one with `legged-mcl calib` and set "
+                "[runtime] calibration")
+
+
+def without_uncorrected_distances(s: RunSettings):
+    """The best the filter can do with what it has: a config that wants corrected
+    distances (distance_correction) but has no calibration gets no distance updates
+    (condition `all` becomes `hst`), rather than raw ones (on a 300 s figure-8: 33.4 cm mean error with raw distances,
+    13.5 cm without). Returns (settings, the one-line note, or None when unchanged)."""
+    f = s.robot.filter
+    if s.kind != "landmarks" or not (f.distance_updates and f.distance_correction and s.calibration.is_identity):
+        return s, None
+    robot = dataclasses.replace(s.robot, filter=dataclasses.replace(f, distance_updates=False, distance_correction=False))
+    return dataclasses.replace(s, robot=robot), UNCALIBRATED
 
 
 def build_localizer(s: RunSettings):

@@ -19,7 +19,8 @@ from onboard.logs import records as R
 from onboard.logs.log_format import LogReader
 from onboard.runtime.config import load_robot_config
 from onboard.runtime.driver import ESTIMATE_KEYS, estimate_record, replay, same_estimate
-from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
+from onboard.runtime.settings import (UNCALIBRATED, build_driver, settings_from_header, with_overrides,
+                                      without_uncorrected_distances)
 
 from tools.common import add_filter_options, atomic_output, for_json, warn_damage
 from tools.metrics import format_errors, pose_errors, time_to_localize
@@ -45,10 +46,13 @@ def estimate_line(step) -> str:
 def settings_of(header, args):
     """The log's recorded settings with the command line's overrides."""
     s = settings_from_header(header, where=f"{args.log}: header")
-    return with_overrides(s, robot=load_robot_config(args.config) if args.config else None,
-                          condition=args.condition, seed=args.seed, particles=args.particles,
-                          calibration=load_calibration(args.calibration) if args.calibration else None,
-                          field=load_field(args.field) if args.field else None, map=args.map)
+    s = with_overrides(s, robot=load_robot_config(args.config) if args.config else None,
+                       condition=args.condition, seed=args.seed, particles=args.particles,
+                       calibration=load_calibration(args.calibration) if args.calibration else None,
+                       field=load_field(args.field) if args.field else None, map=args.map)
+    if args.condition is None and ("robot" not in header or args.config):  # the default, as `run` takes it
+        s, _ = without_uncorrected_distances(s)
+    return s
 
 
 def run(args):
@@ -131,8 +135,9 @@ def summary(log, settings, driver, steps, info):
               f"({s.rejected_observations} rejected), {s.reseeded} particles reseeded, {c['bad_records']} bad records; "
               f"condition {cfg.condition}, {cfg.particles} particles, seed {settings.seed}", file=info)
         if cfg.distance_correction and settings.calibration.is_identity:
-            print("note: distance correction is on but the log records no calibration and no --calibration was "
-                  "given: distances stay uncorrected", file=info)
+            print(f"note: {UNCALIBRATED}" if not cfg.distance_updates else
+                  "note: distance correction is on but no calibration was recorded or given: the distances are "
+                  "used uncorrected (as asked)", file=info)
     if c["internal_errors"]:
         print(f"warning: {c['internal_errors']} internal errors caught (a bug; latest: {driver.errors.last})",
               file=info)
