@@ -34,6 +34,7 @@ class RuntimeConfig:
     telemetry: str = "tcp://127.0.0.1:5556"  # this machine only; a robot watched from a laptop names its address
     field: str = "paper"
     calibration: str = ""
+    odometry_calibration: str = ""  # a TOML with an [odometry] table; "": the calibration file's, if it has one
     task: str = "scan"
     particles_rate: float = 5.0  # Hz of `particles` telemetry
     particles_count: int = 100  # particles per `particles` message (evenly strided)
@@ -116,7 +117,7 @@ def load_robot_config(path=None) -> RobotConfig:
     return dataclasses.replace(robot, runtime=files_beside(robot.runtime, Path(path).parent))
 
 
-INPUT_FILES = ("calibration", "colour_table", "control_secret_key", "control_clients", "telemetry_secret_key",
+INPUT_FILES = ("calibration", "odometry_calibration", "colour_table", "control_secret_key", "control_clients", "telemetry_secret_key",
                "telemetry_clients")  # [runtime] keys naming files the runtime reads (and `field`, when a path)
 
 

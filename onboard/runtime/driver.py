@@ -35,6 +35,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from onboard.runtime.odometry_calibration import IDENTITY_ODOMETRY
 from onboard.errors import ConfigError, LogError
 from onboard.logs import records as R
 from onboard.logs.log_format import ANGLE_LIMIT, LENGTH_LIMIT, validate_record
@@ -60,11 +61,13 @@ class Driver:
     legged robot's field (None for a laser robot); `camera` a CameraReader for
     `frame` records; `leg_odometry` a LegOdometry when odometry comes from the
     joints; `safety` a SafetyMonitor or None; `max_step` (m) and `max_turn` (rad)
-    the most one odometry record may move and turn."""
+    the most one odometry record may move and turn; `odometry` the odometry
+    calibration applied to every increment (onboard.runtime.odometry_calibration)."""
 
     def __init__(self, localizer, field=None, camera=None, leg_odometry=None, safety=None, max_step=1.0,
-                 max_turn=math.pi):
+                 max_turn=math.pi, odometry=IDENTITY_ODOMETRY):
         self.loc = localizer
+        self.odometry = odometry
         self.max_step, self.max_turn = max_step, max_turn
         self.field = field
         self.camera = camera
@@ -124,7 +127,7 @@ class Driver:
             raise LogError(f"odometry at t={rec['t']:.3f}: a step of {math.hypot(dx, dy):.3g} m, {dtheta:.3g} rad is "
                            f"more than the robot can do in one record (max_odometry_step {self.max_step:g} m, "
                            f"max_odometry_turn {self.max_turn:g} rad)")
-        self.loc.odometry(rec["t"], dx, dy, dtheta)
+        self.loc.odometry(rec["t"], *self.odometry.apply(dx, dy, dtheta))
 
     def _joints(self, rec):
         joints, t = rec["joints"], rec["t"]
@@ -134,7 +137,7 @@ class Driver:
         if self.leg_odometry is not None and not (self.safety is not None and self.safety.paused):
             d = self.leg_odometry.update(joints)
             if d is not None:
-                self.loc.odometry(t, *d)
+                self.loc.odometry(t, *self.odometry.apply(*d))
 
     def _see(self, rec):
         """Vision on a camera frame: the equivalent `landmarks` record."""

@@ -32,6 +32,7 @@ from onboard.logs.log_format import LOG_VERSION
 from onboard.resources import portable
 from onboard.safe_files import read_regular
 from onboard.runtime.config import TASKS, RobotConfig, load_robot_config
+from onboard.runtime.odometry_calibration import load_odometry_calibration
 from onboard.runtime.recorder import Recorder
 from onboard.runtime.recordings import RecordingsBudget
 from onboard.runtime.service import ServiceNotifier
@@ -160,8 +161,9 @@ def _settings(launch, robot, rt, backend, field):
         s = settings_from_header(header, where=f"{rt.hal}: header")
         if calibration is None and rt.calibration:
             calibration = load_calibration(rt.calibration)
+        odometry = odometry_calibration(rt) if rt.calibration or rt.odometry_calibration else None
         s = with_overrides(s, robot=robot if launch.robot_given else None, calibration=calibration, seed=launch.seed,
-                           map=launch.map)
+                           map=launch.map, odometry=odometry)
         if "robot" not in header or launch.robot_given:  # a robot's recording runs as it ran
             s, note = without_uncorrected_distances(s)
             s = dataclasses.replace(s, notes=(note,) if note else ())
@@ -186,8 +188,16 @@ def _settings(launch, robot, rt, backend, field):
         raise ConfigError(f"{table}: cannot read the colour table: {e.strerror}") from None
     robot = dataclasses.replace(robot, runtime=rt)
     s, note = without_uncorrected_distances(RunSettings(robot=robot, seed=launch.seed or 0, calibration=calibration,
-                                                        colour_table=colour_table, **world))
+                                                        colour_table=colour_table, odometry=odometry_calibration(rt),
+                                                        **world))
     return dataclasses.replace(s, notes=(note,) if note else ()), rt
+
+
+def odometry_calibration(rt):
+    """[runtime] odometry_calibration's [odometry] table, else the calibration file's when it has one."""
+    if rt.odometry_calibration:
+        return load_odometry_calibration(rt.odometry_calibration)
+    return load_odometry_calibration(rt.calibration, required=False)
 
 
 def _runtime(launch, s, rt, backend, opened):

@@ -17,6 +17,7 @@ from onboard.landmarks.config import apply_condition
 from onboard.landmarks.distance_correction import IDENTITY, DistanceCorrection, calibration_from_dict
 from onboard.landmarks.field import Field, field_from_dict, load_field
 from onboard.runtime.config import ODOMETRY_SOURCES, RobotConfig
+from onboard.runtime.odometry_calibration import IDENTITY_ODOMETRY, OdometryCalibration, odometry_from_dict
 from onboard.tomlconf import from_table
 
 
@@ -33,6 +34,7 @@ class RunSettings:
     map_sha256: str | None = None  # what the map was when recorded (None: not checked)
     calibration: DistanceCorrection = IDENTITY
     colour_table: bytes | None = None  # vision's colour table file; None: the simulator's
+    odometry: OdometryCalibration = IDENTITY_ODOMETRY  # applied to every odometry increment
     notes: tuple = ()  # one-line notes on what was chosen for the user (e.g. no calibration: no distances)
 
     @property
@@ -60,7 +62,8 @@ def settings_header(s: RunSettings) -> dict:
     """The header keys that let `settings_from_header` rebuild `s` exactly."""
     out = {"robot": plain(s.robot), "localizer_seed": s.seed, "package_version": __version__,
            "particles": s.particles(), "calibration": None if s.calibration.is_identity else s.calibration.to_dict(),
-           "colour_table": s.colour_table}
+           "colour_table": s.colour_table,
+           "odometry_calibration": None if s.odometry.is_identity else s.odometry.to_dict()}
     if s.notes:
         out["notes"] = list(s.notes)
     if s.kind == "laser":
@@ -114,12 +117,15 @@ def settings_from_header(header, where="header") -> RunSettings:
             if not isinstance(table, (bytes, bytearray)):
                 raise ConfigError("must be the colour table file's bytes")
             colour_table_from_bytes(bytes(table), "colour_table")  # checked here, not at the first frame
+        key = "odometry_calibration"
+        odo = header.get(key)
+        odometry = odometry_from_dict(odo, key) if odo is not None else IDENTITY_ODOMETRY
     except LeggedMclError as e:
         raise LogError(f"{where}: {key}: {e}") from None
     seed = header.get("localizer_seed")
     seed = seed if isinstance(seed, int) and not isinstance(seed, bool) else 0
-    return dataclasses.replace(RunSettings(robot=robot, seed=seed, calibration=calibration, colour_table=table),
-                               **world_of_header(header, where))
+    return dataclasses.replace(RunSettings(robot=robot, seed=seed, calibration=calibration, colour_table=table,
+                                           odometry=odometry), **world_of_header(header, where))
 
 
 def world_of_header(header, where="header", default_field=None) -> dict:
@@ -136,7 +142,7 @@ def world_of_header(header, where="header", default_field=None) -> dict:
 
 
 def with_overrides(s: RunSettings, robot=None, condition=None, calibration=None, seed=None, particles=None,
-                   field=None, map=None) -> RunSettings:
+                   field=None, map=None, odometry=None) -> RunSettings:
     """`s` with what the user gave on the command line instead of what was recorded
     (None keeps the recorded value). A new map is not checked against the recorded digest."""
     robot = robot or s.robot
@@ -152,6 +158,8 @@ def with_overrides(s: RunSettings, robot=None, condition=None, calibration=None,
     out = dataclasses.replace(s, robot=robot)
     if calibration is not None:
         out = dataclasses.replace(out, calibration=calibration)
+    if odometry is not None:
+        out = dataclasses.replace(out, odometry=odometry)
     if seed is not None:
         out = dataclasses.replace(out, seed=seed)
     if field is not None and s.kind == "landmarks":
@@ -213,7 +221,8 @@ def build_driver(s: RunSettings):
     legs = LegOdometry(s.robot.legs) if s.robot.runtime.odometry == "legs" else None
     safety = SafetyMonitor(s.robot.safety) if s.robot.safety.enabled else None
     return Driver(localizer, field=s.field, camera=camera, leg_odometry=legs, safety=safety,
-                  max_step=s.robot.runtime.max_odometry_step, max_turn=s.robot.runtime.max_odometry_turn)
+                  max_step=s.robot.runtime.max_odometry_step, max_turn=s.robot.runtime.max_odometry_turn,
+                  odometry=s.odometry)
 
 
 def landmark_settings(field, filter_cfg, calibration=IDENTITY, seed=0, safety=False) -> RunSettings:

@@ -2,6 +2,7 @@
 least-squares polynomial fit written as a calibration file."""
 
 import datetime
+import math
 import time
 
 import numpy as np
@@ -49,6 +50,18 @@ def add_arguments(p):
                    help="largest median error allowed in a 0.5 m band, in percent (default 5)")
     q.add_argument("--field", help="the field the samples were taken on (default: the paper's)")
     q.set_defaults(step=check)
+    q = sub.add_parser("odometry", help="odometry scale factors and turn-per-metre coupling: from logs with truth "
+                                        "(calib odometry LOG...), or on the robot (calib odometry collect --robot URL)")
+    q.add_argument("logs", nargs="+", metavar="LOG", help="logs with ground truth; or the word collect")
+    q.add_argument("--out", metavar="ODOM.toml", required=True,
+                   help="written; a calibration file that exists gets its [odometry] table (the rest is kept)")
+    q.add_argument("--window", type=float, default=1.0, help="seconds of truth per fitted window (default 1)")
+    q.add_argument("--skip-after", type=float, default=6.0, help="seconds after a disturbance not used (default 6)")
+    q.add_argument("--robot", metavar="URL", help="collect: the HAL backend of the robot (it walks!)")
+    q.add_argument("--distance", type=float, default=1.0, help="collect: metres to walk straight (default 1)")
+    q.add_argument("--turns", type=int, default=2, help="collect: full turns in place (default 2)")
+    q.add_argument("--name", default="unknown", help="robot id recorded in the file")
+    q.set_defaults(step=odometry)
     q = sub.add_parser("colors", help="learn a colour table from labelled frames; confusion on held-out ones")
     q.add_argument("samples", nargs="*", metavar="LABELLED.npz",
                    help="frames with labels: .npz with 'frame' (HxWx3 uint8 YCbCr), 'labels' (HxW indices), "
@@ -204,6 +217,78 @@ def check(args):
     print(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: worst band median error {worst:.1f} % "
           f"(tolerance {args.tolerance_percent:g} %)")
     return 0 if holds else 1
+
+
+def odometry(args):
+    """Fit (logs) or measure (collect) the odometry calibration; write its [odometry] table."""
+    from calib.odometry import fit_logs, series_of
+
+    if args.logs[0] == "collect":
+        if len(args.logs) != 1 or not args.robot:
+            raise LeggedMclError("calib odometry collect takes --robot URL and no log")
+        from calib.odometry_collect import collect_odometry
+        from hal.registry import open_backend
+
+        backend = open_backend(args.robot, field=load_field())
+        try:
+            cal, statistics = collect_odometry(backend, args.distance, args.turns)
+        finally:
+            backend.walk(0.0, 0.0, 0.0)
+            backend.close()
+        source = f"collect on {args.robot}"
+    else:
+        if args.robot:
+            raise LeggedMclError("--robot is for `calib odometry collect`; a fit reads logs with truth")
+        if not 0.2 <= args.window <= 30 or args.skip_after < 0:
+            raise LeggedMclError("--window must be in 0.2..30 s and --skip-after >= 0")
+        series = []
+        for path in args.logs:
+            reader = LogReader(path)
+            series.append(series_of(reader))
+            warn_damage(reader)
+            if not len(series[-1][0]):
+                raise CalibrationError(f"{path}: no truth records: odometry is fitted against ground truth "
+                                       "(a simulator's log, or one with motion capture)")
+        fit, lag = fit_logs(series, args.window, args.skip_after)
+        cal = fit.calibration
+        for note in fit.notes:
+            print(f"note: {note}")
+        print(f"{fit.windows} windows of {args.window:g} s used, {fit.rejected} left out as outliers, {fit.skipped} "
+              f"skipped (near a disturbance, or without odometry); command-to-motion lag {1000 * lag:.0f} ms")
+        print(f"  per window: translation error RMS {100 * fit.translation_rms_before:.1f} cm -> "
+              f"{100 * fit.translation_rms:.1f} cm, rotation {math.degrees(fit.rotation_rms_before):.2f} -> "
+              f"{math.degrees(fit.rotation_rms):.2f} deg")
+        statistics = {"windows": fit.windows, "outliers": fit.rejected, "skipped": fit.skipped, "lag_s": lag,
+                      "translation_rms_before": round(fit.translation_rms_before, 6),
+                      "translation_rms_after": round(fit.translation_rms, 6),
+                      "rotation_rms_before": round(fit.rotation_rms_before, 6),
+                      "rotation_rms_after": round(fit.rotation_rms, 6)}
+        source = ", ".join(args.logs)
+    print(f"forward_scale {cal.forward_scale:.4f}, sideways_scale {cal.sideways_scale:.4f}, turn_scale "
+          f"{cal.turn_scale:.4f}, turn_per_metre {cal.turn_per_metre:+.4f} rad/m")
+    write_odometry(args.out, cal, statistics, {"robot": args.name, "date": datetime.date.today().isoformat(),
+                                               "source": source})
+
+
+def write_odometry(path, cal, statistics, provenance):
+    """`path` with an [odometry] table: a new file, or an existing calibration file's other tables kept."""
+    import os
+    import tomllib
+
+    from onboard.runtime.odometry_calibration import odometry_from_dict
+    from onboard.tomlconf import dumps, read_toml
+
+    odometry_from_dict(cal.to_dict(), str(path))  # what every loader will check, before writing
+    data = read_toml(path) if os.path.exists(path) else {}
+    merged = bool(data)
+    data["odometry"] = cal.to_dict()
+    data.setdefault("statistics", {})["odometry"] = statistics
+    data.setdefault("provenance", {})["odometry"] = provenance
+    text = dumps(data)
+    tomllib.loads(text)
+    with atomic_output(path, "w", force=True) as f:
+        f.write(text)
+    print(f"{'added [odometry] to' if merged else 'wrote'} {path}" + (" (its other tables kept)" if merged else ""))
 
 
 def collect(args):

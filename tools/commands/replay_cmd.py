@@ -19,6 +19,7 @@ from onboard.logs import records as R
 from onboard.logs.log_format import LogReader
 from onboard.runtime.config import load_robot_config
 from onboard.runtime.driver import ESTIMATE_KEYS, estimate_record, replay, same_estimate
+from onboard.runtime.odometry_calibration import load_odometry_calibration
 from onboard.runtime.settings import (UNCALIBRATED, build_driver, settings_from_header, with_overrides,
                                       without_uncorrected_distances)
 
@@ -34,6 +35,8 @@ def add_arguments(p):
                                                          "exit 1 at the first that differs")
     p.add_argument("--field", help="use this field instead of the log's")
     p.add_argument("--map", metavar="YAML", help="a laser robot's log: use this map instead of the log's")
+    p.add_argument("--odometry-calibration", metavar="ODOM.toml",
+                   help="odometry calibration ([odometry] table; default: --calibration's, else as recorded)")
     add_filter_options(p, seed_default=None, seed_help="filter seed (default: the recorded one)")
 
 
@@ -43,13 +46,21 @@ def estimate_line(step) -> str:
     return json.dumps(for_json({k: rec[k] for k in ("t", *ESTIMATE_KEYS)}), allow_nan=False)  # NaN: null
 
 
+def _odometry(args):
+    """--odometry-calibration's [odometry] table, else --calibration's when it has one; None: as recorded."""
+    if args.odometry_calibration:
+        return load_odometry_calibration(args.odometry_calibration)
+    return load_odometry_calibration(args.calibration, required=False) if args.calibration else None
+
+
 def settings_of(header, args):
     """The log's recorded settings with the command line's overrides."""
     s = settings_from_header(header, where=f"{args.log}: header")
     s = with_overrides(s, robot=load_robot_config(args.config) if args.config else None,
                        condition=args.condition, seed=args.seed, particles=args.particles,
                        calibration=load_calibration(args.calibration) if args.calibration else None,
-                       field=load_field(args.field) if args.field else None, map=args.map)
+                       field=load_field(args.field) if args.field else None, map=args.map,
+                       odometry=_odometry(args))
     if args.condition is None and ("robot" not in header or args.config):  # the default, as `run` takes it
         s, _ = without_uncorrected_distances(s)
     return s
@@ -57,7 +68,7 @@ def settings_of(header, args):
 
 def run(args):
     if args.verify and any(v is not None for v in (args.config, args.condition, args.calibration, args.seed,
-                                                     args.particles, args.field, args.map)):
+                                                     args.particles, args.field, args.map, args.odometry_calibration)):
         raise LeggedMclError("--verify checks the recorded run: it takes no option that changes the filter")
     reader = LogReader(args.log)
     settings = settings_of(reader.header, args)
