@@ -224,3 +224,65 @@ def test_per_kind_polynomials_beat_a_shared_one_on_frames_through_vision(field):
 
     assert worst(per_kind, "beacon") <= 0.03 and worst(per_kind, "goal") <= 0.03
     assert worst(shared, "goal") > 0.05 > worst(per_kind, "goal")  # measured: shared +9.2 %, per kind +2.1 %
+
+
+def _how_to_block():
+    """The shell block of docs/calibration.md's simulator walk-through, command by command."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "calibration.md").read_text()
+    section = text.split("## Try it all on the simulator first", 1)[1]
+    block = section.split("```sh\n", 1)[1].split("```", 1)[0]
+    return [line for line in block.splitlines() if line.strip()]
+
+
+def test_the_how_to_runs_as_written_and_ends_in_holds(tmp_path, monkeypatch, capsys):
+    import shlex
+
+    monkeypatch.chdir(tmp_path)
+    commands = _how_to_block()
+    assert len(commands) >= 6 and all(c.startswith("legged-mcl ") for c in commands)
+    for command in commands:
+        assert main(shlex.split(command)[1:]) == 0, command
+        out = capsys.readouterr().out
+        if " calib check " in f" {command} ":
+            assert "HOLDS" in out and "DOES NOT HOLD" not in out
+        if command.startswith("legged-mcl replay"):
+            assert "position error mean" in out and "no distance calibration" not in out
+    cal = load_calibration(tmp_path / "venue-cal.toml")
+    from onboard.runtime.odometry_calibration import load_odometry_calibration
+
+    assert cal.kinds and load_odometry_calibration(tmp_path / "venue-cal.toml").forward_scale == pytest.approx(0.92, rel=0.02)
+
+
+def test_every_loader_refuses_a_decreasing_calibration(tmp_path, capsys):
+    """The issue's finding: `replay`, `demo` and `run` took a decreasing polynomial without a
+    word (180 cm error, "localized after never")."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[calibration]\ncoefficients = [0.5, 1.2, -0.15]\nvalid_range = [0.5, 5.0]\n")
+    log = tmp_path / "run.log"
+    assert main(["sim", "--scenario", "figure-8", "--seconds", "5", "--record", str(log)]) == 0
+    capsys.readouterr()
+    for argv in (["replay", str(log), "--calibration", str(bad)],
+                 ["run", "--hal", "sim://", "--calibration", str(bad), "--cycles", "3", "--fast", "--telemetry", "none"],
+                 ["demo", "--seconds", "2", "--calibration", str(bad)]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"{bad}: [calibration]: the correction decreases between" in err[0], err
+
+
+def test_without_a_calibration_the_default_is_never_worse_than_bearings_alone(tmp_path, capsys):
+    """No calibration: `replay` (and `run`) turn distance updates off and say so; on the
+    same log that is within 5 % of `--condition none` (measured 13.5 vs 13.1 cm on 300 s;
+    on disturbed runs better than none), and far better than raw distances."""
+    log = tmp_path / "f8.log"
+    assert main(["sim", "--scenario", "figure-8", "--seconds", "120", "--seed", "7", "--record", str(log)]) == 0
+    capsys.readouterr()
+    mean = {}
+    for name, extra in (("default", []), ("none", ["--condition", "none"]), ("raw", ["--condition", "all"])):
+        assert main(["replay", str(log), *extra]) == 0
+        out = capsys.readouterr().out
+        mean[name] = float(out.split("position error mean ")[1].split(" cm")[0])
+        if name == "default":
+            assert "condition hst" in out and "note: no distance calibration: distance updates are off" in out
+    assert mean["default"] <= 1.05 * mean["none"] and mean["raw"] > 1.5 * mean["default"], mean

@@ -147,6 +147,7 @@ def fit(args):
                   "field": field.name, "source": str(args.samples), "kinds": sorted(k for k in fits if k != "shared")}
     text = calibration_toml(cal, statistics, provenance)
     calibration_from_dict(tomllib.loads(text), str(args.out))  # what every loader will check, before writing
+    text += _kept_odometry(args.out)
     holds, rows, worst = judge(cal, measured, actual, kinds, 100.0)
     print_judged(rows, measured, actual)
     with atomic_output(args.out, "w", force=True) as f:
@@ -156,6 +157,23 @@ def fit(args):
         plot_fit(args.plot, measured, actual, kept, shared)
         print(f"wrote {args.plot}")
     print(f"wrote {args.out}")
+
+
+def _kept_odometry(path):
+    """The odometry tables of an existing calibration file, as TOML text to keep (a new fit
+    replaces the distance polynomials, not the odometry calibration beside them)."""
+    import os
+
+    from onboard.tomlconf import dumps, read_toml
+
+    if not os.path.exists(path):
+        return ""
+    old = read_toml(path)
+    kept = {k: {"odometry": old[k]["odometry"]} for k in ("statistics", "provenance")
+            if isinstance(old.get(k), dict) and "odometry" in old[k]}
+    if "odometry" in old:
+        kept["odometry"] = old["odometry"]
+    return "\n" + dumps(kept) if kept else ""
 
 
 def print_judged(rows, measured, actual):
@@ -291,6 +309,26 @@ def write_odometry(path, cal, statistics, provenance):
     print(f"{'added [odometry] to' if merged else 'wrote'} {path}" + (" (its other tables kept)" if merged else ""))
 
 
+NEAREST_SAMPLE = 0.3  # m: the nearest distance `collect` asks for
+BAND = 0.5  # m: the bands of actual distance `fit` and `check` judge
+
+
+def _existing(path):
+    """The samples already in `path` (none when it does not exist yet)."""
+    import os
+
+    return read_samples(path) if os.path.exists(path) else []
+
+
+def _coverage(bands, actual):
+    """One line: how many 0.5 m bands hold a sample, and which do not yet."""
+    actual = np.asarray(actual, float)
+    missing = [f"{lo:.1f}-{lo + BAND:.1f}" for lo in bands if not ((actual >= lo) & (actual < lo + BAND)).any()]
+    if not missing:
+        return f"every band from {bands[0]:.1f} m to {bands[-1] + BAND:.1f} m has a sample"
+    return f"{len(bands) - len(missing)} of {len(bands)} bands covered; still to take (m): {', '.join(missing)}"
+
+
 def collect(args):
     from calib.collect import measure
     from calib.samples import Sample
@@ -305,8 +343,13 @@ def collect(args):
     backend = open_backend(args.robot, field=field)
     camera = CameraReader(field)
     taken = []
-    print(f"collecting {args.landmark}: place the robot, type the tape-measured distance in metres "
-          f"(u: undo the last sample, q: quit)", flush=True)
+    lm = field.landmarks[field.index[args.landmark]]
+    far = max(math.hypot(lm.x - cx, lm.y - cy) for cx in field.carpet[:2] for cy in field.carpet[2:])
+    bands = np.arange(NEAREST_SAMPLE, far, BAND)  # the range to cover: 0.3 m to the far end of the field
+    earlier = [s for s in _existing(args.out) if s.landmark == str(args.landmark)]
+    print(f"collecting {args.landmark} ({lm.kind}): place the robot, type the tape-measured distance in metres "
+          f"(u: undo the last sample, q: quit); cover {NEAREST_SAMPLE:g} m to {far:.1f} m, the far end of the "
+          f"field, at a few bearings", flush=True)
     try:
         while True:
             try:
@@ -331,6 +374,10 @@ def collect(args):
             except ValueError:
                 print(f"not a distance: {line!r} (metres, e.g. 1.5; u undo; q quit)")
                 continue
+            if not NEAREST_SAMPLE <= actual <= far + BAND:
+                print(f"{actual:g} m is outside {NEAREST_SAMPLE:g}..{far:.1f} m (this landmark on this field): "
+                      "not taken")
+                continue
             m = measure(backend, args.landmark, camera, frames=args.frames)
             if m is None:
                 print(f"{args.landmark} is not in view (seen in too few frames): turn the robot towards it")
@@ -341,6 +388,7 @@ def collect(args):
             print(f"measured {m.distance:.3f} m (spread {100 * m.spread:.1f} cm over {m.count} frames) for actual "
                   f"{actual:.3f} m: {100 * (m.distance / actual - 1):+.1f} %; {len(taken)} samples this session",
                   flush=True)
+            print(_coverage(bands, [s.actual for s in earlier + taken]), flush=True)
     finally:
         backend.close()
     print(f"{len(taken)} samples appended to {args.out}")

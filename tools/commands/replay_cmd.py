@@ -9,6 +9,7 @@ else exit 1 naming the first record where they part, with both estimates.
 Options override what was recorded (and then the run is no longer the robot's)."""
 
 import contextlib
+import dataclasses
 import json
 import sys
 
@@ -20,7 +21,7 @@ from onboard.logs.log_format import LogReader
 from onboard.runtime.config import load_robot_config
 from onboard.runtime.driver import ESTIMATE_KEYS, estimate_record, replay, same_estimate
 from onboard.runtime.odometry_calibration import load_odometry_calibration
-from onboard.runtime.settings import (UNCALIBRATED, build_driver, settings_from_header, with_overrides,
+from onboard.runtime.settings import (build_driver, settings_from_header, with_overrides,
                                       without_uncorrected_distances)
 
 from tools.common import add_filter_options, atomic_output, for_json, warn_damage
@@ -62,7 +63,8 @@ def settings_of(header, args):
                        field=load_field(args.field) if args.field else None, map=args.map,
                        odometry=_odometry(args))
     if args.condition is None and ("robot" not in header or args.config):  # the default, as `run` takes it
-        s, _ = without_uncorrected_distances(s)
+        s, note = without_uncorrected_distances(s)
+        s = dataclasses.replace(s, notes=(note,) if note else ())
     return s
 
 
@@ -145,9 +147,10 @@ def summary(log, settings, driver, steps, info):
         print(f"{log}: {len(steps)} frames, {s.odometry} odometry records, {s.observations} observations "
               f"({s.rejected_observations} rejected), {s.reseeded} particles reseeded, {c['bad_records']} bad records; "
               f"condition {cfg.condition}, {cfg.particles} particles, seed {settings.seed}", file=info)
-        if cfg.distance_correction and settings.calibration.is_identity:
-            print(f"note: {UNCALIBRATED}" if not cfg.distance_updates else
-                  "note: distance correction is on but no calibration was recorded or given: the distances are "
+        for note in settings.notes:
+            print(f"note: {note}", file=info)
+        if cfg.distance_correction and cfg.distance_updates and settings.calibration.is_identity:
+            print("note: distance correction is on but no calibration was recorded or given: the distances are "
                   "used uncorrected (as asked)", file=info)
     if c["internal_errors"]:
         print(f"warning: {c['internal_errors']} internal errors caught (a bug; latest: {driver.errors.last})",
