@@ -286,3 +286,43 @@ def test_without_a_calibration_the_default_is_never_worse_than_bearings_alone(tm
         if name == "default":
             assert "condition hst" in out and "note: no distance calibration: distance updates are off" in out
     assert mean["default"] <= 1.05 * mean["none"] and mean["raw"] > 1.5 * mean["default"], mean
+
+
+def test_from_log_uses_a_truncated_logs_complete_records(tmp_path, capsys):
+    log, cut = tmp_path / "day.log", tmp_path / "cut.log"
+    assert main(["sim", "--scenario", "random-walk", "--seconds", "30", "--seed", "5", "--record", str(log)]) == 0
+    data = log.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])  # the robot switched off mid-write
+    capsys.readouterr()
+    assert main(["calib", "from-log", str(cut), "--out", str(tmp_path / "cut.csv")]) == 0
+    out, err = capsys.readouterr()
+    n = int(out.split(f"{cut}: ")[1].split(" samples")[0])
+    assert n > 100 and len(read_samples(tmp_path / "cut.csv")) == n
+    assert "reading ended early, every complete record before it used" in err and "truncated" in err
+
+
+def test_every_calib_step_names_the_wrong_kind_of_file(tmp_path, capsys):
+    log, csv = tmp_path / "day.log", tmp_path / "day.csv"
+    assert main(["sim", "--scenario", "random-walk", "--seconds", "20", "--record", str(log)]) == 0
+    assert main(["calib", "from-log", str(log), "--out", str(csv)]) == 0
+    assert main(["calib", "fit", str(csv), "--out", str(tmp_path / "cal.toml")]) == 0
+    capsys.readouterr()
+    cases = [(["calib", "fit", str(log), "--out", str(tmp_path / "x.toml")], "not a samples CSV (binary, not text: a log?"),
+             (["calib", "check", str(log), str(csv)], "not a TOML file (binary, not text: a log?)"),
+             (["calib", "check", str(tmp_path / "cal.toml"), str(log)], "not a samples CSV"),
+             (["calib", "from-log", str(csv), "--out", str(tmp_path / "y.csv")], "not a legged-mcl log"),
+             (["calib", "odometry", str(csv), "--out", str(tmp_path / "o.toml")], "not a legged-mcl log"),
+             (["calib", "fit", str(tmp_path / "cal.toml"), "--out", str(tmp_path / "x.toml")],
+              "first row must be the header")]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], (argv, err)
+    assert not (tmp_path / "x.toml").exists() and not (tmp_path / "y.csv").exists()
+
+
+def test_a_calibration_the_config_names_must_exist(tmp_path, capsys):
+    robot = tmp_path / "robot.toml"
+    robot.write_text('[runtime]\ncalibration = "venue-cal.toml"\n')
+    assert main(["run", "--config", str(robot), "--hal", "sim://", "--cycles", "2", "--fast", "--telemetry", "none"]) == 2
+    assert f"{tmp_path / 'venue-cal.toml'}: no such file" in capsys.readouterr().err
