@@ -157,7 +157,7 @@ def test_colour_table_file(tmp_path):
     np.testing.assert_array_equal(again.segment(frame), table.segment(frame))
     assert len(p.read_bytes()) < 4096  # compact
     (tmp_path / "bad.msgpack").write_bytes(msgpack.packb([1, 2, 3]))
-    with pytest.raises(ConfigError, match="not a version-1 colour table"):
+    with pytest.raises(ConfigError, match="not a colour table \(version 1: thresholds, 2: a lookup table\)"):
         load_colour_table(tmp_path / "bad.msgpack")
     with pytest.raises(ConfigError, match="cannot read"):
         load_colour_table(tmp_path / "none.msgpack")

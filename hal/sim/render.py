@@ -133,9 +133,10 @@ class Renderer:
         t = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
         z = oz + t * dz
         band = lm.height / len(lm.colors)
-        paint(t, (z >= 0) & (z < POLE_HEIGHT), "white")
+        pole = lm.base or POLE_HEIGHT  # the field's pole height (older fields: the default)
+        paint(t, (z >= 0) & (z < pole), "white")
         for k, name in enumerate(reversed(lm.colors)):
-            z0 = POLE_HEIGHT + k * band
+            z0 = pole + k * band
             paint(t, (z >= z0) & (z < z0 + band), name)
 
     @staticmethod

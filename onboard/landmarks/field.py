@@ -36,6 +36,7 @@ class Landmark:
     # a goal's one colour) and the physical width (m). Empty / 0: not seen by vision.
     colors: tuple = ()
     width: float = 0.0
+    base: float = 0.0  # m above the ground of the coloured part's bottom (a beacon's pole; 0 for a goal)
 
 
 @dataclass(frozen=True)
@@ -81,7 +82,8 @@ class Field:
             "border": self.border,
             "landmarks": [
                 {"id": lm.id, "kind": lm.kind, "x": lm.x, "y": lm.y, "height": lm.height, "unique": lm.unique,
-                 **({"colors": list(lm.colors), "width": lm.width} if lm.colors else {})}
+                 **({"colors": list(lm.colors), "width": lm.width} if lm.colors else {}),
+                 **({"base": lm.base} if lm.base else {})}
                 for lm in self.landmarks
             ],
         }
@@ -116,7 +118,7 @@ def field_from_dict(data, where: str = "field") -> Field:
         if not isinstance(lm, dict):
             raise ConfigError(f"{lw}: expected a table")
         for key in lm:
-            if key not in {"id", "kind", "x", "y", "height", "unique", "colors", "width"}:
+            if key not in {"id", "kind", "x", "y", "height", "unique", "colors", "width", "base"}:
                 raise ConfigError(f"{lw}: unknown key '{key}'")
         lid = _require(lm, "id", lw)
         if not is_landmark_id(lid):
@@ -147,6 +149,7 @@ def field_from_dict(data, where: str = "field") -> Field:
                 unique=unique,
                 colors=tuple(colors),
                 width=lm_width,
+                base=check_number(lm.get("base", 0.0), f"{lw}: base", nonnegative=True),
             )
         )
     return Field(name=name, length=length, width=width, border=border, landmarks=tuple(landmarks))

@@ -1,15 +1,24 @@
-"""Colour segmentation, CMVision style: per-channel lookups combined into class bits.
+"""Colour segmentation: each pixel's (Y, Cb, Cr) to a colour class, by table.
 
-A colour table holds, for each of Y, Cb and Cr, a 256-entry array of class
-bitmasks: bit k is set where the channel value is inside class k's range.
-A pixel belongs to the classes whose bit survives the AND of its three
-lookups; the lowest such class wins (classes are listed most specific
-first). Class 0 is `unknown`. Three fancy-index lookups and two ANDs per
-frame, no Python loop over pixels.
+Two kinds of table, one interface (`classes`, `index(name)`, `segment(frame)`):
+- `ColourTable` (thresholds, CMVision style): for each of Y, Cb and Cr a
+  256-entry array of class bitmasks; a pixel belongs to the classes whose bit
+  survives the AND of its three lookups, the lowest such class winning. Cheap
+  and compact, but one axis-aligned box per class: real colours under real
+  light are not boxes.
+- `LookupTable` (a full 3-D table): one class byte per quantized colour, the top
+  `bits` bits of each channel (6: 64^3 = 256 kB; 7: 128^3 = 2 MB, the
+  resolution of a rUNSWift `.cal` file). One index computation and one gather
+  per pixel: as vectorized as the thresholds.
+Class 0 is `unknown` in both.
 
-File format (`.msgpack`): a map {"version": 1, "classes": [names, index 1..],
-"y", "cb", "cr": 256-entry integer arrays of bitmasks}.
+Files (`.msgpack`): {"version": 1, "classes": [names, index 1..], "y", "cb", "cr":
+256-entry bitmask arrays} for thresholds; {"version": 2, "classes": [...],
+"bits": 6 or 7, "lut": zlib-compressed bytes, Y-major then Cb then Cr} for a
+lookup table.
 """
+
+import zlib
 
 import msgpack
 import numpy as np
@@ -18,7 +27,9 @@ from onboard.errors import ConfigError
 from onboard.safe_files import read_regular
 from onboard.safe_msgpack import unpack
 
-TABLE_VERSION = 1
+TABLE_VERSION = 1  # thresholds
+LUT_VERSION = 2  # a 3-D lookup table
+LUT_BITS = (6, 7)  # bits kept per channel
 MAX_TABLE_BYTES = 64 * 1024 * 1024  # a 64^3 table of uint16 is 0.5 MB; refuse anything absurd
 MAX_CLASSES = 15  # bitmasks in uint16, one bit per class
 
@@ -65,6 +76,43 @@ class ColourTable:
             f.write(self.to_bytes())
 
 
+class LookupTable:
+    """A full 3-D colour table: `lut` (2^bits)^3 uint8 class indices (0 unknown),
+    indexed [Y >> (8 - bits)][Cb >> (8 - bits)][Cr >> (8 - bits)]."""
+
+    def __init__(self, classes, lut, bits=6):
+        if bits not in LUT_BITS:
+            raise ConfigError(f"a lookup table keeps {' or '.join(map(str, LUT_BITS))} bits per channel, got {bits}")
+        if len(classes) > 254:
+            raise ConfigError(f"a lookup table holds at most 254 classes, got {len(classes)}")
+        n = 1 << bits
+        lut = np.asarray(lut, np.uint8).reshape(n, n, n)
+        if lut.max(initial=0) > len(classes):
+            raise ConfigError(f"the table names class {int(lut.max())} but lists {len(classes)} classes")
+        self.classes = ["unknown", *classes]
+        self.bits = bits
+        self.lut = lut
+        self._flat = lut.reshape(-1)
+
+    def index(self, name) -> int:
+        return self.classes.index(name)
+
+    def segment(self, frame):
+        """(H, W, 3) uint8 YCbCr -> (H, W) uint8 class indices (0 unknown)."""
+        shift, b = 8 - self.bits, self.bits
+        q = frame >> shift  # uint8 stays uint8: (H, W, 3)
+        idx = (q[..., 0].astype(np.intp) << (2 * b)) | (q[..., 1].astype(np.intp) << b) | q[..., 2]
+        return self._flat[idx]
+
+    def to_bytes(self) -> bytes:
+        return msgpack.packb({"version": LUT_VERSION, "classes": self.classes[1:], "bits": self.bits,
+                              "lut": zlib.compress(self.lut.tobytes(), 9)})
+
+    def save(self, path):
+        with open(path, "wb") as f:
+            f.write(self.to_bytes())
+
+
 def load_colour_table(path) -> ColourTable:
     """Read a colour table file; one-line ConfigError when it is not one."""
     try:
@@ -82,11 +130,13 @@ def colour_table_from_bytes(raw: bytes, where: str) -> ColourTable:
     except ValueError as e:
         raise ConfigError(f"{where}: not a colour table ({e})") from None
     path = where
-    if not isinstance(data, dict) or data.get("version") != TABLE_VERSION:
-        raise ConfigError(f"{path}: not a version-{TABLE_VERSION} colour table")
+    if not isinstance(data, dict) or data.get("version") not in (TABLE_VERSION, LUT_VERSION):
+        raise ConfigError(f"{path}: not a colour table (version {TABLE_VERSION}: thresholds, {LUT_VERSION}: a lookup table)")
     classes = data.get("classes")
     if not isinstance(classes, list) or not all(isinstance(c, str) and c for c in classes):
         raise ConfigError(f"{path}: 'classes' must be a list of names")
+    if data["version"] == LUT_VERSION:
+        return _lookup_table(data, classes, path)
     luts = []
     for key in ("y", "cb", "cr"):
         t = data.get(key)
@@ -94,3 +144,18 @@ def colour_table_from_bytes(raw: bytes, where: str) -> ColourTable:
             raise ConfigError(f"{path}: '{key}' must be 256 bitmasks (integers 0..65535)")
         luts.append(t)
     return ColourTable(classes, *luts)
+
+
+def _lookup_table(data, classes, path):
+    bits = data.get("bits")
+    if bits not in LUT_BITS:
+        raise ConfigError(f"{path}: 'bits' must be {' or '.join(map(str, LUT_BITS))}")
+    raw = data.get("lut")
+    size = 1 << (3 * bits)
+    try:
+        lut = zlib.decompressobj().decompress(raw, size + 1) if isinstance(raw, bytes) else None
+    except zlib.error as e:
+        raise ConfigError(f"{path}: 'lut' is not zlib data ({e})") from None
+    if lut is None or len(lut) != size:
+        raise ConfigError(f"{path}: 'lut' must hold {size} class bytes (zlib-compressed)")
+    return LookupTable(classes, np.frombuffer(lut, np.uint8), bits)

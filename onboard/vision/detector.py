@@ -27,10 +27,10 @@ import numpy as np
 
 from onboard.vision.blobs import Blob, blobs
 from onboard.vision.camera import CameraModel, bearing_elevation, camera_position
+from onboard.vision.config import REASONS, VisionConfig
 from onboard.errors import LeggedMclError
 from onboard.resources import shipped_path
 
-MIN_RANGE, MAX_RANGE = 0.1, 12.0  # m: raw distances outside are not landmarks
 CONFIDENT_PIXELS = 20.0  # apparent height (px) at which a detection's confidence reaches 1
 
 
@@ -48,9 +48,10 @@ class VisionStats:
 class Vision:
     """`observe(frame, pan, tilt)` -> list of observation dicts (log format)."""
 
-    def __init__(self, field, table, cam=CameraModel()):
-        self.field, self.table, self.cam = field, table, cam
+    def __init__(self, field, table, cam=CameraModel(), cfg=VisionConfig()):
+        self.field, self.table, self.cam, self.cfg = field, table, cam, cfg
         self.stats = VisionStats()
+        self.rejected = dict.fromkeys(REASONS, 0)  # candidates not reported, by the check they failed
         self.beacons = {}  # (top class, bottom class) -> landmark
         self.goals = {}  # class -> landmark
         for lm in field.landmarks:
@@ -62,6 +63,7 @@ class Vision:
             elif len(idx) == 1:
                 self.goals[idx[0]] = lm
         self.wanted = sorted({c for pair in self.beacons for c in pair} | set(self.goals))
+        self.green = table.index(cfg.green) if cfg.green in table.classes else None
 
     def check_frame(self, frame):
         c = self.cam
@@ -85,30 +87,127 @@ class Vision:
         # beacons: a top blob directly above a bottom blob of the pair's colours
         for i, top in enumerate(found):
             for j, bottom in enumerate(found):
-                if i == j or i in used or j in used or (top.cls, bottom.cls) not in self.beacons:
+                if i == j or i in used or j in used or (top.cls, bottom.cls) not in self.beacons \
+                        or not _above(top, bottom):
                     continue
-                if _stacked(top, bottom):
+                reason, margins = self._bands(top, bottom)
+                if reason is None:
                     lm = self.beacons[(top.cls, bottom.cls)]
                     u0, u1 = min(top.u0, bottom.u0), max(top.u1, bottom.u1)
-                    det = self._detection(lm, u0, u1, top.v0, bottom.v1, pan, tilt)
+                    det, reason = self._detection(lm, u0, u1, top.v0, bottom.v1, pan, tilt, margins=margins)
                     if det is not None:
                         out.append(det)
                         used.update((i, j))
+                if reason is not None:
+                    self.rejected[reason] += 1
         # goals: the largest blob of a goal colour not used by a beacon
         seen_goal = set()
         for k, (b, roi, (ou, ov)) in enumerate(regions):
             if k in used or b.cls not in self.goals or b.cls in seen_goal or b.width < 3 or b.height < 3:
                 continue
             seen_goal.add(b.cls)
-            # a goal seen at an angle is tallest at its near post: measure its height at its centre column
-            col = roi[:, min(max(int(0.5 * (b.u0 + b.u1)) - ou, 0), roi.shape[1] - 1)] == b.cls
-            rows = np.flatnonzero(col)
-            v0, v1 = (ov + rows[0], ov + rows[-1] + 1) if rows.size else (b.v0, b.v1)
-            det = self._detection(self.goals[b.cls], b.u0, b.u1, v0, v1, pan, tilt, cut_rows=(b.v0, b.v1))
+            det, reason = self._goal(frame, self.goals[b.cls], b, roi, (ou, ov), pan, tilt)
             if det is not None:
                 out.append(det)
+            else:
+                self.rejected[reason] += 1
         self.stats.detections += len(out)
         return out
+
+    def _bands(self, top, bottom):
+        """A beacon's two bands: (the check they fail or None, their margins)."""
+        c = self.cfg
+        gap = bottom.v0 - top.v1
+        allowed = 2 + c.band_gap * max(top.height, bottom.height)
+        if gap > allowed:
+            return "band_gap", ()
+        ratio = max(top.width, bottom.width) / max(min(top.width, bottom.width), 1)
+        if ratio > c.band_width_ratio:
+            return "band_widths", ()
+        return None, (_log_margin(ratio, c.band_width_ratio), 1.0 - max(gap, 0) / allowed)
+
+    def _goal(self, frame, lm, b, roi, offset, pan, tilt):
+        """A goal from its blob: (detection, None) or (None, the check it failed)."""
+        cam, c = self.cam, self.cfg
+        if b.u0 <= 0 or b.u1 >= cam.width:
+            return None, "goal_cut_at_side"  # its centre (the landmark) is not in view: the visible part's is not it
+        if b.v1 >= cam.height:
+            return None, "goal_bottom_unseen"  # where it meets the ground is not in view: cannot be checked
+        margins = []
+        if self.green is not None:  # a goal stands on the field: green just under its bottom edge
+            mid0, mid1 = b.u0 + b.width // 4, b.u1 - b.width // 4
+            below = self.table.segment(frame[b.v1:b.v1 + c.green_rows, mid0:max(mid1, mid0 + 1)])
+            share = float(np.mean(below == self.green)) if below.size else 0.0
+            if share < c.goal_green_below:
+                return None, "goal_not_on_green"
+            margins.append((share - c.goal_green_below) / max(1.0 - c.goal_green_below, 1e-9))
+        # a goal seen at an angle is tallest at its near post: measure its height at its centre column
+        ou, ov = offset
+        col = roi[:, min(max(int(0.5 * (b.u0 + b.u1)) - ou, 0), roi.shape[1] - 1)] == b.cls
+        rows = np.flatnonzero(col)
+        v0, v1 = (ov + rows[0], ov + rows[-1] + 1) if rows.size else (b.v0, b.v1)
+        if b.v0 > 0:  # its top in view too: its shape can be checked
+            aspect = (b.width / max(v1 - v0, 1)) / (lm.width / lm.height)
+            if aspect > c.goal_aspect:
+                return None, "goal_aspect"
+            margins.append(_log_margin(max(aspect, 1.0), c.goal_aspect))
+        return self._detection(lm, b.u0, b.u1, v0, v1, pan, tilt, cut_rows=(b.v0, b.v1), margins=margins,
+                               blob_width=b.width)
+
+    def _detection(self, lm, u0, u1, v0, v1, pan, tilt, cut_rows=None, margins=(), blob_width=None):
+        """One landmark from its image box (u0..u1, v0..v1 px, v the rows measured for
+        its height; cut_rows the rows of the whole blob, for the border test):
+        (detection, None) or (None, the check it failed)."""
+        cam, c = self.cam, self.cfg
+        r0, r1 = cut_rows or (v0, v1)
+        cut_side = u0 <= 0 or u1 >= cam.width
+        cut_top, cut_bottom = r0 <= 0, r1 >= cam.height
+        uc = 0.5 * (u0 + u1)
+        b_cam, e = bearing_elevation(cam, np.array([uc, uc]), np.array([v0, v1]), pan, tilt)
+        e_top, e_bottom = float(e[0]), float(e[1])
+        cp = camera_position(cam, pan, tilt)
+        span = math.tan(e_top) - math.tan(e_bottom)
+        margins = list(margins)
+        surface = lm.width / 2 if lm.kind == "beacon" else 0.0  # a beacon is a cylinder; a goal's panel lies on its line
+        if cut_side or cut_top or cut_bottom:  # not all in view: a bearing, no distance
+            d_cam = None
+            if not cut_bottom and e_bottom < 0:  # its base in view: the ground gives a distance to check its width by
+                d_h = (cp[2] - lm.base) / math.tan(-e_bottom) + surface if cp[2] > lm.base else None
+            else:
+                d_h = None
+        else:
+            if span <= 0:
+                return None, "range"
+            # similar triangles: horizontal distance from the camera to the surface seen, plus the way to the axis
+            d_cam = lm.height / span + surface
+            if not c.min_range <= d_cam <= c.max_range:
+                return None, "range"
+            # the bottom edge where a landmark of this size at this distance has it: the horizon agrees
+            e_expected = math.atan2(lm.base - cp[2], d_cam - surface)
+            off = abs(e_bottom - e_expected)
+            if off > c.horizon:
+                return None, "horizon"
+            margins.append(1.0 - off / c.horizon)
+            if lm.kind == "beacon":
+                aspect = ((v1 - v0) / max(u1 - u0, 1)) / (lm.height / lm.width)
+                if not 1 / c.beacon_aspect <= aspect <= c.beacon_aspect:
+                    return None, "beacon_aspect"
+                margins.append(_log_margin(max(aspect, 1 / aspect), c.beacon_aspect))
+            d_h = d_cam
+        if blob_width is not None and d_h is not None:  # a goal: wide enough for its distance
+            expected = cam.focal * lm.width / max(d_h - surface, 1e-3)
+            if blob_width < c.goal_min_width * expected:
+                return None, "goal_narrow"
+        # from the camera to the body origin
+        d = d_cam if d_cam is not None else 1.0
+        bx, by = cp[0] + d * math.cos(b_cam[0]), cp[1] + d * math.sin(b_cam[0])
+        conf = min(1.0, (v1 - v0) / CONFIDENT_PIXELS)
+        if cut_side or cut_top or cut_bottom:
+            conf *= 0.5
+        if margins:
+            conf *= 1.0 - c.margin_confidence * (1.0 - max(0.0, min(margins)))
+        return {"landmark": lm.id, "bearing": round(math.atan2(by, bx), 6),
+                "distance": None if d_cam is None else round(math.hypot(bx, by), 6), "confidence": round(conf, 4)}, None
 
     def _find_blobs(self, frame):
         """Blobs of the landmark colours, coarse to fine: segment every other row and
@@ -130,50 +229,18 @@ class Vision:
         out.sort(key=lambda t: -t[0].pixels)
         return out
 
-    def _detection(self, lm, u0, u1, v0, v1, pan, tilt, cut_rows=None):
-        """One landmark from its image box (u0..u1, v0..v1 px, v the rows measured for
-        its height; cut_rows the rows of the whole blob, for the border test)."""
-        cam = self.cam
-        r0, r1 = cut_rows or (v0, v1)
-        cut_side = u0 <= 0 or u1 >= cam.width
-        cut = cut_side or r0 <= 0 or r1 >= cam.height
-        uc = 0.5 * (u0 + u1)
-        if cut_side and lm.kind == "goal":
-            return None  # the goal's centre (the landmark) is not in view: the visible part's centre is not it
-        b_cam, e = bearing_elevation(cam, np.array([uc, uc]), np.array([v0, v1]), pan, tilt)
-        e_top, e_bottom = float(e[0]), float(e[1])
-        if e_bottom > math.radians(5.0):  # landmarks stand on the ground: the bottom cannot float above the horizon
-            return None
-        span = math.tan(e_top) - math.tan(e_bottom)
-        if span <= 0:
-            return None
-        # similar triangles: horizontal distance from the camera to the surface seen, plus the
-        # way to the landmark's axis (a beacon is a cylinder; a goal's panel lies on its line)
-        d_cam = lm.height / span + (lm.width / 2 if lm.kind == "beacon" else 0.0)
-        if not MIN_RANGE <= d_cam <= MAX_RANGE:
-            return None
-        # from the camera to the body origin
-        cp = camera_position(cam, pan, tilt)
-        bx, by = cp[0] + d_cam * math.cos(b_cam[0]), cp[1] + d_cam * math.sin(b_cam[0])
-        conf = min(1.0, (v1 - v0) / CONFIDENT_PIXELS)
-        if cut:
-            conf *= 0.5
-        return {"landmark": lm.id, "bearing": round(math.atan2(by, bx), 6),
-                "distance": None if cut else round(math.hypot(bx, by), 6), "confidence": round(conf, 4)}
 
-
-def _stacked(top, bottom):
-    """A beacon's bands: `top` just above `bottom`, overlapping columns, similar widths."""
-    if top.cv >= bottom.cv:
-        return False
-    gap = bottom.v0 - top.v1
-    if gap < -2 or gap > 2 + 0.25 * max(top.height, bottom.height):
+def _above(top, bottom):
+    """`top` above `bottom` with overlapping columns: a candidate beacon's two bands."""
+    if top.cv >= bottom.cv or bottom.v0 - top.v1 < -2:
         return False
     overlap = min(top.u1, bottom.u1) - max(top.u0, bottom.u0)
-    if overlap < 0.5 * min(top.width, bottom.width):
-        return False
-    return 0.4 <= top.width / max(bottom.width, 1) <= 2.5
+    return overlap >= 0.5 * min(top.width, bottom.width)
 
+
+def _log_margin(ratio, limit):
+    """How far inside a factor limit a ratio >= 1 is: 1 at 1, 0 at the limit."""
+    return 1.0 - math.log(max(ratio, 1.0)) / math.log(limit) if limit > 1 else 1.0
 
 
 def frame_record(t, frame, pan, tilt):

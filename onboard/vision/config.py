@@ -1,0 +1,43 @@
+"""What vision accepts as a landmark: the [vision] table of a robot config.
+
+Real frames hold things of the landmarks' colours that are not landmarks (a pink
+ball, a blue box, an orange cone). Each check below is one named threshold; a
+candidate that fails one is not reported and is counted under that name
+(`vision_rejected_<name>` in stats), and a detection's confidence falls with the
+smallest margin it passed by (`margin_confidence`).
+"""
+
+import math
+from dataclasses import dataclass
+
+from onboard.tomlconf import check_positive
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    band_width_ratio: float = 2.5  # a beacon's two bands: the wider at most this times the narrower
+    band_gap: float = 0.25  # and at most this share of a band's height apart (plus 2 px)
+    beacon_aspect: float = 2.0  # a beacon's height / width within this factor of the real one's (either way)
+    goal_aspect: float = 2.0  # a goal's width / height at most this times the real one's (foreshortening narrows it)
+    goal_min_width: float = 0.25  # a goal at least this share of its expected width (px) at its distance
+    goal_green_below: float = 0.3  # share of the pixels just under a goal's bottom edge that must be field green
+    green_rows: int = 4  # px under a goal's bottom edge looked at
+    green: str = "green"  # the field's colour class
+    horizon: float = math.radians(8.0)  # rad: the bottom edge's elevation against the one its size-distance predicts
+    min_range: float = 0.1  # m: raw distances outside are not landmarks
+    max_range: float = 12.0
+    margin_confidence: float = 0.5  # confidence x (1 - this x (1 - the smallest margin)), margins in 0..1
+
+    def validate(self):
+        check_positive(self, "band_width_ratio", "beacon_aspect", "goal_aspect", "goal_min_width", "horizon",
+                       "min_range", "max_range")
+        if self.band_width_ratio < 1 or self.beacon_aspect < 1 or self.goal_aspect < 1:
+            raise ValueError("band_width_ratio, beacon_aspect and goal_aspect are factors >= 1")
+        if not 0 <= self.goal_green_below <= 1 or not 0 <= self.margin_confidence <= 1 or self.band_gap < 0:
+            raise ValueError("goal_green_below and margin_confidence must be in 0..1, band_gap >= 0")
+        if self.green_rows < 1 or self.max_range <= self.min_range:
+            raise ValueError("green_rows must be >= 1 and max_range > min_range")
+
+
+REASONS = ("band_widths", "band_gap", "beacon_aspect", "goal_aspect", "goal_narrow", "goal_not_on_green",
+           "goal_bottom_unseen", "goal_cut_at_side", "horizon", "range")  # the names rejections are counted by
