@@ -157,7 +157,7 @@ def test_colour_table_file(tmp_path):
     np.testing.assert_array_equal(again.segment(frame), table.segment(frame))
     assert len(p.read_bytes()) < 4096  # compact
     (tmp_path / "bad.msgpack").write_bytes(msgpack.packb([1, 2, 3]))
-    with pytest.raises(ConfigError, match="not a colour table \(version 1: thresholds, 2: a lookup table\)"):
+    with pytest.raises(ConfigError, match=r"not a colour table \(version 1: thresholds, 2: a lookup table\)"):
         load_colour_table(tmp_path / "bad.msgpack")
     with pytest.raises(ConfigError, match="cannot read"):
         load_colour_table(tmp_path / "none.msgpack")
@@ -254,3 +254,43 @@ def test_calib_colors_bad_input(tmp_path, capsys):
                  "--out", str(tmp_path / "t.msgpack")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(line.startswith("legged-mcl calib: error: ") for line in err)
+
+
+def test_cut_and_partly_hidden_landmarks_are_handled_as_documented(field):
+    """A goal cut at the image's side is not reported (its centre is out of view) and counted;
+    a beacon whose top is cut by the image border is reported by bearing alone, at half
+    confidence; a goal in full view is reported with its distance."""
+    renderer, vision = Renderer(field, CAM), Vision(field, sim_colour_table(), CAM)
+    goal = field.landmarks[field.index["goal-yellow"]]
+    pose = (goal.x - 1.2, 0.0, 0.0)
+    rng = np.random.default_rng(5)
+    seen = {}
+    for pan in np.linspace(0.0, 0.75, 16):
+        obs = {o["landmark"]: o for o in vision.observe(renderer.frame(pose, pan, 0.0, rng), pan, 0.0)}
+        seen[round(float(pan), 3)] = obs.get("goal-yellow")
+    assert seen[0.0] is not None and seen[0.0]["distance"] == pytest.approx(1.2, rel=0.15)
+    assert vision.rejected["goal_cut_at_side"] > 0  # panned away: cut at the side, then not reported
+    assert any(v is None for v in seen.values())
+    beacon = field.landmarks[field.index["beacon-pink-yellow"]]
+    near = (beacon.x - 0.5, beacon.y, 0.0)  # 50 cm away, head tilted down: the beacon's top above the image
+    for tilt in (0.2, -0.2):  # and tilted up: its bottom under the image
+        cut = [o for o in vision.observe(renderer.frame(near, 0.0, tilt, rng), 0.0, tilt) if o["landmark"] == beacon.id]
+        assert cut and cut[0]["distance"] is None and cut[0]["confidence"] <= 0.5
+    whole = [o for o in vision.observe(renderer.frame(near, 0.0, 0.0, rng), 0.0, 0.0) if o["landmark"] == beacon.id]
+    assert whole and whole[0]["distance"] == pytest.approx(0.5, rel=0.1)
+
+
+def test_the_look_alike_checks_count_their_rejections_in_the_runtime_stats(field):
+    from onboard.runtime.driver import Driver
+    from onboard.vision.detector import CameraReader, frame_record
+    from onboard.landmarks.config import FilterConfig
+    from onboard.landmarks.localizer import Localizer
+
+    vision = Vision(field, sim_colour_table(), CAM)
+    driver = Driver(Localizer(field, FilterConfig()), field=field, camera=CameraReader(field, vision))
+    blue = np.zeros((160, 208, 3), np.uint8)
+    blue[...] = (90, 128, 128)  # grey...
+    blue[40:80, 20:180] = (60, 200, 100)  # a long flat patch of some colour
+    driver.feed(frame_record(0.1, blue, 0.0, 0.0))
+    counters = driver.counters()
+    assert all(f"vision_rejected_{k}" in counters for k in vision.rejected)

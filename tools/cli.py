@@ -24,6 +24,7 @@ COMMANDS = {  # name: (module, one-line help); a command's module is imported on
     "soak": ("tools.commands.soak", "run the runtime under injected faults and report what it survived"),
     "keys": ("tools.commands.keys_cmd", "make a CURVE key pair for the control channel"),
     "control": ("tools.commands.control_cmd", "send a command over the robot's authenticated control channel"),
+    "vision": ("tools.commands.vision_cmd", "vision on camera frames from files (PNG, PPM, raw YCbCr): detections and rejections"),
     "deploy": ("tools.commands.deploy_cmd", "deploy on a robot: bundle (here), install and check (there)"),
 }
 

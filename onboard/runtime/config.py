@@ -17,6 +17,7 @@ from onboard.runtime.leg_odometry import LegGeometry
 from onboard.runtime.safety import SafetyConfig
 from onboard.tomlconf import check_positive, from_table, read_toml
 from onboard.vision.camera import CameraModel
+from onboard.vision.config import VisionConfig
 
 
 TASKS = ("scan", "figure-8", "points", "patrol")  # what the runtime's behaviour does (onboard.behaviour.behaviour.make_task)
@@ -92,13 +93,14 @@ class RuntimeConfig:
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """One robot's TOML file: [filter], [runtime], [behaviour], [legs], [camera], [scan] and [safety] tables."""
+    """One robot's TOML file: [filter], [runtime], [behaviour], [legs], [camera], [vision], [scan] and [safety] tables."""
 
     filter: FilterConfig = field(default_factory=FilterConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     behaviour: BehaviourConfig = field(default_factory=BehaviourConfig)
     legs: LegGeometry = field(default_factory=LegGeometry)
     camera: CameraModel = field(default_factory=CameraModel)
+    vision: VisionConfig = field(default_factory=VisionConfig)  # what vision accepts as a landmark
     scan: ScanFilterConfig = field(default_factory=ScanFilterConfig)  # laser localization in a map
     safety: SafetyConfig = field(default_factory=SafetyConfig)  # fallen / picked-up states (onboard/runtime/safety.py)
 

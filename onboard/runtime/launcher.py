@@ -210,6 +210,8 @@ def _runtime(launch, s, rt, backend, opened):
             raise LeggedMclError(f"task '{rt.task}' needs a field; in a map the tasks are {', '.join(MAP_TASKS)}")
     warnings += list(s.notes)  # what the settings chose for the user (also in the log's header)
     driver = build_driver(s)
+    if driver.camera is not None and driver.camera._vision is not None:
+        warnings += driver.camera._vision.warnings  # a colour table that cannot see some landmarks
     settings = settings_header(s)
     static = static_settings(settings)
     rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": backend.header.get("source", "robot"),

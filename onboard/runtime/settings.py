@@ -215,8 +215,9 @@ def build_driver(s: RunSettings):
         from onboard.vision.colour_table import colour_table_from_bytes
         from onboard.vision.detector import CameraReader, Vision, default_vision
 
-        vision = Vision(s.field, colour_table_from_bytes(s.colour_table, "colour_table"), s.robot.camera) \
-            if s.colour_table is not None else default_vision(s.field, None, s.robot.camera)
+        vision = Vision(s.field, colour_table_from_bytes(s.colour_table, "colour_table"), s.robot.camera,
+                        s.robot.vision) if s.colour_table is not None else \
+            default_vision(s.field, None, s.robot.camera, s.robot.vision)
         camera = CameraReader(s.field, vision)
     legs = LegOdometry(s.robot.legs) if s.robot.runtime.odometry == "legs" else None
     safety = SafetyMonitor(s.robot.safety) if s.robot.safety.enabled else None

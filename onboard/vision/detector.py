@@ -64,6 +64,14 @@ class Vision:
                 self.goals[idx[0]] = lm
         self.wanted = sorted({c for pair in self.beacons for c in pair} | set(self.goals))
         self.green = table.index(cfg.green) if cfg.green in table.classes else None
+        self.warnings = []  # what makes some landmarks unseeable with this table (one line each)
+        if self.goals and self.green is None and cfg.goal_green_below > 0:
+            self.warnings.append(f"the colour table has no '{cfg.green}' class ([vision] green): no goal can be "
+                                 "checked standing on the field, so none is reported")
+        missing = sorted({c for lm in field.landmarks for c in lm.colors if c not in table.classes})
+        if missing:
+            self.warnings.append(f"the colour table has no class {', '.join(missing)}: landmarks of those colours "
+                                 "are never seen")
 
     def check_frame(self, frame):
         c = self.cam
@@ -134,7 +142,9 @@ class Vision:
         if b.v1 >= cam.height:
             return None, "goal_bottom_unseen"  # where it meets the ground is not in view: cannot be checked
         margins = []
-        if self.green is not None:  # a goal stands on the field: green just under its bottom edge
+        if c.goal_green_below > 0:  # a goal stands on the field: green just under its bottom edge
+            if self.green is None:  # a table without the field's colour: no goal can be checked
+                return None, "goal_not_on_green"
             mid0, mid1 = b.u0 + b.width // 4, b.u1 - b.width // 4
             below = self.table.segment(frame[b.v1:b.v1 + c.green_rows, mid0:max(mid1, mid0 + 1)])
             share = float(np.mean(below == self.green)) if below.size else 0.0
@@ -268,11 +278,11 @@ def frame_from_record(rec):
 SIM_COLOUR_TABLE = shipped_path("configs", "colours-sim.msgpack")
 
 
-def default_vision(field, table_path=None, cam=CameraModel()):
+def default_vision(field, table_path=None, cam=CameraModel(), cfg=VisionConfig()):
     """Vision with a colour table file (default: the simulator's, shipped in onboard/data/configs/)."""
     from onboard.vision.colour_table import load_colour_table
 
-    return Vision(field, load_colour_table(table_path or SIM_COLOUR_TABLE), cam)
+    return Vision(field, load_colour_table(table_path or SIM_COLOUR_TABLE), cam, cfg)
 
 
 def observe_frame_record(vision, rec):

@@ -48,6 +48,9 @@ def add_arguments(p):
                                                       "10000 particles x 60 beams, and its scaling")
     p.add_argument("--vision", action="store_true", help="vision on one 208x160 frame (fixed rendered input); "
                                                          "with --cycles N exactly N frames, with --instructions counted")
+    p.add_argument("--frames", nargs="+", metavar="FRAME", help="--vision on these frames (PNG/PPM YCbCr, raw .yuv) "
+                                                                 "instead of rendered ones")
+    p.add_argument("--table", metavar="TABLE", help="--vision with this colour table (a file or a rUNSWift .cal)")
     p.add_argument("--kld", action="store_true", help="the legged filter with KLD-sampling off and on: particles, "
                                                      "error and time per frame on 120 s figure-8 runs")
     add_filter_options(p, seed_help="seed of the filter")
@@ -276,18 +279,39 @@ def vision_bias(field, vision, frames):
     return out
 
 
+def file_input(paths, table=None):
+    """(field, vision, [(frame, 0, None)]) of frames from files (tools.frames), with a colour table
+    (a file or a rUNSWift .cal) or the simulator's."""
+    from onboard.vision.detector import SIM_COLOUR_TABLE, Vision
+    from tools.commands.vision_cmd import load_table
+    from tools.frames import read_frame
+
+    field = load_field()
+    return field, Vision(field, load_table(table or SIM_COLOUR_TABLE)), [(read_frame(p), 0.0, None) for p in paths]
+
+
 def bench_vision(args):
+    given = (["--frames", *args.frames] if args.frames else []) + (["--table", args.table] if args.table else [])
     if args.instructions:
         def cmd(cycles):
-            return [sys.executable, "-m", "tools.cli", "bench", "--vision", "--cycles", str(cycles)]
+            return [sys.executable, "-m", "tools.cli", "bench", "--vision", "--cycles", str(cycles), *given]
 
         per_frame = _differenced(cmd, 150)
-        print(f"{per_frame / 1e6:.2f} M instructions per 208x160 frame (budget {VISION_BUDGET / 1e6:.1f} M)")
+        print(f"{per_frame / 1e6:.2f} M instructions per 208x160 frame (budget {VISION_BUDGET / 1e6:.1f} M; "
+              f"{'frames from files' if args.frames else 'rendered frames'}, "
+              f"{'table ' + args.table if args.table else 'the simulator table'})")
         return 0
     n = args.cycles if args.cycles is not None else args.repeat
     if n < 0:
         raise LeggedMclError(f"--cycles must be >= 0, got {n}")
-    field, vision, frames = vision_input()
+    if args.frames:
+        field, vision, frames = file_input(args.frames, args.table)
+    else:
+        field, vision, frames = vision_input()
+        if args.table:
+            from tools.commands.vision_cmd import load_table
+
+            vision = type(vision)(field, load_table(args.table))
     times = np.empty(n)
     detections = 0
     for k in range(n):
@@ -297,9 +321,11 @@ def bench_vision(args):
         times[k] = time.perf_counter() - t0
     if args.cycles is None:
         t = times * 1e3
-        print(f"vision on a 208x160 frame ({len(frames)} rendered frames cycled over, {n} timed; "
-              f"{detections / max(n, 1):.2f} detections per frame)")
+        print(f"vision on a 208x160 frame ({len(frames)} {'frames from files' if args.frames else 'rendered frames'} "
+              f"cycled over, {n} timed; {detections / max(n, 1):.2f} detections per frame)")
         print(f"median {np.median(t):.3f} ms, p99 {np.percentile(t, 99):.3f} ms, max {t.max():.3f} ms")
+        if args.frames:
+            return 0
         bias = vision_bias(*vision_input(BIAS_FRAMES, seed=INPUT_SEED + 1))
         print(f"raw distance (uncorrected) against truth, {BIAS_FRAMES} other rendered frames: median relative error")
         for (kind, band), (err, count) in bias.items():

@@ -69,7 +69,14 @@ def add_arguments(p):
     q.add_argument("--from-sim", type=int, metavar="N", help="render N labelled frames with the simulator instead")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--holdout", type=float, default=0.3, help="share of the frames kept for the confusion report")
-    q.add_argument("--margin", type=int, default=8, help="grey levels added around each class's range")
+    q.add_argument("--margin", type=int, default=8, help="thresholds: grey levels added around each class's range")
+    q.add_argument("--kind", choices=("lookup", "thresholds"), default="lookup",
+                   help="a full 3-D lookup table (default) or one threshold box per class")
+    q.add_argument("--bits", type=int, choices=(6, 7), default=7, help="lookup: bits per channel (7: 128^3, 2 MB)")
+    q.add_argument("--pixels", metavar="PIXELS.csv", help="labelled pixels instead of frames: CSV y,cb,cr,class")
+    q.add_argument("--import-runswift", metavar="FILE.cal", help="import a rUNSWift .cal table instead of learning")
+    q.add_argument("--map", metavar="THEIRS=OURS,...", help="with --import-runswift: which of its classes, named how "
+                                                            "(default: all, field-green as green)")
     q.add_argument("--out", metavar="TABLE.msgpack", required=True)
     q.set_defaults(step=colors)
 
@@ -408,15 +415,90 @@ def _labelled_npz(path):
     return frame, labels, names
 
 
+def _save_table(table, path):
+    with atomic_output(path, "wb", force=True) as f:
+        f.write(table.to_bytes())
+
+
+def _colors_from_pixels_or_cal(args):
+    """`calib colors --import-runswift FILE.cal` or `--pixels PIXELS.csv`."""
+    from calib.colours import (RUNSWIFT_BYTES, ColourSamplesError, import_runswift, learn_lookup,
+                               parse_runswift_map)
+    from onboard.safe_files import read_regular
+
+    try:
+        if args.import_runswift:
+            try:
+                raw = read_regular(args.import_runswift, RUNSWIFT_BYTES + 1)
+            except OSError as e:
+                raise LeggedMclError(f"{args.import_runswift}: cannot read: {e.strerror or e}") from None
+            table = import_runswift(raw, parse_runswift_map(args.map) if args.map else None, where=args.import_runswift)
+            source = f"imported {args.import_runswift}"
+        else:
+            if args.map:
+                raise LeggedMclError("--map is for --import-runswift")
+            pixels, labels, names = read_labelled_pixels(args.pixels)
+            table = learn_lookup(pixels, labels, names, bits=args.bits)
+            source = f"learned from {len(labels)} pixels of {args.pixels}"
+    except ColourSamplesError as e:
+        raise LeggedMclError(str(e)) from None
+    _save_table(table, args.out)
+    counts = np.bincount(table.lut.reshape(-1), minlength=len(table.classes))
+    print(f"wrote {args.out}: a {1 << table.bits}^3 lookup table ({table.lut.size / 2**20:.1f} MB in memory), "
+          f"{source}; cells per class: " + ", ".join(f"{n} {c}" for n, c in zip(table.classes, counts)))
+    return 0
+
+
+def read_labelled_pixels(path):
+    """(pixels (N, 3) YCbCr, labels (N,), names) of a CSV with columns y, cb, cr, class (a name)."""
+    import csv
+    import io
+
+    from onboard.safe_files import read_regular
+
+    try:
+        text = read_regular(path, 512 * 1024 * 1024, text=True)
+    except UnicodeDecodeError:
+        raise LeggedMclError(f"{path}: not a labelled-pixel CSV (binary)") from None
+    except OSError as e:
+        raise LeggedMclError(f"{path}: cannot read: {e.strerror or e}") from None
+    rows = csv.reader(io.StringIO(text))
+    header = [h.strip().lower() for h in next(rows, [])]
+    if header[:4] != ["y", "cb", "cr", "class"]:
+        raise LeggedMclError(f"{path}: first row must be the header y,cb,cr,class")
+    pixels, labels, names = [], [], []
+    for n, row in enumerate(rows, start=2):
+        if not row:
+            continue
+        try:
+            values = [int(v) for v in row[:3]]
+            if len(row) < 4 or not all(0 <= v <= 255 for v in values) or not row[3].strip():
+                raise ValueError
+        except ValueError:
+            raise LeggedMclError(f"{path}: row {n}: expected y,cb,cr (0..255) and a class name") from None
+        name = row[3].strip()
+        if name not in names:
+            names.append(name)
+        pixels.append(values)
+        labels.append(names.index(name))
+    if not labels:
+        raise LeggedMclError(f"{path}: no pixels")
+    return np.array(pixels, np.uint8), np.array(labels), names
+
+
 def colors(args):
     import math
 
     import numpy as np
 
-    from calib.colours import ColourSamplesError, confusion, learn_table
+    from calib.colours import ColourSamplesError, confusion, frame_pixels, learn_lookup, learn_table
 
-    if (args.from_sim is None) == (not args.samples):
-        raise LeggedMclError("give labelled .npz frames or --from-sim N (one of the two)")
+    sources = sum(x is not None and x != [] for x in (args.from_sim, args.samples or None, args.pixels,
+                                                          args.import_runswift))
+    if sources != 1:
+        raise LeggedMclError("give one of: labelled .npz frames, --from-sim N, --pixels CSV, --import-runswift FILE")
+    if args.import_runswift or args.pixels:
+        return _colors_from_pixels_or_cal(args)
     if not 0 < args.holdout < 1:
         raise LeggedMclError(f"--holdout must be in (0, 1), got {args.holdout}")
     if args.from_sim is not None:
@@ -440,13 +522,13 @@ def colors(args):
     if not train:
         raise LeggedMclError("no frames left to train on (fewer frames than the holdout needs)")
     try:
-        table = learn_table(train, names, margin=args.margin)
+        if args.kind == "thresholds":
+            table = learn_table(train, names, margin=args.margin)
+        else:
+            table = learn_lookup(*frame_pixels(train, names), names, bits=args.bits)
     except ColourSamplesError as e:
         raise LeggedMclError(str(e)) from None
-    try:
-        table.save(args.out)
-    except OSError as e:
-        raise LeggedMclError(f"{args.out}: cannot write: {e.strerror}") from None
+    _save_table(table, args.out)
     print(f"wrote {args.out}: classes {', '.join(table.classes[1:])} from {len(train)} frames; "
           f"confusion on {len(test)} held-out frames (interior pixels):")
     for true, row in confusion(table, test, names).items():
