@@ -17,6 +17,9 @@ from onboard.tomlconf import check_positive
 class VisionConfig:
     band_width_ratio: float = 2.5  # a beacon's two bands: the wider at most this times the narrower
     band_gap: float = 0.25  # and at most this share of a band's height apart (plus 2 px)
+    band_height_ratio: float = 2.0  # the taller band at most this times the shorter (they are equal on the beacon)
+    band_fill: float = 0.5  # each band's blob fills at least this share of its bounding box
+    band_offset: float = 0.3  # the bands' centre columns at most this share of their width apart (plus 1 px)
     beacon_aspect: float = 2.0  # a beacon's height / width within this factor of the real one's (either way)
     goal_aspect: float = 2.0  # a goal's width / height at most this times the real one's (foreshortening narrows it)
     goal_min_width: float = 0.25  # a goal at least this share of its expected width (px) at its distance
@@ -27,17 +30,18 @@ class VisionConfig:
     min_range: float = 0.1  # m: raw distances outside are not landmarks
     max_range: float = 12.0
     margin_confidence: float = 0.5  # confidence x (1 - this x (1 - the smallest margin)), margins in 0..1
+    refine_blobs: int = 6  # up to this many coarse blobs are refined one by one; more: one full-resolution pass
 
     def validate(self):
-        check_positive(self, "band_width_ratio", "beacon_aspect", "goal_aspect", "goal_min_width", "horizon",
+        check_positive(self, "band_width_ratio", "band_height_ratio", "band_fill", "band_offset", "beacon_aspect", "goal_aspect", "goal_min_width", "horizon",
                        "min_range", "max_range")
         if self.band_width_ratio < 1 or self.beacon_aspect < 1 or self.goal_aspect < 1:
             raise ValueError("band_width_ratio, beacon_aspect and goal_aspect are factors >= 1")
         if not 0 <= self.goal_green_below <= 1 or not 0 <= self.margin_confidence <= 1 or self.band_gap < 0:
             raise ValueError("goal_green_below and margin_confidence must be in 0..1, band_gap >= 0")
-        if self.green_rows < 1 or self.max_range <= self.min_range:
-            raise ValueError("green_rows must be >= 1 and max_range > min_range")
+        if self.green_rows < 1 or self.max_range <= self.min_range or self.refine_blobs < 0:
+            raise ValueError("green_rows must be >= 1, refine_blobs >= 0 and max_range > min_range")
 
 
-REASONS = ("band_widths", "band_gap", "beacon_aspect", "goal_aspect", "goal_narrow", "goal_not_on_green",
+REASONS = ("band_widths", "band_heights", "band_fill", "band_offset", "band_gap", "beacon_aspect", "goal_aspect", "goal_narrow", "goal_not_on_green",
            "goal_bottom_unseen", "goal_cut_at_side", "horizon", "range")  # the names rejections are counted by

@@ -132,7 +132,20 @@ class Vision:
         ratio = max(top.width, bottom.width) / max(min(top.width, bottom.width), 1)
         if ratio > c.band_width_ratio:
             return "band_widths", ()
-        return None, (_log_margin(ratio, c.band_width_ratio), 1.0 - max(gap, 0) / allowed)
+        offset = abs(top.cu - bottom.cu)
+        allowed_offset = 1.0 + c.band_offset * 0.5 * (top.width + bottom.width)
+        if offset > allowed_offset:  # one above the other on one axis
+            return "band_offset", ()
+        cut = top.v0 <= 0 or bottom.v1 >= self.cam.height  # a band cut by the border is shorter than it is
+        heights = max(top.height, bottom.height) / max(min(top.height, bottom.height), 1)
+        if heights > c.band_height_ratio and not cut:  # the two bands are the same height on the real beacon
+            return "band_heights", ()
+        fill = min(top.pixels / max(top.width * top.height, 1), bottom.pixels / max(bottom.width * bottom.height, 1))
+        if fill < c.band_fill:  # a band seen is a solid rectangle, a speckle is not
+            return "band_fill", ()
+        return None, (_log_margin(ratio, c.band_width_ratio),
+                      _log_margin(heights, c.band_height_ratio) if not cut else 1.0, 1.0 - offset / allowed_offset,
+                      1.0 - max(gap, 0) / allowed, (fill - c.band_fill) / max(1.0 - c.band_fill, 1e-9))
 
     def _goal(self, frame, lm, b, roi, offset, pan, tilt):
         """A goal from its blob: (detection, None) or (None, the check it failed)."""
@@ -223,8 +236,13 @@ class Vision:
         """Blobs of the landmark colours, coarse to fine: segment every other row and
         column (a quarter of the pixels), then each coarse blob's neighbourhood at
         full resolution, so only landmarks cost full-resolution work. Returns
-        (blob in full-frame px, the class image of its region, the region's (u, v) offset)."""
+        (blob in full-frame px, the class image of its region, the region's (u, v) offset).
+        With more than `refine_blobs` coarse blobs (a real frame's clutter) the whole frame
+        is segmented at full resolution once instead."""
         coarse = blobs(self.table.segment(frame[::2, ::2]), self.wanted, min_pixels=2)
+        if len(coarse) > self.cfg.refine_blobs:  # a cluttered frame: one full-resolution pass costs less
+            classes = self.table.segment(frame)
+            return [(b, classes, (0, 0)) for b in blobs(classes, self.wanted)]
         h, w = frame.shape[:2]
         out = []
         for c in coarse:
