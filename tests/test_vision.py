@@ -294,3 +294,26 @@ def test_the_look_alike_checks_count_their_rejections_in_the_runtime_stats(field
     driver.feed(frame_record(0.1, blue, 0.0, 0.0))
     counters = driver.counters()
     assert all(f"vision_rejected_{k}" in counters for k in vision.rejected)
+
+
+def test_calib_colors_learns_from_png_frames_and_their_label_images(field, tmp_path, capsys):
+    from PIL import Image
+
+    from hal.sim.render import LABELS
+    from tools.cli import main
+
+    renderer, rng = Renderer(field, CAM), np.random.default_rng(8)
+    paths = []
+    for k in range(8):
+        pose = (rng.uniform(-2.0, 2.0), rng.uniform(-1.3, 1.3), rng.uniform(-math.pi, math.pi))
+        frame, labels = renderer.frame_and_labels(pose, float(rng.uniform(-1.3, 1.3)), 0.0, rng)
+        Image.fromarray(frame).save(tmp_path / f"f{k}.png")  # Y, Cb, Cr in the R, G, B channels, as Tekkotsu's
+        Image.fromarray(labels.astype(np.uint8)).save(tmp_path / f"f{k}.labels.png")
+        paths.append(str(tmp_path / f"f{k}.png"))
+    out = tmp_path / "table.msgpack"
+    assert main(["calib", "colors", *paths, "--names", ",".join(LABELS), "--out", str(out)]) == 0
+    assert "right" in capsys.readouterr().out  # the confusion on held-out frames
+    table = load_colour_table(out)
+    assert {"pink", "yellow", "blue", "green"} <= set(table.classes)
+    assert main(["calib", "colors", paths[0], "--out", str(out)]) == 2
+    assert "need --names" in capsys.readouterr().err

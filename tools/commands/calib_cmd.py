@@ -2,6 +2,7 @@
 least-squares polynomial fit written as a calibration file."""
 
 import datetime
+import os
 import math
 import time
 
@@ -63,9 +64,13 @@ def add_arguments(p):
     q.add_argument("--name", default="unknown", help="robot id recorded in the file")
     q.set_defaults(step=odometry)
     q = sub.add_parser("colors", help="learn a colour table from labelled frames; confusion on held-out ones")
-    q.add_argument("samples", nargs="*", metavar="LABELLED.npz",
+    q.add_argument("samples", nargs="*", metavar="LABELLED",
                    help="frames with labels: .npz with 'frame' (HxWx3 uint8 YCbCr), 'labels' (HxW indices), "
-                        "'names' (the label names)")
+                        "'names' (the label names); or a PNG/PPM frame (--pixels ycbcr|rgb) beside its label "
+                        "image FRAME.labels.png (8-bit indices into --names)")
+    q.add_argument("--names", metavar="A,B,...", help="the label names of .labels.png images, by index")
+    q.add_argument("--frame-pixels", choices=("ycbcr", "rgb"), default="ycbcr",
+                   help="what a PNG frame's channels hold (default ycbcr, as Tekkotsu stores them)")
     q.add_argument("--from-sim", type=int, metavar="N", help="render N labelled frames with the simulator instead")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--holdout", type=float, default=0.3, help="share of the frames kept for the confusion report")
@@ -402,6 +407,32 @@ def collect(args):
     return 0
 
 
+def _labelled(path, args):
+    """(frame, labels, names) of a labelled .npz, or of a PNG/PPM frame and its FRAME.labels.png."""
+    if str(path).endswith(".npz"):
+        return _labelled_npz(path)
+    from tools.frames import read_frame
+
+    if not args.names:
+        raise LeggedMclError(f"{path}: a PNG/PPM frame's labels need --names (the label names by index)")
+    names = [n.strip() for n in args.names.split(",")]
+    frame = read_frame(path, args.frame_pixels)
+    label_path = f"{os.path.splitext(path)[0]}.labels.png"
+    try:
+        from PIL import Image
+
+        with Image.open(label_path) as im:
+            labels = np.asarray(im if im.mode in ("L", "P") else im.convert("L"))
+    except (OSError, ValueError) as e:
+        raise LeggedMclError(f"{label_path}: cannot read the label image of {path}: {e}") from None
+    if labels.shape != frame.shape[:2]:
+        raise LeggedMclError(f"{label_path}: {labels.shape[1]}x{labels.shape[0]}, its frame is "
+                             f"{frame.shape[1]}x{frame.shape[0]}")
+    if labels.max(initial=0) >= len(names):
+        raise LeggedMclError(f"{label_path}: label {int(labels.max())}, but --names lists {len(names)}")
+    return frame, labels.astype(np.int64), names
+
+
 def _labelled_npz(path):
     import numpy as np
 
@@ -512,7 +543,7 @@ def colors(args):
             pose = (rng.uniform(-2.0, 2.0), rng.uniform(-1.3, 1.3), rng.uniform(-math.pi, math.pi))
             samples.append(renderer.frame_and_labels(pose, float(rng.uniform(-1.3, 1.3)), 0.0, rng))
     else:
-        loaded = [_labelled_npz(p) for p in args.samples]
+        loaded = [_labelled(p, args) for p in args.samples]
         names = loaded[0][2]
         if any(n != names for _, _, n in loaded):
             raise LeggedMclError("all labelled frames must use the same label names")
