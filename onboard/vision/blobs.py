@@ -47,7 +47,9 @@ def runs(classes, wanted):
     start_row, start = rows[~last], cols[~last]  # every boundary but a row's end starts a run ...
     end = cols[1:][~last[:-1]]  # ... which ends at the next boundary of its row
     cls = classes[start_row, start]
-    keep = np.isin(cls, np.asarray(wanted, classes.dtype))
+    wanted_mask = np.zeros(256, bool)  # a lookup, cheaper than np.isin on every call
+    wanted_mask[np.asarray(wanted, np.intp)] = True
+    keep = wanted_mask[cls]
     cls, start_row, start, end = cls[keep].astype(int), start_row[keep], start[keep], end[keep]
     order = np.lexsort((start, start_row, cls))
     return cls[order], start_row[order], start[order], end[order]
