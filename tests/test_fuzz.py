@@ -225,3 +225,101 @@ def test_control_requests_are_answered_or_refused(request):
         assert reply["ok"] is True
     except REFUSED:  # what the server answers {"ok": false} to
         pass
+
+
+LUT_TABLE = None
+
+
+def _lookup_table_bytes():
+    global LUT_TABLE
+    if LUT_TABLE is None:
+        import numpy as np
+
+        from onboard.vision.colour_table import LookupTable
+
+        lut = np.random.default_rng(3).integers(0, 4, (64, 64, 64), dtype=np.uint8)
+        LUT_TABLE = LookupTable(["pink", "yellow", "green"], lut, bits=6).to_bytes()
+    return LUT_TABLE
+
+
+@FUZZ
+@given(EDITS)
+def test_mutated_lookup_tables_are_config_errors(edits):
+    """A lookup table's file (msgpack around zlib) mutated: a table, or one line naming it."""
+    from onboard.vision.colour_table import colour_table_from_bytes
+
+    try:
+        table = colour_table_from_bytes(_mutate(_lookup_table_bytes(), edits), "t.msgpack")
+    except ConfigError:
+        return
+    assert table.segment(__import__("numpy").zeros((2, 2, 3), "uint8")).shape == (2, 2)
+
+
+@FUZZ
+@given(st.dictionaries(st.sampled_from(["coefficients", "valid_range", "beacon", "goal", "x"]),
+                       st.one_of(st.floats(allow_nan=True), st.lists(st.floats(-10, 10), max_size=5),
+                                 st.dictionaries(st.sampled_from(["coefficients", "valid_range"]),
+                                                 st.lists(st.floats(-10, 10), max_size=5)), st.text(max_size=3)),
+                       max_size=4))
+def test_random_per_kind_calibration_tables_are_config_errors(table):
+    from onboard.landmarks.distance_correction import calibration_from_dict
+
+    try:
+        cal = calibration_from_dict({"calibration": table}, "cal.toml")
+    except ConfigError:
+        return
+    import numpy as np
+
+    y, _ = cal.correct(np.linspace(0.3, 6, 20), np.array(["beacon", "goal"] * 10))
+    assert np.isfinite(y).all()
+
+
+@FUZZ
+@given(st.dictionaries(st.sampled_from(["forward_scale", "sideways_scale", "turn_scale", "turn_per_metre", "lag"]),
+                       st.one_of(st.floats(allow_nan=True), st.integers(-5, 5), st.text(max_size=3), st.booleans()),
+                       max_size=5))
+def test_random_odometry_tables_are_config_errors(table):
+    import math
+
+    from onboard.runtime.odometry_calibration import odometry_from_dict
+
+    try:
+        cal = odometry_from_dict(table, "odom.toml")
+    except ConfigError:
+        return
+    assert all(math.isfinite(v) for v in cal.apply(0.01, -0.02, 0.03))
+
+
+@FUZZ
+@given(st.binary(max_size=300))
+def test_random_manifests_are_deploy_errors(data):
+    from onboard.deploy.manifest import MANIFEST, read_manifest
+    from onboard.errors import DeployError
+
+    folder = Path(tempfile.mkdtemp())
+    try:
+        (folder / MANIFEST).write_bytes(data)
+        with pytest.raises(DeployError):
+            read_manifest(folder)
+    finally:
+        shutil.rmtree(folder)
+
+
+@FUZZ
+@given(st.binary(max_size=400), st.sampled_from([".png", ".ppm", ".yuv"]))
+def test_random_frame_files_are_one_line_errors(data, suffix):
+    from onboard.errors import LeggedMclError
+    from tools.frames import read_frame
+
+    folder = Path(tempfile.mkdtemp())
+    try:
+        path = folder / f"frame{suffix}"
+        path.write_bytes(data)
+        try:
+            frame = read_frame(path)
+        except LeggedMclError as e:
+            assert "\n" not in str(e) and str(path) in str(e)
+            return
+        assert frame.dtype.name == "uint8" and frame.ndim == 3
+    finally:
+        shutil.rmtree(folder)
