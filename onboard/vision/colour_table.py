@@ -64,8 +64,10 @@ class ColourTable:
     def segment(self, frame):
         """(H, W, 3) uint8 YCbCr -> (H, W) uint8 class indices (0 unknown)."""
         y, cb, cr = self.luts
-        bits = y[frame[..., 0]] & cb[frame[..., 1]] & cr[frame[..., 2]]
-        return self._first[bits]
+        bits = np.take(y, frame[..., 0])  # np.take: half the cost of fancy indexing here
+        bits &= np.take(cb, frame[..., 1])
+        bits &= np.take(cr, frame[..., 2])
+        return np.take(self._first, bits)
 
     def to_bytes(self) -> bytes:
         return msgpack.packb({"version": TABLE_VERSION, "classes": self.classes[1:],
@@ -101,8 +103,10 @@ class LookupTable:
         """(H, W, 3) uint8 YCbCr -> (H, W) uint8 class indices (0 unknown)."""
         shift, b = 8 - self.bits, self.bits
         q = frame >> shift  # uint8 stays uint8: (H, W, 3)
-        idx = (q[..., 0].astype(np.intp) << (2 * b)) | (q[..., 1].astype(np.intp) << b) | q[..., 2]
-        return self._flat[idx]
+        idx = q[..., 0].astype(np.int32) << (2 * b)
+        idx |= q[..., 1].astype(np.int32) << b
+        idx |= q[..., 2]
+        return np.take(self._flat, idx)
 
     def to_bytes(self) -> bytes:
         return msgpack.packb({"version": LUT_VERSION, "classes": self.classes[1:], "bits": self.bits,

@@ -249,13 +249,30 @@ class Vision:
             u0, u1 = max(2 * c.u0 - 2, 0), min(2 * c.u1 + 2, w)
             v0, v1 = max(2 * c.v0 - 2, 0), min(2 * c.v1 + 2, h)
             roi = self.table.segment(frame[v0:v1, u0:u1])
-            fine = blobs(roi, [c.cls])
-            if fine:
-                b = fine[0]
-                out.append((Blob(b.cls, b.u0 + u0, b.u1 + u0, b.v0 + v0, b.v1 + v0, b.pixels, b.cu + u0, b.cv + v0),
-                            roi, (u0, v0)))
+            b = _region_blob(roi, c.cls, u0, v0)  # the region holds one blob: its statistics, no second labelling
+            if b is not None:
+                out.append((b, roi, (u0, v0)))
         out.sort(key=lambda t: -t[0].pixels)
         return out
+
+
+def _region_blob(roi, cls, u0, v0, min_pixels=4):
+    """The blob of class `cls` in a region drawn around one coarse blob (plus a 2 px
+    margin): its box, pixel count and centroid in frame px; None under `min_pixels`."""
+    mask = roi == cls
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    per_row = np.count_nonzero(mask, axis=1)
+    per_col = np.count_nonzero(mask, axis=0)
+    n = int(per_row.sum())
+    if n < min_pixels:
+        return None
+    cv = float(per_row @ (np.arange(mask.shape[0]) + 0.5)) / n
+    cu = float(per_col @ (np.arange(mask.shape[1]) + 0.5)) / n
+    return Blob(int(cls), int(cols[0]) + u0, int(cols[-1]) + 1 + u0, int(rows[0]) + v0, int(rows[-1]) + 1 + v0, n,
+                cu + u0, cv + v0)
 
 
 def _above(top, bottom):
