@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.vision.blobs import Blob, blobs
-from onboard.vision.camera import CameraModel, bearing_elevation, camera_position
+from onboard.vision.camera import CameraModel, camera_position, head_rotation
 from onboard.vision.config import REASONS, VisionConfig
 from onboard.errors import LeggedMclError
 from onboard.resources import shipped_path
@@ -64,6 +64,7 @@ class Vision:
                 self.goals[idx[0]] = lm
         self.wanted = sorted({c for pair in self.beacons for c in pair} | set(self.goals))
         self.green = table.index(cfg.green) if cfg.green in table.classes else None
+        self._head_key = self._head_value = None
         self.warnings = []  # what makes some landmarks unseeable with this table (one line each)
         if self.goals and self.green is None and cfg.goal_green_below > 0:
             self.warnings.append(f"the colour table has no '{cfg.green}' class ([vision] green): no goal can be "
@@ -121,6 +122,15 @@ class Vision:
                 self.rejected[reason] += 1
         self.stats.detections += len(out)
         return out
+
+    def _head(self, pan, tilt):
+        """(the camera-to-body rotation as nested tuples, the camera's position) for these head
+        angles, kept while they last: a frame's detections share them."""
+        if self._head_key != (pan, tilt):
+            self._head_key = (pan, tilt)
+            self._head_value = (tuple(map(tuple, head_rotation(pan, tilt))),
+                                tuple(float(c) for c in camera_position(self.cam, pan, tilt)))
+        return self._head_value
 
     def _bands(self, top, bottom):
         """A beacon's two bands: (the check they fail or None, their margins)."""
@@ -186,9 +196,9 @@ class Vision:
         cut_side = u0 <= 0 or u1 >= cam.width
         cut_top, cut_bottom = r0 <= 0, r1 >= cam.height
         uc = 0.5 * (u0 + u1)
-        b_cam, e = bearing_elevation(cam, np.array([uc, uc]), np.array([v0, v1]), pan, tilt)
-        e_top, e_bottom = float(e[0]), float(e[1])
-        cp = camera_position(cam, pan, tilt)
+        rotation, cp = self._head(pan, tilt)
+        (b_top, e_top), (_, e_bottom) = _bearing_elevation(cam, rotation, uc, v0), _bearing_elevation(cam, rotation, uc, v1)
+        b_cam = (b_top,)
         span = math.tan(e_top) - math.tan(e_bottom)
         margins = list(margins)
         surface = lm.width / 2 if lm.kind == "beacon" else 0.0  # a beacon is a cylinder; a goal's panel lies on its line
@@ -254,6 +264,15 @@ class Vision:
                 out.append((b, roi, (u0, v0)))
         out.sort(key=lambda t: -t[0].pixels)
         return out
+
+
+def _bearing_elevation(cam, rotation, u, v):
+    """onboard.vision.camera.bearing_elevation for one image point, in plain floats (a
+    detection needs two: numpy's per-call cost is most of theirs)."""
+    cx, cy = cam.centre
+    ray = (cam.focal, cx - u, cy - v)
+    x, y, z = (sum(r * c for r, c in zip(row, ray)) for row in rotation)
+    return math.atan2(y, x), math.atan2(z, math.hypot(x, y))
 
 
 def _region_blob(roi, cls, u0, v0, min_pixels=4):
