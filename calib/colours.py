@@ -161,6 +161,17 @@ def parse_runswift_map(text):
     return out
 
 
+def load_runswift(path, map_text=None):
+    """import_runswift of a `.cal` file, its classes renamed by a --map text ('THEIRS=OURS,...')."""
+    from onboard.safe_files import read_regular
+
+    try:
+        raw = read_regular(path, RUNSWIFT_BYTES + 1)
+    except OSError as e:
+        raise ColourSamplesError(f"{path}: cannot read: {e.strerror or e}") from None
+    return import_runswift(raw, parse_runswift_map(map_text) if map_text else None, where=str(path))
+
+
 def import_runswift(raw: bytes, mapping=None, where="rUNSWift table"):
     """A 128^3 LookupTable from a rUNSWift `.cal` file's bytes: indexed [Y/2][U/2][V/2]
     with U = Cr and V = Cb, one class byte each (the flag bit masked, 127 unclassified),

@@ -113,13 +113,11 @@ def fit_statistics(cal, measured, actual):
     return error_statistics(measured, actual), error_statistics(cal.correct(measured)[0], actual)
 
 
-def calibration_toml(cal, statistics: dict, provenance: dict) -> str:
-    """The calibration file: [calibration] (what the runtime reads: the shared polynomial
-    and one table per kind), [statistics] (per polynomial: samples kept, `before` /
-    `after` from fit_statistics) and [provenance]."""
-    from onboard.tomlconf import dumps
-
-    return dumps({"calibration": cal.to_dict(), "statistics": statistics, "provenance": provenance})
+def calibration_tables(cal, statistics: dict, provenance: dict) -> dict:
+    """The calibration file's distance part: [calibration] (what the runtime reads: the
+    shared polynomial and one table per kind), [statistics] (per polynomial: samples kept,
+    `before` / `after` from fit_statistics) and [provenance]."""
+    return {"calibration": cal.to_dict(), "statistics": statistics, "provenance": provenance}
 
 
 MIN_KIND_SAMPLES = 20  # a landmark kind with fewer samples takes the shared polynomial

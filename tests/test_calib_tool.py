@@ -190,7 +190,10 @@ def test_checks_power_against_a_drifting_bias(field):
     days = [_averaged_samples(field, seed=100 + i) for i in range(20)]
     flagged = {}
     for drift in (0.0, 0.03, 0.05, 0.10):
-        flagged[drift] = sum(not judge(cal, d[:, 0] * (1 - drift), d[:, 1], _kinds(field, len(d)), 5.0)[0] for d in days)
+        results = [judge(cal, d[:, 0] * (1 - drift), d[:, 1], _kinds(field, len(d)), 5.0) for d in days]
+        flagged[drift] = sum(not holds for holds, _, _ in results)
+        print(f"drift {100 * drift:g} %: flagged {flagged[drift]} of {len(days)}, worst band median error "
+              f"{np.median([w for _, _, w in results]):.1f} % (median over days)")  # docs/calibration.md's table
     assert flagged[0.0] <= 1  # an unchanged robot holds (a false alarm at most 1 day in 20)
     assert 2 <= flagged[0.03] <= 12  # 3 %, inside the 5 % tolerance with the fit's own residuals: sometimes
     assert flagged[0.05] >= 17 and flagged[0.10] == 20
@@ -222,6 +225,9 @@ def test_per_kind_polynomials_beat_a_shared_one_on_frames_through_vision(field):
                  if b[2] >= 20]
         return max(abs(b[3]) for b in bands)
 
+    for name, cal in (("per kind", per_kind), ("shared", shared)):
+        print(f"{name}: worst band median error beacon {100 * worst(cal, 'beacon'):.1f} %, "
+              f"goal {100 * worst(cal, 'goal'):.1f} %")  # docs/calibration.md
     assert worst(per_kind, "beacon") <= 0.03 and worst(per_kind, "goal") <= 0.03
     assert worst(shared, "goal") > 0.05 > worst(per_kind, "goal")  # measured: shared +9.2 %, per kind +2.1 %
 

@@ -205,7 +205,7 @@ def test_install_refuses_a_damaged_bundle(bundle, installed, tmp_path, damage, m
         (copy / "manifest.json").write_text((copy / "manifest.json").read_text()[:-50])
     before = (installed / "current").resolve()
     res = _install(copy, installed)
-    assert res.returncode == 2 and res.stdout == "" or "error" in res.stderr
+    assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("install: error: ") and re.search(message, lines[0]), res.stderr
     assert (installed / "current").resolve() == before  # the running release untouched

@@ -41,6 +41,8 @@ def test_the_fit_recovers_a_known_odometry_bias(tmp_path, name):
     fit, lag = fit_logs([series_of(LogReader(str(_log(tmp_path, name))))])
     forward, turn, coupling = BIASES[name][1]
     c = fit.calibration
+    print(f"{name}: true {forward} / {turn} / {coupling:+}; fitted {c.forward_scale:.4f} / {c.turn_scale:.4f} / "
+          f"{c.turn_per_metre:+.4f}, lag {lag:.2f} s")  # docs/calibration.md
     assert c.forward_scale == pytest.approx(forward, rel=0.01) and c.turn_scale == pytest.approx(turn, rel=0.01)
     assert abs(c.turn_per_metre - coupling) < 0.01
     assert c.sideways_scale == 1.0 and any("sideways" in n for n in fit.notes)  # the random walk hardly strafes
@@ -59,7 +61,8 @@ def test_localization_with_the_odometry_calibration_beats_without(tmp_path, caps
         assert main(["replay", str(run), *extra]) == 0
         line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("position error"))
         errors[name] = float(line.split("mean ")[1].split(" cm")[0])
-    assert errors["with"] < 0.85 * errors["without"], errors  # measured: 27.2 -> 19.6 cm mean
+    print(f"mean position error without {errors['without']} cm, with {errors['with']} cm")  # docs/calibration.md
+    assert errors["with"] < 0.85 * errors["without"], errors
 
 
 def test_collect_measures_it_on_the_robot_without_truth(tmp_path):
@@ -83,6 +86,8 @@ def test_collect_measures_it_on_the_robot_without_truth(tmp_path):
         return f"{math.degrees(wrap_angle(th - th0)):.0f}"  # a protractor reads degrees
 
     cal, stats = collect_odometry(backend, 1.0, 2, ask=ask, say=lambda line: None)
+    print(f"collect: forward {cal.forward_scale:.3f}, turn {cal.turn_scale:.3f}, "
+          f"turn_per_metre {cal.turn_per_metre:+.3f}")  # docs/calibration.md
     assert cal.forward_scale == pytest.approx(0.92, rel=0.02) and cal.turn_scale == pytest.approx(0.90, rel=0.02)
     assert abs(cal.turn_per_metre - 0.05) < 0.02 and cal.sideways_scale == 1.0
     assert stats["distance_reported"] == pytest.approx(1.0, abs=0.01)
@@ -135,3 +140,18 @@ def test_a_bad_odometry_table_is_refused_naming_the_file(tmp_path, table, messag
     with pytest.raises(ConfigError, match=message) as e:
         load_odometry_calibration(path)
     assert str(e.value).startswith(str(path))
+
+
+def test_a_new_distance_fit_keeps_the_files_odometry(tmp_path, capsys):
+    cal = tmp_path / "cal.toml"
+    log = _log(tmp_path, "short")
+    assert main(["calib", "odometry", str(log), "--out", str(cal)]) == 0
+    odometry = load_odometry_calibration(cal)
+    assert main(["calib", "from-log", str(log), "--out", str(tmp_path / "s.csv")]) == 0
+    assert main(["calib", "fit", str(tmp_path / "s.csv"), "--out", str(cal)]) == 0
+    assert "(its odometry tables kept)" in capsys.readouterr().out
+    assert load_odometry_calibration(cal) == odometry
+    import tomllib
+
+    data = tomllib.loads(cal.read_text())
+    assert "odometry" in data["statistics"] and "shared" in data["statistics"] and "robot" in data["provenance"]

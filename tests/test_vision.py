@@ -288,12 +288,13 @@ def test_the_look_alike_checks_count_their_rejections_in_the_runtime_stats(field
 
     vision = Vision(field, sim_colour_table(), CAM)
     driver = Driver(Localizer(field, FilterConfig()), field=field, camera=CameraReader(field, vision))
-    blue = np.zeros((160, 208, 3), np.uint8)
-    blue[...] = (90, 128, 128)  # grey...
-    blue[40:80, 20:180] = (60, 200, 100)  # a long flat patch of some colour
-    driver.feed(frame_record(0.1, blue, 0.0, 0.0))
+    frame = np.zeros((160, 208, 3), np.uint8)
+    frame[...] = (90, 128, 128)  # grey walls, no field green anywhere
+    frame[50:80, 60:150] = (190, 50, 160)  # a yellow box: a goal's colour, standing on nothing green
+    assert driver.feed(frame_record(0.1, frame, 0.0, 0.0)).observations == []
     counters = driver.counters()
-    assert all(f"vision_rejected_{k}" in counters for k in vision.rejected)
+    assert counters["vision_rejected_goal_not_on_green"] == 1
+    assert set(counters) >= {f"vision_rejected_{k}" for k in vision.rejected}
 
 
 def test_calib_colors_learns_from_png_frames_and_their_label_images(field, tmp_path, capsys):

@@ -74,10 +74,11 @@ COLOURS = {"pink": 1, "yellow": 2, "blue": 3, "white": 4, "green": 5, "orange": 
 
 
 def segmented_rgb(classes_img, names):
-    """A class image as RGB: each class in a colour like its name's (the rest from a palette)."""
-    lut = np.array([PALETTE[COLOURS.get(n, (k % (len(PALETTE) - 7)) + 7 if k else 0)] for k, n in enumerate(names)],
-                   np.uint8)
-    return lut[np.asarray(classes_img)]
+    """A class image as RGB: `unknown` dark, each class in a colour like its name's, others from
+    the rest of the palette."""
+    spare = len(PALETTE) - len(COLOURS) - 1  # the palette's entries after unknown's and the named ones
+    slots = [0 if k == 0 else COLOURS.get(n, len(COLOURS) + 1 + k % spare) for k, n in enumerate(names)]
+    return PALETTE[np.array(slots)][np.asarray(classes_img)]
 
 
 def write_png(path, rgb):

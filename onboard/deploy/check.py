@@ -44,27 +44,25 @@ class Finding:
         return f"{self.level}  {self.name}: {self.detail}"
 
 
-def find_release(prefix=None) -> Path:
-    """The installed release to check: `prefix`'s `current`, else the one this Python's venv belongs to."""
+def find_release(prefix=None):
+    """(the installed release to check, its installation prefix): `prefix`'s `current`, else
+    the release this Python's venv belongs to (<prefix>/releases/<id>/venv)."""
     if prefix is not None:
         release = Path(prefix) / "current"
         if not (release / "manifest.json").exists():
             raise DeployError(f"{prefix}: no installed release (no current/manifest.json; run `deploy install` first)")
-        return release
-    here = Path(sys.prefix).parent  # <prefix>/releases/<id>/venv -> <prefix>/releases/<id>
+        return release, Path(prefix)
+    here = Path(sys.prefix).parent
     if (here / "manifest.json").exists():
-        return here
+        return here, here.parent.parent if here.parent.name == "releases" else None
     raise DeployError("not run from an installed release: give --prefix DIR (the one `deploy install` used)")
 
 
 class Check:
     """The checks, in order; `report(finding)` is called as each one finishes."""
 
-    def __init__(self, release, report=print, hal=None, listen=3.0, bench=True):
-        self.release = Path(release)
-        self.prefix = self.release.parent.parent if self.release.parent.name == "releases" else None
-        if self.release.is_symlink() or self.release.name == "current":
-            self.prefix = self.release.parent
+    def __init__(self, release, prefix=None, report=print, hal=None, listen=3.0, bench=True):
+        self.release, self.prefix = Path(release), (Path(prefix) if prefix is not None else None)
         self.report, self.hal_url, self.listen, self.bench = report, hal, listen, bench
         self.findings = []
         self.manifest = None
@@ -316,7 +314,7 @@ def add_arguments(p):
 def run(args) -> int:
     if not args.listen > 0:
         raise DeployError("--listen must be > 0")
-    release = find_release(args.prefix)
+    release, prefix = find_release(args.prefix)
     print(f"legged-mcl deploy check: {release.resolve()}", flush=True)
-    return Check(release, report=lambda line: print(line, flush=True), hal=args.hal, listen=args.listen,
+    return Check(release, prefix, report=lambda line: print(line, flush=True), hal=args.hal, listen=args.listen,
                  bench=not args.no_bench).run()

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from onboard.deploy.manifest import MANIFEST, read_manifest, verify_files
-from onboard.deploy.systemd_unit import UNIT_NAME, _quote
+from onboard.deploy.systemd_unit import UNIT_NAME, unit_word
 from onboard.errors import DeployError
 
 INSTALLED = "installed.json"  # written last into a release: its absence marks an unfinished one
@@ -41,9 +41,9 @@ def install(bundle, prefix, python=None, unit_dir=None, user=None, keep=3, repor
     standard library only (the robot's own Python may have no numpy); what needs the
     robot's libraries (validating its files) runs in the new release's venv (`activate`)."""
     bundle, prefix = Path(bundle).absolute(), Path(prefix).absolute()
-    _quote(str(prefix))  # a path the unit can name as it is
+    unit_word(str(prefix))  # a path the unit can name as it is
     if user:
-        _quote(user)
+        unit_word(user)
     manifest = read_manifest(bundle)
     problems = verify_files(bundle, manifest)
     if problems:

@@ -32,8 +32,8 @@ def systemd_unit(prefix, robot, description, map_yaml=None, user=None) -> str:
     service = [
         "Type=notify",
         "NotifyAccess=main",
-        f"ExecStart={' '.join(_quote(c) for c in command)}",
-        f"WorkingDirectory={_quote(str(prefix))}",
+        f"ExecStart={' '.join(unit_word(c) for c in command)}",
+        f"WorkingDirectory={unit_word(str(prefix))}",
         "Environment=OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONUNBUFFERED=1",
         "Restart=on-failure",
         "RestartSec=2",
@@ -56,7 +56,7 @@ def systemd_unit(prefix, robot, description, map_yaml=None, user=None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _quote(word):
+def unit_word(word):
     """A word of a unit line: plain characters only (systemd would expand `%` and `$`,
     split at spaces, unescape backslashes), so nothing needs quoting."""
     if not word or not all(c.isalnum() or c in "/._-+:=@," for c in word):

@@ -224,8 +224,8 @@ class Driver:
                "nonfinite_resets": self.nonfinite_resets, **self.loc.counters()}
         if self.leg_odometry is not None:
             out["leg_odometry_unusable"] = self.leg_odometry.unusable
-        if self.camera is not None and self.camera._vision is not None:  # vision's rejections, by reason
-            out.update({f"vision_rejected_{k}": v for k, v in self.camera.vision.rejected.items()})
+        if self.camera is not None:  # vision's rejections, by reason
+            out.update(self.camera.counters())
         if self.safety is not None:
             out.update(safety_state=("ok", "fallen", "lifted").index(self.safety.state),
                        paused_records=self.paused_records, **self.safety.counts)

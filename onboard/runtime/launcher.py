@@ -165,8 +165,7 @@ def _settings(launch, robot, rt, backend, field):
         s = with_overrides(s, robot=robot if launch.robot_given else None, calibration=calibration, seed=launch.seed,
                            map=launch.map, odometry=odometry)
         if "robot" not in header or launch.robot_given:  # a robot's recording runs as it ran
-            s, note = without_uncorrected_distances(s)
-            s = dataclasses.replace(s, notes=(note,) if note else ())
+            s = without_uncorrected_distances(s)
         if launch.robot_given:
             s = dataclasses.replace(s, robot=dataclasses.replace(s.robot, runtime=rt))
         else:  # the recorded loop, with this launch's outputs and task
@@ -187,10 +186,9 @@ def _settings(launch, robot, rt, backend, field):
     except OSError as e:
         raise ConfigError(f"{table}: cannot read the colour table: {e.strerror}") from None
     robot = dataclasses.replace(robot, runtime=rt)
-    s, note = without_uncorrected_distances(RunSettings(robot=robot, seed=launch.seed or 0, calibration=calibration,
-                                                        colour_table=colour_table, odometry=odometry_calibration(rt),
-                                                        **world))
-    return dataclasses.replace(s, notes=(note,) if note else ()), rt
+    return without_uncorrected_distances(RunSettings(robot=robot, seed=launch.seed or 0, calibration=calibration,
+                                                     colour_table=colour_table, odometry=odometry_calibration(rt),
+                                                     **world)), rt
 
 
 def odometry_calibration(rt):
@@ -210,8 +208,8 @@ def _runtime(launch, s, rt, backend, opened):
             raise LeggedMclError(f"task '{rt.task}' needs a field; in a map the tasks are {', '.join(MAP_TASKS)}")
     warnings += list(s.notes)  # what the settings chose for the user (also in the log's header)
     driver = build_driver(s)
-    if driver.camera is not None and driver.camera._vision is not None:
-        warnings += driver.camera._vision.warnings  # a colour table that cannot see some landmarks
+    if driver.camera is not None:
+        warnings += driver.camera.warnings()  # a colour table that cannot see some landmarks
     settings = settings_header(s)
     static = static_settings(settings)
     rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": backend.header.get("source", "robot"),

@@ -178,12 +178,13 @@ def without_uncorrected_distances(s: RunSettings):
     """The best the filter can do with what it has: a config that wants corrected
     distances (distance_correction) but has no calibration gets no distance updates
     (condition `all` becomes `hst`), rather than raw ones (on a 300 s figure-8: 33.4 cm mean error with raw distances,
-    13.5 cm without). Returns (settings, the one-line note, or None when unchanged)."""
+    13.5 cm without). The settings it returns carry the one-line note of what it chose
+    (`notes`, said on the console and recorded in the header)."""
     f = s.robot.filter
     if s.kind != "landmarks" or not (f.distance_updates and f.distance_correction and s.calibration.is_identity):
-        return s, None
+        return s
     robot = dataclasses.replace(s.robot, filter=dataclasses.replace(f, distance_updates=False, distance_correction=False))
-    return dataclasses.replace(s, robot=robot), UNCALIBRATED
+    return dataclasses.replace(s, robot=robot, notes=(*s.notes, UNCALIBRATED))
 
 
 def build_localizer(s: RunSettings):

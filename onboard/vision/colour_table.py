@@ -34,7 +34,18 @@ MAX_TABLE_BYTES = 64 * 1024 * 1024  # a 64^3 table of uint16 is 0.5 MB; refuse a
 MAX_CLASSES = 15  # bitmasks in uint16, one bit per class
 
 
-class ColourTable:
+class _Table:
+    """What both kinds share: `classes` (0 is `unknown`), `index(name)`, `save(path)` of `to_bytes()`."""
+
+    def index(self, name) -> int:
+        return self.classes.index(name)
+
+    def save(self, path):
+        with open(path, "wb") as f:
+            f.write(self.to_bytes())
+
+
+class ColourTable(_Table):
     def __init__(self, classes, y, cb, cr):
         self.classes = ["unknown", *classes]
         if len(classes) > MAX_CLASSES:
@@ -58,9 +69,6 @@ class ColourTable:
                 luts[ch][(v >= lo) & (v <= hi)] |= np.uint16(1 << k)
         return cls(names, *luts)
 
-    def index(self, name) -> int:
-        return self.classes.index(name)
-
     def segment(self, frame):
         """(H, W, 3) uint8 YCbCr -> (H, W) uint8 class indices (0 unknown)."""
         y, cb, cr = self.luts
@@ -73,12 +81,8 @@ class ColourTable:
         return msgpack.packb({"version": TABLE_VERSION, "classes": self.classes[1:],
                               **{k: t.tolist() for k, t in zip(("y", "cb", "cr"), self.luts)}})
 
-    def save(self, path):
-        with open(path, "wb") as f:
-            f.write(self.to_bytes())
 
-
-class LookupTable:
+class LookupTable(_Table):
     """A full 3-D colour table: `lut` (2^bits)^3 uint8 class indices (0 unknown),
     indexed [Y >> (8 - bits)][Cb >> (8 - bits)][Cr >> (8 - bits)]."""
 
@@ -96,9 +100,6 @@ class LookupTable:
         self.lut = lut
         self._flat = lut.reshape(-1)
 
-    def index(self, name) -> int:
-        return self.classes.index(name)
-
     def segment(self, frame):
         """(H, W, 3) uint8 YCbCr -> (H, W) uint8 class indices (0 unknown)."""
         shift, b = 8 - self.bits, self.bits
@@ -111,10 +112,6 @@ class LookupTable:
     def to_bytes(self) -> bytes:
         return msgpack.packb({"version": LUT_VERSION, "classes": self.classes[1:], "bits": self.bits,
                               "lut": zlib.compress(self.lut.tobytes(), 9)})
-
-    def save(self, path):
-        with open(path, "wb") as f:
-            f.write(self.to_bytes())
 
 
 def load_colour_table(path) -> ColourTable:

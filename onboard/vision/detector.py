@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.vision.blobs import Blob, blobs
-from onboard.vision.camera import CameraModel, camera_position, head_rotation
+from onboard.vision.camera import CameraModel, bearing_elevation, camera_position
 from onboard.vision.config import REASONS, VisionConfig
 from onboard.errors import LeggedMclError
 from onboard.resources import shipped_path
@@ -64,7 +64,6 @@ class Vision:
                 self.goals[idx[0]] = lm
         self.wanted = sorted({c for pair in self.beacons for c in pair} | set(self.goals))
         self.green = table.index(cfg.green) if cfg.green in table.classes else None
-        self._head_key = self._head_value = None
         self.warnings = []  # what makes some landmarks unseeable with this table (one line each)
         if self.goals and self.green is None and cfg.goal_green_below > 0:
             self.warnings.append(f"the colour table has no '{cfg.green}' class ([vision] green): no goal can be "
@@ -122,15 +121,6 @@ class Vision:
                 self.rejected[reason] += 1
         self.stats.detections += len(out)
         return out
-
-    def _head(self, pan, tilt):
-        """(the camera-to-body rotation as nested tuples, the camera's position) for these head
-        angles, kept while they last: a frame's detections share them."""
-        if self._head_key != (pan, tilt):
-            self._head_key = (pan, tilt)
-            self._head_value = (tuple(map(tuple, head_rotation(pan, tilt))),
-                                tuple(float(c) for c in camera_position(self.cam, pan, tilt)))
-        return self._head_value
 
     def _bands(self, top, bottom):
         """A beacon's two bands: (the check they fail or None, their margins)."""
@@ -196,9 +186,9 @@ class Vision:
         cut_side = u0 <= 0 or u1 >= cam.width
         cut_top, cut_bottom = r0 <= 0, r1 >= cam.height
         uc = 0.5 * (u0 + u1)
-        rotation, cp = self._head(pan, tilt)
-        (b_top, e_top), (_, e_bottom) = _bearing_elevation(cam, rotation, uc, v0), _bearing_elevation(cam, rotation, uc, v1)
-        b_cam = (b_top,)
+        bearings, e = bearing_elevation(cam, np.array([uc, uc]), np.array([v0, v1]), pan, tilt)
+        b_cam, e_top, e_bottom = float(bearings[0]), float(e[0]), float(e[1])
+        cp = camera_position(cam, pan, tilt)
         span = math.tan(e_top) - math.tan(e_bottom)
         margins = list(margins)
         surface = lm.width / 2 if lm.kind == "beacon" else 0.0  # a beacon is a cylinder; a goal's panel lies on its line
@@ -233,7 +223,7 @@ class Vision:
                 return None, "goal_narrow"
         # from the camera to the body origin
         d = d_cam if d_cam is not None else 1.0
-        bx, by = cp[0] + d * math.cos(b_cam[0]), cp[1] + d * math.sin(b_cam[0])
+        bx, by = cp[0] + d * math.cos(b_cam), cp[1] + d * math.sin(b_cam)
         conf = min(1.0, (v1 - v0) / CONFIDENT_PIXELS)
         if cut_side or cut_top or cut_bottom:
             conf *= 0.5
@@ -266,28 +256,16 @@ class Vision:
         return out
 
 
-def _bearing_elevation(cam, rotation, u, v):
-    """onboard.vision.camera.bearing_elevation for one image point, in plain floats (a
-    detection needs two: numpy's per-call cost is most of theirs)."""
-    cx, cy = cam.centre
-    ray = (cam.focal, cx - u, cy - v)
-    x, y, z = (sum(r * c for r, c in zip(row, ray)) for row in rotation)
-    return math.atan2(y, x), math.atan2(z, math.hypot(x, y))
-
-
 def _region_blob(roi, cls, u0, v0, min_pixels=4):
     """The blob of class `cls` in a region drawn around one coarse blob (plus a 2 px
     margin): its box, pixel count and centroid in frame px; None under `min_pixels`."""
     mask = roi == cls
-    rows = np.flatnonzero(mask.any(axis=1))
-    if rows.size == 0:
-        return None
-    cols = np.flatnonzero(mask.any(axis=0))
     per_row = np.count_nonzero(mask, axis=1)
-    per_col = np.count_nonzero(mask, axis=0)
     n = int(per_row.sum())
     if n < min_pixels:
         return None
+    per_col = np.count_nonzero(mask, axis=0)
+    rows, cols = np.flatnonzero(per_row), np.flatnonzero(per_col)
     cv = float(per_row @ (np.arange(mask.shape[0]) + 0.5)) / n
     cu = float(per_col @ (np.arange(mask.shape[1]) + 0.5)) / n
     return Blob(int(cls), int(cols[0]) + u0, int(cols[-1]) + 1 + u0, int(rows[0]) + v0, int(rows[-1]) + 1 + v0, n,
@@ -361,6 +339,16 @@ class CameraReader:
         if self._vision is None:
             self._vision = default_vision(self.field)
         return self._vision
+
+    def counters(self) -> dict:
+        """`vision_rejected_<check>`: look-alikes vision refused, once it has run."""
+        if self._vision is None:
+            return {}
+        return {f"vision_rejected_{k}": v for k, v in self._vision.rejected.items()}
+
+    def warnings(self) -> list:
+        """What makes some landmarks unseeable with this vision's table (one line each)."""
+        return list(self._vision.warnings) if self._vision is not None else []
 
     def observations(self, rec):
         """The observations of a camera record; None for other records and for a

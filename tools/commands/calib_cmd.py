@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from calib.fit import CalibrationError, calibration_toml, fit_by_kind, fit_statistics, judge, range_bins
+from calib.fit import CalibrationError, calibration_tables, fit_by_kind, fit_statistics, judge, range_bins
 from calib.samples import as_arrays, read_samples, samples_from_steps, write_samples
 from onboard.landmarks.distance_correction import load_calibration
 from onboard.errors import LeggedMclError
@@ -123,8 +123,6 @@ def _kinds(samples, field, path):
 
 
 def fit(args):
-    import tomllib
-
     from onboard.landmarks.distance_correction import calibration_from_dict
 
     samples = read_samples(args.samples)
@@ -157,35 +155,16 @@ def fit(args):
         print(f"kind {kind}: no polynomial of its own ({why}): it takes the shared one")
     provenance = {"robot": args.robot, "date": datetime.date.today().isoformat(), "samples": len(samples),
                   "field": field.name, "source": str(args.samples), "kinds": sorted(k for k in fits if k != "shared")}
-    text = calibration_toml(cal, statistics, provenance)
-    calibration_from_dict(tomllib.loads(text), str(args.out))  # what every loader will check, before writing
-    text += _kept_odometry(args.out)
+    tables = calibration_tables(cal, statistics, provenance)
+    calibration_from_dict(tables, str(args.out))  # what every loader will check, before writing
     holds, rows, worst = judge(cal, measured, actual, kinds, 100.0)
     print_judged(rows, measured, actual)
-    with atomic_output(args.out, "w", force=True) as f:
-        f.write(text)
+    write_calibration_part(args.out, "distance", tables)
     if args.plot:
         shared, kept = fits["shared"][0], fits["shared"][1]
         plot_fit(args.plot, measured, actual, kept, shared)
         print(f"wrote {args.plot}")
     print(f"wrote {args.out}")
-
-
-def _kept_odometry(path):
-    """The odometry tables of an existing calibration file, as TOML text to keep (a new fit
-    replaces the distance polynomials, not the odometry calibration beside them)."""
-    import os
-
-    from onboard.tomlconf import dumps, read_toml
-
-    if not os.path.exists(path):
-        return ""
-    old = read_toml(path)
-    kept = {k: {"odometry": old[k]["odometry"]} for k in ("statistics", "provenance")
-            if isinstance(old.get(k), dict) and "odometry" in old[k]}
-    if "odometry" in old:
-        kept["odometry"] = old["odometry"]
-    return "\n" + dumps(kept) if kept else ""
 
 
 def print_judged(rows, measured, actual):
@@ -296,29 +275,46 @@ def odometry(args):
         source = ", ".join(args.logs)
     print(f"forward_scale {cal.forward_scale:.4f}, sideways_scale {cal.sideways_scale:.4f}, turn_scale "
           f"{cal.turn_scale:.4f}, turn_per_metre {cal.turn_per_metre:+.4f} rad/m")
-    write_odometry(args.out, cal, statistics, {"robot": args.name, "date": datetime.date.today().isoformat(),
-                                               "source": source})
-
-
-def write_odometry(path, cal, statistics, provenance):
-    """`path` with an [odometry] table: a new file, or an existing calibration file's other tables kept."""
-    import os
-    import tomllib
-
     from onboard.runtime.odometry_calibration import odometry_from_dict
+
+    odometry_from_dict(cal.to_dict(), str(args.out))  # what every loader will check, before writing
+    provenance = {"robot": args.name, "date": datetime.date.today().isoformat(), "source": source}
+    write_calibration_part(args.out, "odometry", {"odometry": cal.to_dict(), "statistics": {"odometry": statistics},
+                                                  "provenance": {"odometry": provenance}})
+
+
+def write_calibration_part(path, part, tables):
+    """Write one part of a calibration file, keeping the other part of a file that exists:
+    "odometry" owns [odometry], [statistics.odometry] and [provenance.odometry]; "distance"
+    everything else ([calibration], its statistics and provenance). Replaced atomically."""
+    import os
+
     from onboard.tomlconf import dumps, read_toml
 
-    odometry_from_dict(cal.to_dict(), str(path))  # what every loader will check, before writing
-    data = read_toml(path) if os.path.exists(path) else {}
-    merged = bool(data)
-    data["odometry"] = cal.to_dict()
-    data.setdefault("statistics", {})["odometry"] = statistics
-    data.setdefault("provenance", {})["odometry"] = provenance
-    text = dumps(data)
-    tomllib.loads(text)
+    old = read_toml(path) if os.path.exists(path) else {}
+    kept = _odometry_part(old) if part == "distance" else _distance_part(old)
+    merged = dict(kept)
+    for k, v in tables.items():  # statistics and provenance: both parts have a table in them
+        merged[k] = {**kept[k], **v} if isinstance(v, dict) and k in kept else v
     with atomic_output(path, "w", force=True) as f:
-        f.write(text)
-    print(f"{'added [odometry] to' if merged else 'wrote'} {path}" + (" (its other tables kept)" if merged else ""))
+        f.write(dumps(merged))
+    if part == "odometry":
+        print(f"added [odometry] to {path} (its other tables kept)" if kept else f"wrote {path}")
+    else:
+        print(f"wrote {path}" + (" (its odometry tables kept)" if kept else ""))
+
+
+def _odometry_part(data):
+    out = {"odometry": data["odometry"]} if "odometry" in data else {}
+    for k in ("statistics", "provenance"):
+        if isinstance(data.get(k), dict) and "odometry" in data[k]:
+            out[k] = {"odometry": data[k]["odometry"]}
+    return out
+
+
+def _distance_part(data):
+    return {k: ({kk: vv for kk, vv in v.items() if kk != "odometry"} if k in ("statistics", "provenance") else v)
+            for k, v in data.items() if k != "odometry"}
 
 
 NEAREST_SAMPLE = 0.3  # m: the nearest distance `collect` asks for
@@ -453,17 +449,11 @@ def _save_table(table, path):
 
 def _colors_from_pixels_or_cal(args):
     """`calib colors --import-runswift FILE.cal` or `--pixels PIXELS.csv`."""
-    from calib.colours import (RUNSWIFT_BYTES, ColourSamplesError, import_runswift, learn_lookup,
-                               parse_runswift_map)
-    from onboard.safe_files import read_regular
+    from calib.colours import ColourSamplesError, learn_lookup, load_runswift
 
     try:
         if args.import_runswift:
-            try:
-                raw = read_regular(args.import_runswift, RUNSWIFT_BYTES + 1)
-            except OSError as e:
-                raise LeggedMclError(f"{args.import_runswift}: cannot read: {e.strerror or e}") from None
-            table = import_runswift(raw, parse_runswift_map(args.map) if args.map else None, where=args.import_runswift)
+            table = load_runswift(args.import_runswift, args.map)
             source = f"imported {args.import_runswift}"
         else:
             if args.map:

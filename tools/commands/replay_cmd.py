@@ -9,7 +9,6 @@ else exit 1 naming the first record where they part, with both estimates.
 Options override what was recorded (and then the run is no longer the robot's)."""
 
 import contextlib
-import dataclasses
 import json
 import sys
 
@@ -63,8 +62,7 @@ def settings_of(header, args):
                        field=load_field(args.field) if args.field else None, map=args.map,
                        odometry=_odometry(args))
     if args.condition is None and ("robot" not in header or args.config):  # the default, as `run` takes it
-        s, note = without_uncorrected_distances(s)
-        s = dataclasses.replace(s, notes=(note,) if note else ())
+        s = without_uncorrected_distances(s)
     return s
 
 

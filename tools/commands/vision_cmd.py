@@ -32,17 +32,13 @@ def add_arguments(p):
 def load_table(path, mapping=None):
     """A colour table file, or a rUNSWift .cal imported with `mapping` ('THEIRS=OURS,...')."""
     from onboard.errors import LeggedMclError
-    from onboard.safe_files import read_regular
     from onboard.vision.colour_table import load_colour_table
 
     if str(path).endswith(".cal"):
-        from calib.colours import ColourSamplesError, RUNSWIFT_BYTES, import_runswift, parse_runswift_map
+        from calib.colours import ColourSamplesError, load_runswift
 
         try:
-            raw = read_regular(path, RUNSWIFT_BYTES + 1)
-            return import_runswift(raw, parse_runswift_map(mapping) if mapping else None, where=str(path))
-        except OSError as e:
-            raise LeggedMclError(f"{path}: cannot read: {e.strerror or e}") from None
+            return load_runswift(path, mapping)
         except ColourSamplesError as e:
             raise LeggedMclError(str(e)) from None
     if mapping:

@@ -35,7 +35,7 @@ from onboard.deploy.benchmark import bench_robot, self_benchmark
 from onboard.deploy.manifest import FORMAT, FORMAT_VERSION, MANIFEST, describe_files, file_sha256, verify_files
 from onboard.deploy.robot_files import load_files
 from onboard.errors import DeployError
-from onboard.landmarks.distance_correction import load_calibration
+from onboard.landmarks.distance_correction import calibration_from_dict
 from onboard.landmarks.field import load_field
 from onboard.laser.occupancy_map import read_map_yaml
 from onboard.resources import resolve
@@ -101,7 +101,8 @@ def _build(robot_path, folder, calibration, field, colours, map_yaml, platforms,
     sources["field"] = field_path
     if not calibration:
         raise DeployError("--calibration is required: a robot without its distance calibration localizes worse")
-    load_calibration(calibration)
+    cal_file = read_toml(calibration)  # read once: validated here, its provenance into the manifest
+    cal = calibration_from_dict(cal_file, str(calibration))
     sources["calibration"] = Path(calibration)
     table = colours or rt.colour_table or None
     if table:
@@ -148,7 +149,6 @@ def _build(robot_path, folder, calibration, field, colours, map_yaml, platforms,
     target = ", ".join(platforms) if platforms else f"this machine's ({platform.machine()})"
     (folder / "README.txt").write_text(README.format(version=__version__, robot=robot_path.stem, platform=target,
                                                      created=created, python=python))
-    cal_file = read_toml(calibration)
     files = [str(p.relative_to(folder)) for p in sorted(folder.rglob("*")) if p.is_file()]
     manifest = {
         "format": FORMAT, "format_version": FORMAT_VERSION, "created": created,
@@ -159,7 +159,7 @@ def _build(robot_path, folder, calibration, field, colours, map_yaml, platforms,
         "requirements": versions,
         "robot": {"name": robot_path.stem, "config": "robot/robot.toml", "map": map_rel,
                   "sources": {k: {"path": str(Path(v).absolute()), "sha256": file_sha256(v)} for k, v in sources.items()}},
-        "calibration": {"file": "robot/calibration.toml", "valid_range": list(load_calibration(calibration).valid_range),
+        "calibration": {"file": "robot/calibration.toml", "polynomials": cal.to_dict(),
                         "provenance": cal_file.get("provenance"), "statistics": cal_file.get("statistics")},
         "bench": {"log": "bench/bench.log", "seconds": bench_seconds},
         "budget": budget,
