@@ -239,13 +239,20 @@ def test_a_hostile_camera_publisher_costs_no_memory_and_the_camera_comes_back(at
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
+    attacker = launch(attack, f"tcp://127.0.0.1:{port}", 6)  # 3 s of bad messages, then 3 s of good frames
+    bound = time.monotonic() + 10  # a loaded machine starts the attacker late: the camera would back off
+    while time.monotonic() < bound:  # past its bad phase before ever meeting it
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+            break
+        except OSError:
+            time.sleep(0.05)
     cam = ZmqCameraBackend(f"tcp://127.0.0.1:{port}", silence=1.0)
     before = resident_mb()
-    attacker = launch(attack, f"tcp://127.0.0.1:{port}", 6)  # 3 s of bad messages, then 3 s of good frames
-    frames, peak = [], 0.0
+    frames, peak = 0, 0.0
     end = time.monotonic() + 6.5
     while time.monotonic() < end:
-        frames += cam.poll()  # never blocks, whatever arrives
+        frames += len(cam.poll())  # never blocks, whatever arrives (counted, not kept: 100 kB each)
         peak = max(peak, resident_mb() - before)
         time.sleep(1 / 30)
     attacker.wait()
@@ -253,7 +260,7 @@ def test_a_hostile_camera_publisher_costs_no_memory_and_the_camera_comes_back(at
     cam.close()
     # before: libzmq buffered each 200 MB multipart message whole (RSS +200 MB); a 2.8 MB part dropped the camera
     assert peak < 10, f"{peak:.0f} MB more during the {attack} attack"
-    assert len(frames) > 10, f"the camera did not come back: {st}"
+    assert frames > 10, f"the camera did not come back: {st}"
     assert st["camera_multipart" if attack == "camera-multipart" else "camera_oversize"] >= 1
 
 
