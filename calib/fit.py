@@ -129,12 +129,21 @@ def fit_group(measured, actual, degree):
     if measured.size < 10:
         raise CalibrationError(f"too few samples ({measured.size}; need at least 10)")
     check_range(measured)
-    rms = None
-    if degree == "auto":
-        degree, rms = choose_degree(measured, actual)
-    cal, kept = fit_polynomial(measured, actual, degree=int(degree))
-    check_monotonic(cal)
-    return cal, kept, int(degree), rms
+    if degree != "auto":
+        cal, kept = fit_polynomial(measured, actual, degree=int(degree))
+        check_monotonic(cal)
+        return cal, kept, int(degree), None
+    chosen, rms = choose_degree(measured, actual)
+    refused = None
+    for d in range(chosen, 0, -1):  # the chosen degree, else the next lower one the load-time checks accept
+        cal, kept = fit_polynomial(measured, actual, degree=d)
+        try:
+            check_monotonic(cal)
+        except CalibrationError as e:
+            refused = refused or e
+            continue
+        return cal, kept, d, rms
+    raise refused
 
 
 def fit_by_kind(measured, actual, kinds, degree="3", min_samples=MIN_KIND_SAMPLES):

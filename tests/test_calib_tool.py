@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from calib.collect import measure
-from calib.fit import CalibrationError, check_monotonic, check_range, choose_degree, fit_polynomial
+from calib.fit import CalibrationError, check_monotonic, check_range, choose_degree, fit_group, fit_polynomial
 from calib.samples import Sample, read_samples, write_samples
 from hal.sim.sim_backend import SimBackend
 from hal.sim.simulator import SimConfig, distance_bias
@@ -62,6 +62,20 @@ def test_auto_degree_prefers_the_simplest_good_curve():
     x = rng.uniform(0.5, 4.5, 300)
     assert choose_degree(x, 0.1 + 1.1 * x + 0.002 * rng.standard_normal(300))[0] == 1  # a straight line is enough
     assert choose_degree(x, x + 0.15 * x**2 + 0.002 * rng.standard_normal(300))[0] == 2
+
+
+def test_auto_degree_falls_back_to_a_curve_the_robot_would_load():
+    """Cross-validation likes the cubic of a flattening far end, but the cubic turns down there
+    (every loader refuses it): auto takes the next lower degree; an explicit 3 is refused."""
+    rng = np.random.default_rng(0)
+    x = rng.uniform(1, 4.5, 300)
+    y = np.where(x < 3, x, x - 0.35 * (x - 3) ** 2) + rng.normal(0, 0.01, x.size)
+    assert choose_degree(x, y)[0] == 3
+    cal, _, degree, _ = fit_group(x, y, "auto")
+    assert degree == 2
+    check_monotonic(cal)
+    with pytest.raises(CalibrationError, match="decreases between"):
+        fit_group(x, y, "3")
 
 
 def test_file_round_trip(tmp_path, capsys):

@@ -234,7 +234,7 @@ def test_frames_logs_through_the_cli(tmp_path, capsys):
     assert main(["sim", "--scenario", "random-walk", "--seconds", "10", "--camera", "frames", "--record", str(log)]) == 0
     assert sum(r["type"] == "frame" for r in read_log(log)) == 300
     assert main(["calib", "from-log", str(log), "--out", str(csv)]) == 0
-    assert main(["calib", "fit", str(csv), "--out", str(cal)]) == 0
+    assert main(["calib", "fit", str(csv), "--degree", "auto", "--out", str(cal)]) == 0  # 10 s: auto, a curve it can fit
     assert main(["replay", str(log), "--calibration", str(cal), "--out", str(tmp_path / "e.jsonl")]) == 0
     assert len((tmp_path / "e.jsonl").read_text().splitlines()) == 300
     assert "rendered camera images" in capsys.readouterr().out

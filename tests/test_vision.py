@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from calib.fit import fit_polynomial
-from hal.sim.render import POLE_HEIGHT, Renderer, sim_colour_table
+from hal.sim.render import POLE_HEIGHT, SIM_TABLE_BITS, Renderer, sim_colour_table
 from onboard.vision.blobs import blobs
 from onboard.vision.camera import CameraModel, bearing_elevation, project
 from onboard.vision.colour_table import ColourTable, load_colour_table
@@ -168,10 +168,9 @@ def test_colour_table_file(tmp_path):
 def test_shipped_table_is_the_simulators():
 
     shipped = load_colour_table(SIM_COLOUR_TABLE)
-    table = sim_colour_table()
-    assert shipped.classes == table.classes
-    for a, b in zip(shipped.luts, table.luts):
-        np.testing.assert_array_equal(a, b)
+    table = sim_colour_table().to_lookup(SIM_TABLE_BITS)
+    assert shipped.classes == table.classes and shipped.bits == table.bits
+    np.testing.assert_array_equal(shipped.lut, table.lut)
 
 
 def test_localization_from_frames_within_1_5x_of_landmark_level(field, calibration):

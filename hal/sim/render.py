@@ -154,8 +154,9 @@ def _blur3(img):
     return 0.25 * rows[:, :-2] + 0.5 * rows[:, 1:-1] + 0.25 * rows[:, 2:]
 
 
-# The colour table for these colours (shipped as onboard/data/configs/colours-sim.msgpack):
-# (Y, Cb, Cr) ranges, inclusive, in priority order. Generous, as tables trained
+# The colour table for these colours: (Y, Cb, Cr) ranges, inclusive, in priority order,
+# shipped as onboard/data/configs/colours-sim.msgpack compiled to a lookup table of
+# SIM_TABLE_BITS bits per channel (what a robot runs; 99.9 % of rendered pixels classed alike). Generous, as tables trained
 # for robust detection are: a pixel about half a landmark's colour counts.
 SIM_COLOUR_RANGES = {
     "pink": ((80, 225), (116, 185), (146, 240)),
@@ -166,7 +167,11 @@ SIM_COLOUR_RANGES = {
 }
 
 
+SIM_TABLE_BITS = 6
+
+
 def sim_colour_table():
+    """The boxes as a threshold table (`.to_lookup(SIM_TABLE_BITS)` is the shipped file)."""
     from onboard.vision.colour_table import ColourTable
 
     return ColourTable.from_ranges(SIM_COLOUR_RANGES)

@@ -12,6 +12,12 @@ Two kinds of table, one interface (`classes`, `index(name)`, `segment(frame)`):
   per pixel: as vectorized as the thresholds.
 Class 0 is `unknown` in both.
 
+Both segment from pixel words (`PixelWords`): each pixel's three bytes read as
+one little-endian integer (byte 0 Y, 1 Cb, 2 Cr; the bytes above belong to the
+next pixel and are masked off), so a region, even every other row and column
+of it, is one strided read for all three channels instead of three, and the
+table index is integer arithmetic on contiguous words.
+
 Files (`.msgpack`): {"version": 1, "classes": [names, index 1..], "y", "cb", "cr":
 256-entry bitmask arrays} for thresholds; {"version": 2, "classes": [...],
 "bits": 6 or 7, "lut": zlib-compressed bytes, Y-major then Cb then Cr} for a
@@ -32,10 +38,48 @@ LUT_VERSION = 2  # a 3-D lookup table
 LUT_BITS = (6, 7)  # bits kept per channel
 MAX_TABLE_BYTES = 64 * 1024 * 1024  # a 64^3 table of uint16 is 0.5 MB; refuse anything absurd
 MAX_CLASSES = 15  # bitmasks in uint16, one bit per class
+WORD = np.dtype("<i4")  # a pixel and one byte of the next; 32-bit arithmetic costs a third of 64-bit in numpy
+
+
+class PixelWords:
+    """An (H, W, 3) uint8 YCbCr frame's pixels as words (see the module doc), sliced like
+    a 2-D array: `words[rows, cols]` (two slices) is an array of words. Every row but the
+    last is read in place (a word reaches one byte into the next row); the
+    last row (all rows when a row is narrower than a word) is copied into a padded
+    buffer, and joined on only when a slice reaches it."""
+
+    def __init__(self, frame):
+        frame = np.ascontiguousarray(frame)
+        h, w, _ = frame.shape
+        self.shape = (h, w)
+        self._split = h - 1 if 3 * w + 3 >= WORD.itemsize else 0  # rows read in place
+        self._body = np.ndarray((self._split, w), WORD, frame, 0, (3 * w, 3))
+        tail = np.zeros(3 * w * (h - self._split) + WORD.itemsize, np.uint8)
+        tail[:-WORD.itemsize] = frame[self._split:].reshape(-1)
+        self._tail = np.ndarray((h - self._split, w), WORD, tail, 0, (3 * w, 3))
+
+    def __getitem__(self, key):
+        rows, cols = key
+        start, stop, step = rows.indices(self.shape[0])  # resolved against the frame, not the parts
+        if step < 1:
+            raise ValueError("pixel words are sliced with a positive step")
+        split = self._split
+        if start >= stop or (stop - 1 - start) // step * step + start < split:
+            return self._body[start:min(stop, split):step, cols]  # no copied row in the slice: all in place
+        first_tail = split + (start - split) % step if start < split else start  # the slice's first copied row
+        tail = self._tail[first_tail - split:stop - split:step, cols]
+        return np.concatenate((self._body[start:split:step, cols], tail)) if start < split else tail
 
 
 class _Table:
-    """What both kinds share: `classes` (0 is `unknown`), `index(name)`, `save(path)` of `to_bytes()`."""
+    """What both kinds share: `classes` (0 is `unknown`), `index(name)`, `save(path)` of `to_bytes()`,
+    `segment(frame)` through `segment_words(PixelWords(frame)[:, :])`."""
+
+    def segment(self, frame):
+        """(..., 3) uint8 YCbCr, usually a (H, W, 3) frame -> (...) uint8 class indices (0 unknown)."""
+        if frame.ndim == 3:
+            return self.segment_words(PixelWords(frame)[:, :])
+        return self.segment(frame.reshape(1, -1, 3)).reshape(frame.shape[:-1])
 
     def index(self, name) -> int:
         return self.classes.index(name)
@@ -57,6 +101,8 @@ class ColourTable(_Table):
         for k in range(len(classes) - 1, -1, -1):
             first[(bits >> k) & 1 == 1] = k + 1
         self._first = first
+        y, cb, _ = self.luts
+        self._y_cb = (cb[:, None] & y[None, :]).reshape(-1)  # Y and Cb's bits ANDed ahead, indexed Y + 256 Cb
 
     @classmethod
     def from_ranges(cls, ranges):
@@ -69,13 +115,20 @@ class ColourTable(_Table):
                 luts[ch][(v >= lo) & (v <= hi)] |= np.uint16(1 << k)
         return cls(names, *luts)
 
-    def segment(self, frame):
-        """(H, W, 3) uint8 YCbCr -> (H, W) uint8 class indices (0 unknown)."""
-        y, cb, cr = self.luts
-        bits = np.take(y, frame[..., 0])  # np.take: half the cost of fancy indexing here
-        bits &= np.take(cb, frame[..., 1])
-        bits &= np.take(cr, frame[..., 2])
+    def segment_words(self, words):
+        """Pixel words -> uint8 class indices of the same shape (0 unknown)."""
+        bits = np.take(self._y_cb, words & 0xFFFF)  # np.take: half the cost of fancy indexing here
+        bits &= np.take(self.luts[2], (words >> 16) & 0xFF)
         return np.take(self._first, bits)
+
+    def to_lookup(self, bits=6) -> "LookupTable":
+        """The same boxes as a `LookupTable` (one gather per pixel instead of three): each
+        cell takes the class of its centre colour, so a box edge moves to the nearest cell
+        edge (at most 2^(7 - bits) levels)."""
+        s = 8 - bits
+        centre = (np.arange(1 << bits, dtype=np.uint8) << s) + (1 << s >> 1)
+        y, cb, cr = np.meshgrid(centre, centre, centre, indexing="ij")  # Y-major, the file's order
+        return LookupTable(self.classes[1:], self.segment(np.stack((y, cb, cr), axis=-1)), bits)
 
     def to_bytes(self) -> bytes:
         return msgpack.packb({"version": TABLE_VERSION, "classes": self.classes[1:],
@@ -98,16 +151,21 @@ class LookupTable(_Table):
         self.classes = ["unknown", *classes]
         self.bits = bits
         self.lut = lut
-        self._flat = lut.reshape(-1)
+        self._cr_major = np.ascontiguousarray(lut.transpose(2, 1, 0)).reshape(-1)  # indexed Y + n Cb + n^2 Cr
 
-    def segment(self, frame):
-        """(H, W, 3) uint8 YCbCr -> (H, W) uint8 class indices (0 unknown)."""
-        shift, b = 8 - self.bits, self.bits
-        q = frame >> shift  # uint8 stays uint8: (H, W, 3)
-        idx = q[..., 0].astype(np.int32) << (2 * b)
-        idx |= q[..., 1].astype(np.int32) << b
-        idx |= q[..., 2]
-        return np.take(self._flat, idx)
+    def segment_words(self, words):
+        """Pixel words -> uint8 class indices of the same shape (0 unknown)."""
+        s, b = 8 - self.bits, self.bits
+        m = (1 << b) - 1
+        a = words >> s  # Y's top bits at 0, Cb's 8 bits from b, Cr's from 2b + s
+        idx = a & m
+        cb = a >> s  # Cb's top bits at b
+        cb &= m << b
+        idx |= cb
+        a >>= 2 * s  # Cr's top bits at 2b
+        a &= m << (2 * b)
+        idx |= a
+        return np.take(self._cr_major, idx)
 
     def to_bytes(self) -> bytes:
         return msgpack.packb({"version": LUT_VERSION, "classes": self.classes[1:], "bits": self.bits,

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.vision.blobs import Blob, blobs
+from onboard.vision.colour_table import PixelWords
 from onboard.vision.camera import CameraModel, bearing_elevation, camera_position
 from onboard.vision.config import REASONS, VisionConfig
 from onboard.errors import LeggedMclError
@@ -89,7 +90,8 @@ class Vision:
         except FrameError:
             self.stats.bad_frames += 1
             raise
-        regions = self._find_blobs(frame)  # [(blob, its region's class image, the region's offset)]
+        words = PixelWords(frame)  # the frame's pixels as words, read once (colour_table)
+        regions = self._find_blobs(words)  # [(blob, its region's class image, the region's offset)]
         found = [b for b, _, _ in regions]
         out, used = [], set()
         # beacons: a top blob directly above a bottom blob of the pair's colours
@@ -114,7 +116,7 @@ class Vision:
             if k in used or b.cls not in self.goals or b.cls in seen_goal or b.width < 3 or b.height < 3:
                 continue
             seen_goal.add(b.cls)
-            det, reason = self._goal(frame, self.goals[b.cls], b, roi, (ou, ov), pan, tilt)
+            det, reason = self._goal(words, self.goals[b.cls], b, roi, (ou, ov), pan, tilt)
             if det is not None:
                 out.append(det)
             else:
@@ -147,7 +149,7 @@ class Vision:
                       _log_margin(heights, c.band_height_ratio) if not cut else 1.0, 1.0 - offset / allowed_offset,
                       1.0 - max(gap, 0) / allowed, (fill - c.band_fill) / max(1.0 - c.band_fill, 1e-9))
 
-    def _goal(self, frame, lm, b, roi, offset, pan, tilt):
+    def _goal(self, words, lm, b, roi, offset, pan, tilt):
         """A goal from its blob: (detection, None) or (None, the check it failed)."""
         cam, c = self.cam, self.cfg
         if b.u0 <= 0 or b.u1 >= cam.width:
@@ -159,7 +161,7 @@ class Vision:
             if self.green is None:  # a table without the field's colour: no goal can be checked
                 return None, "goal_not_on_green"
             mid0, mid1 = b.u0 + b.width // 4, b.u1 - b.width // 4
-            below = self.table.segment(frame[b.v1:b.v1 + c.green_rows, mid0:max(mid1, mid0 + 1)])
+            below = self.table.segment_words(words[b.v1:b.v1 + c.green_rows, mid0:max(mid1, mid0 + 1)])
             share = float(np.mean(below == self.green)) if below.size else 0.0
             if share < c.goal_green_below:
                 return None, "goal_not_on_green"
@@ -232,23 +234,23 @@ class Vision:
         return {"landmark": lm.id, "bearing": round(math.atan2(by, bx), 6),
                 "distance": None if d_cam is None else round(math.hypot(bx, by), 6), "confidence": round(conf, 4)}, None
 
-    def _find_blobs(self, frame):
+    def _find_blobs(self, words):
         """Blobs of the landmark colours, coarse to fine: segment every other row and
         column (a quarter of the pixels), then each coarse blob's neighbourhood at
         full resolution, so only landmarks cost full-resolution work. Returns
         (blob in full-frame px, the class image of its region, the region's (u, v) offset).
         With more than `refine_blobs` coarse blobs (a real frame's clutter) the whole frame
         is segmented at full resolution once instead."""
-        coarse = blobs(self.table.segment(frame[::2, ::2]), self.wanted, min_pixels=2)
+        coarse = blobs(self.table.segment_words(words[::2, ::2]), self.wanted, min_pixels=2)
         if len(coarse) > self.cfg.refine_blobs:  # a cluttered frame: one full-resolution pass costs less
-            classes = self.table.segment(frame)
+            classes = self.table.segment_words(words[:, :])
             return [(b, classes, (0, 0)) for b in blobs(classes, self.wanted)]
-        h, w = frame.shape[:2]
+        h, w = words.shape
         out = []
         for c in coarse:
             u0, u1 = max(2 * c.u0 - 2, 0), min(2 * c.u1 + 2, w)
             v0, v1 = max(2 * c.v0 - 2, 0), min(2 * c.v1 + 2, h)
-            roi = self.table.segment(frame[v0:v1, u0:u1])
+            roi = self.table.segment_words(words[v0:v1, u0:u1])
             b = _region_blob(roi, c.cls, u0, v0)  # the region holds one blob: its statistics, no second labelling
             if b is not None:
                 out.append((b, roi, (u0, v0)))
@@ -256,18 +258,21 @@ class Vision:
         return out
 
 
+_CENTRES = np.arange(4096) + 0.5  # pixel centres (px), sliced for a region's rows or columns
+
+
 def _region_blob(roi, cls, u0, v0, min_pixels=4):
     """The blob of class `cls` in a region drawn around one coarse blob (plus a 2 px
     margin): its box, pixel count and centroid in frame px; None under `min_pixels`."""
     mask = roi == cls
-    per_row = np.count_nonzero(mask, axis=1)
+    per_row = mask.sum(axis=1)
     n = int(per_row.sum())
     if n < min_pixels:
         return None
-    per_col = np.count_nonzero(mask, axis=0)
-    rows, cols = np.flatnonzero(per_row), np.flatnonzero(per_col)
-    cv = float(per_row @ (np.arange(mask.shape[0]) + 0.5)) / n
-    cu = float(per_col @ (np.arange(mask.shape[1]) + 0.5)) / n
+    per_col = mask.sum(axis=0)
+    rows, cols = per_row.nonzero()[0], per_col.nonzero()[0]
+    cv = float(per_row @ _CENTRES[:per_row.size]) / n
+    cu = float(per_col @ _CENTRES[:per_col.size]) / n
     return Blob(int(cls), int(cols[0]) + u0, int(cols[-1]) + 1 + u0, int(rows[0]) + v0, int(rows[-1]) + 1 + v0, n,
                 cu + u0, cv + v0)
 

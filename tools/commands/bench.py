@@ -14,8 +14,6 @@ instructions per whole cycle on the replay."""
 import dataclasses
 import json
 import os
-import re
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -29,6 +27,7 @@ from onboard.landmarks.field import load_field
 from onboard.landmarks.localizer import Localizer
 
 from tools.common import add_filter_options, filter_config
+from tools.instruction_counts import differenced
 from tools.experiments.sim_calibration import simulated_calibration
 
 DEFAULT_COUNTS = (100, 400, 1000, 4000)
@@ -122,29 +121,6 @@ def run(args):
     return 0
 
 
-def _callgrind_total(cmd):
-    """Instructions callgrind counts for a whole command (one-line error if it fails)."""
-    with tempfile.TemporaryDirectory() as tmp:
-        full = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg.out"] + cmd
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-        res = subprocess.run(full, capture_output=True, text=True, env=env)
-        m = re.search(r"Collected\s*:\s*(\d+)", res.stderr)
-        if res.returncode != 0 or not m:
-            raise LeggedMclError(f"callgrind run failed: {res.stderr.strip().splitlines()[-1:]}")
-        return int(m.group(1))
-
-
-def _differenced(make_cmd, n):
-    """(I(2n) - I(n)) / n for a command taking a cycle count: start-up cancels."""
-    if shutil.which("valgrind") is None:
-        raise LeggedMclError("valgrind not found (apt-get install valgrind)")
-    totals = []
-    for cycles in (n, 2 * n):
-        totals.append(_callgrind_total(make_cmd(cycles)))
-        print(f"  {cycles} cycles: {totals[-1]:,} instructions", flush=True)
-    return (totals[1] - totals[0]) / n
-
-
 def count_instructions(args, cfg, n=150):
     """Instructions per filter cycle: callgrind totals of `bench --cycles 2n` minus `--cycles n`, over n."""
     def cmd(cycles):
@@ -154,7 +130,7 @@ def count_instructions(args, cfg, n=150):
         c += ["--config", args.config] if args.config else []
         return c
 
-    per_cycle = _differenced(cmd, n)
+    per_cycle = differenced(cmd, n)
     print(f"{per_cycle / 1e6:.2f} M instructions per cycle at {cfg.particles} particles "
           f"(condition {cfg.condition}; budget 2.40 M)")
     return 0
@@ -211,7 +187,7 @@ def bench_loop(args, cfg):
                         "--telemetry", "tcp://127.0.0.1:*", "--record", os.path.join(tmp, "cg.log"), "--force",
                         "--config", robot, "--cycles", str(cycles)]
 
-            per_cycle = _differenced(cmd, n)
+            per_cycle = differenced(cmd, n)
             print(f"{per_cycle / 1e6:.2f} M instructions per whole cycle (replay, telemetry and recording on; "
                   f"budget {LOOP_BUDGET / 1e6:.1f} M)")
     return 0
@@ -241,7 +217,7 @@ def bench_legs(args, seconds=120.0):
     return 0
 
 
-VISION_BUDGET = 4.8e6  # instructions per 208x160 frame
+VISION_BUDGET = 1.5e6  # instructions per 208x160 frame (the performance issue's target)
 VISION_FRAMES = 60  # the fixed input: frames rendered at seeded random poses
 
 
@@ -296,7 +272,7 @@ def bench_vision(args):
         def cmd(cycles):
             return [sys.executable, "-m", "tools.cli", "bench", "--vision", "--cycles", str(cycles), *given]
 
-        per_frame = _differenced(cmd, 150)
+        per_frame = differenced(cmd, 2 * len(args.frames) if args.frames else 2 * VISION_FRAMES)
         print(f"{per_frame / 1e6:.2f} M instructions per 208x160 frame (budget {VISION_BUDGET / 1e6:.1f} M; "
               f"{'frames from files' if args.frames else 'rendered frames'}, "
               f"{'table ' + args.table if args.table else 'the simulator table'})")

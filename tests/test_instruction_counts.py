@@ -1,0 +1,25 @@
+"""Counted processes run pinned: numpy's SIMD dispatch off, one BLAS thread, one hash seed."""
+
+import subprocess
+import sys
+
+from tools.instruction_counts import host_lines, numpy_simd, pinned_env
+
+
+def test_a_pinned_child_runs_numpys_baseline_kernels_only():
+    _, dispatch, _ = numpy_simd()
+    probe = ("from tools.instruction_counts import numpy_simd; b, d, on = numpy_simd(); "
+             "print(' '.join(f for f in d if f in on))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=pinned_env(), check=True)
+    assert out.stdout.strip() == ""  # no dispatch target left enabled
+    env = pinned_env()
+    assert set(env["NPY_DISABLE_CPU_FEATURES"].split()) == set(dispatch)
+    assert env["PYTHONHASHSEED"] == "0" and env["OPENBLAS_NUM_THREADS"] == "1"
+
+
+def test_host_lines_say_what_the_count_ran_on():
+    import numpy as np
+
+    text = "\n".join(host_lines())
+    assert f"numpy {np.__version__}" in text and "SIMD baseline" in text and "callgrind" in text
+    assert sys.executable in text

@@ -1,0 +1,102 @@
+"""Instruction counts with callgrind that mean the same on every host.
+
+A count is the difference of two runs, N and 2N cycles over an input that N
+divides, so start-up cancels and both see the same content. The counted
+process runs pinned: numpy's runtime SIMD dispatch is switched off
+(`NPY_DISABLE_CPU_FEATURES` = every target it could dispatch to), so it runs
+its baseline kernels (SSE up to 4.2 on x86-64, NEON on ARM64: the 128-bit
+vectors a 576 MHz ARM core has) whatever the host's CPU offers, and BLAS
+runs one thread. `host_lines()` says what the count ran on, so two hosts'
+figures can be compared: docs/performance.md has what moves them.
+"""
+
+import os
+import platform
+import re
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+
+import numpy as np
+
+from onboard.errors import LeggedMclError
+
+
+def numpy_simd():
+    """(baseline, dispatch targets, features this host enables) of numpy's build."""
+    try:
+        from numpy._core import _multiarray_umath as umath  # numpy >= 2
+    except ImportError:  # pragma: no cover - numpy 1.x
+        from numpy.core import _multiarray_umath as umath
+    enabled = [k for k, v in umath.__cpu_features__.items() if v]
+    return list(umath.__cpu_baseline__), list(umath.__cpu_dispatch__), enabled
+
+
+def pinned_env():
+    """The environment a counted process runs in (see the module doc)."""
+    _, dispatch, _ = numpy_simd()
+    return dict(os.environ, NPY_DISABLE_CPU_FEATURES=" ".join(dispatch), OPENBLAS_NUM_THREADS="1",
+                OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONHASHSEED="0")  # one set/dict order every run
+
+
+def cpu_model():
+    try:
+        with open("/proc/cpuinfo") as f:
+            text = f.read()
+    except OSError:
+        return platform.processor() or platform.machine()
+    for key in ("model name", "Hardware", "Model", "cpu model"):
+        m = re.search(rf"^{key}\s*:\s*(.+)$", text, re.M)
+        if m:
+            return m.group(1).strip()
+    return platform.machine()
+
+
+def valgrind_version():
+    try:
+        return subprocess.run(["valgrind", "--version"], capture_output=True, text=True).stdout.strip()
+    except OSError:
+        return "none"
+
+
+def host_lines():
+    """What an instruction count ran on: CPU, interpreter build, numpy and its SIMD, valgrind
+    (a distribution's interpreter may be built with PGO and LTO without saying so in its configure flags)."""
+    baseline, dispatch, enabled = numpy_simd()
+    config = sysconfig.get_config_var("CONFIG_ARGS") or ""
+    flags = [f for f in ("--enable-optimizations", "--with-lto", "--enable-shared") if f in config]
+    offered = [f for f in dispatch if f in enabled]
+    return [f"host: {cpu_model()} ({platform.machine()}), {os.cpu_count()} cores",
+            f"python {platform.python_version()} {platform.python_implementation()} {sys.executable} "
+            f"({platform.python_compiler()}, {platform.python_build()[1]}; configure {' '.join(flags) or 'defaults'}); "
+            f"numpy {np.__version__}, SIMD baseline {' '.join(baseline) or 'none'}; dispatch "
+            f"{' '.join(offered) or 'none'} offered by this CPU, all pinned off (NPY_DISABLE_CPU_FEATURES)",
+            f"{valgrind_version()}, callgrind, instructions of the whole process, (I(2N) - I(N)) / N"]
+
+
+def callgrind_total(cmd):
+    """Instructions callgrind counts for a whole command run pinned (one-line error if it fails)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        full = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg.out"] + cmd
+        res = subprocess.run(full, capture_output=True, text=True, env=pinned_env())
+        m = re.search(r"Collected\s*:\s*(\d+)", res.stderr)
+        if res.returncode != 0 or not m:
+            raise LeggedMclError(f"callgrind run failed: {res.stderr.strip().splitlines()[-1:]}")
+        return int(m.group(1))
+
+
+def differenced(make_cmd, n, quiet=False):
+    """(I(2n) - I(n)) / n for a command taking a cycle count: start-up cancels. Prints the host first."""
+    if shutil.which("valgrind") is None:
+        raise LeggedMclError("valgrind not found (apt-get install valgrind)")
+    if not quiet:
+        print("\n".join(host_lines()), flush=True)
+    totals = []
+    for cycles in (n, 2 * n):
+        totals.append(callgrind_total(make_cmd(cycles)))
+        if not quiet:
+            print(f"  {cycles} cycles: {totals[-1]:,} instructions", flush=True)
+    return (totals[1] - totals[0]) / n
+
