@@ -55,7 +55,8 @@ def test_product_gamma_cancels_and_mixture_gamma_does_not(grid):
         w = np.exp(ll - ll.max())
         return w / w.sum()
 
-    np.testing.assert_allclose(weights(combination="product", gamma=1.0), weights(combination="product", gamma=5.0))
+    np.testing.assert_allclose(weights(combination="product", gamma=1.0), weights(combination="product", gamma=5.0),
+                               rtol=2e-6)  # the per-cell terms are float32: equal to float32's precision
     assert weights(combination="mixture", gamma=10.0)[0] > weights(combination="mixture", gamma=1.0)[0]
 
 

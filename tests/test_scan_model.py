@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from onboard.resources import shipped_path
 from onboard.laser.distance_transform import distance_transform
 from onboard.errors import ConfigError
-from onboard.laser.occupancy_map import load_map, read_pgm
+from onboard.laser.map_files import read_map_image
+from onboard.laser.occupancy_map import load_map
 from onboard.laser.scan_model import ScanModelConfig, scan_log_likelihood, select_beams
 
 CORRIDOR = shipped_path("maps", "corridor.yaml")
@@ -55,10 +56,10 @@ def test_bad_maps_are_one_line_errors(tmp_path):
         load_map(tmp_path / "b.yaml")
     (tmp_path / "c.pgm").write_bytes(b"P5\n4 4\n255\n\x00\x00")
     with pytest.raises(ConfigError, match="shorter"):
-        read_pgm(tmp_path / "c.pgm")
+        read_map_image(tmp_path / "c.pgm")
     (tmp_path / "d.pgm").write_bytes(b"P6\n4 4\n255\n" + bytes(48))
-    with pytest.raises(ConfigError, match="not an 8-bit PGM"):
-        read_pgm(tmp_path / "d.pgm")
+    with pytest.raises(ConfigError, match=r"unsupported map image format \(PPM \(colour\)\)"):
+        read_map_image(tmp_path / "d.pgm")
 
 
 def _scan(m, pose, angles, max_range=30.0):

@@ -3,8 +3,6 @@ colour tables and pixels): no landmark where there is none, tables that agree wi
 real team's, the frames read from files."""
 
 import json
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,11 +12,10 @@ from onboard.landmarks.field import load_field
 from onboard.vision.colour_table import load_colour_table
 from onboard.vision.detector import SIM_COLOUR_TABLE, Vision
 from tools.cli import main
+from tools.common import shared_data
 from tools.frames import read_frame, rgb_to_ycbcr, ycbcr_to_rgb
 
-ROOT = Path(__file__).resolve().parents[1]
-CANDIDATES = [os.environ.get("LEGGED_MCL_SHARED_DATA", ""), ROOT.parent / "shared" / "data", "/work/shared/data"]
-DATA = next((Path(p) / "aibo" for p in CANDIDATES if p and (Path(p) / "aibo" / "cluster.txt").exists()), None)
+DATA = shared_data("aibo") if shared_data("aibo") and (shared_data("aibo") / "cluster.txt").exists() else None
 pytestmark = pytest.mark.skipif(DATA is None, reason="the real ERS-7 data (../shared/data/aibo) is not here")
 AGREEMENT_CLASSES = ("blue", "yellow", "pink", "orange", "field-green", "white")
 

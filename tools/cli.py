@@ -25,6 +25,8 @@ COMMANDS = {  # name: (module, one-line help); a command's module is imported on
     "keys": ("tools.commands.keys_cmd", "make a CURVE key pair for the control channel"),
     "control": ("tools.commands.control_cmd", "send a command over the robot's authenticated control channel"),
     "vision": ("tools.commands.vision_cmd", "vision on camera frames from files (PNG, PPM, raw YCbCr): detections and rejections"),
+    "import": ("tools.commands.import_cmd", "import other robots' logs (CARMEN, ROS bags) into the log format"),
+    "map": ("tools.commands.map_cmd", "occupancy maps: build one from a log with poses (map_server form)"),
     "deploy": ("tools.commands.deploy_cmd", "deploy on a robot: bundle (here), install and check (there)"),
 }
 

@@ -95,3 +95,15 @@ def warn_damage(reader):
     """The one line every command prints for a damaged log (docs/log-format.md, "Damaged logs")."""
     if reader.warning:
         print(f"warning: {reader.warning}", file=sys.stderr)
+
+
+def shared_data(sub):
+    """The folder `sub` (aibo, carmen, maps) of the real data given beside the project: under
+    $LEGGED_MCL_SHARED_DATA, ../shared/data (from here or from the checkout) or /work/shared/data;
+    None when it is not there."""
+    root = Path(__file__).resolve().parents[1]
+    for base in (os.environ.get("LEGGED_MCL_SHARED_DATA"), "../shared/data", root.parent / "shared" / "data",
+                 "/work/shared/data"):
+        if base and (Path(base) / sub).is_dir():
+            return Path(base) / sub
+    return None

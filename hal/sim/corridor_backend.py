@@ -6,18 +6,16 @@ Each `poll()` advances the robot by one scan period (1/10 s of simulated time)
 under the latest walk command and returns that period's odometry, scan and
 truth records; the first poll also gives the starting truth. Parameters:
 `map` (a map_server YAML, required), `seed` (int, 0), `x`, `y`, `theta` (start
-pose, map frame, m and rad; default 1 m into the free space's long axis, facing
-along it), `people` (moving occluders, 0), `max_range` (m, 4), `config` (a TOML
+pose, map frame, m and rad; default where the patrol route starts, facing along
+it), `people` (moving occluders, 0), `max_range` (m, 4), `config` (a TOML
 file with a [corridor] table of CorridorSimConfig settings). The loop should
 run at the scan rate (`[runtime] rate = 10`); a faster loop simulates faster.
 """
 
 import dataclasses
-import math
 
 from hal.base import Backend
 from hal.sim.corridor_sim import CorridorSim, CorridorSimConfig, corridor_header
-from onboard.behaviour.behaviour import patrol_waypoints
 from onboard.errors import ConfigError, HalError
 from onboard.laser.occupancy_map import load_map
 from onboard.tomlconf import from_table, read_toml
@@ -64,10 +62,12 @@ class CorridorBackend(Backend):
         return {"sim_time": round(self.sim.t, 3)}
 
 
-def start_pose(grid, margin=1.0, clearance=0.2):
-    """`margin` m into the free space along its long axis, facing along it (map frame)."""
-    (x0, y0), (x1, y1) = patrol_waypoints(grid.free_bounds(clearance), margin)
-    return (x0, y0, math.atan2(y1 - y0, x1 - x0))
+def start_pose(grid, clearance=0.2):
+    """Where the patrol route starts (a standable place), facing along the route (map frame)."""
+    from onboard.behaviour.grid_planner import patrol_route, route_heading
+
+    route = patrol_route(grid, clearance)
+    return (*route[0], route_heading(route))
 
 
 def load_corridor_config(path):

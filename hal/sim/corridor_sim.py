@@ -7,7 +7,10 @@ Odometry error is physical: the true motion is the measured one scaled by a
 per-run wheel-calibration error (`scale_sigma`, drawn once, as a wrong wheel
 diameter), plus per-step slip proportional to distance and turn. One
 `step(command)` is one scan period and yields that period's `odometry`,
-`scan` and `truth` records (log format, docs/log-format.md).
+`scan` and `truth` records (log format, docs/log-format.md). The body (a disc of
+`robot_radius`) cannot enter an obstacle or leave the map: a step that would
+stays where it was (turning still turns), the encoders report the commanded
+motion, and a `disturbance` record of kind `collision` says so.
 """
 
 import math
@@ -30,11 +33,12 @@ class CorridorSimConfig:
     turn_slip_per_m: float = 0.02  # rad of heading noise per m driven
     turn_slip_per_rad: float = 0.05  # rad of heading noise per rad turned
     scanner: ScannerConfig = field(default_factory=lambda: ScannerConfig(max_range=4.0))
+    robot_radius: float = 0.2  # m: the body; a step that would put it nearer an obstacle (or off the map) is not taken
 
     def validate(self):
         if not self.scan_rate > 0:
             raise ValueError("scan_rate must be > 0")
-        for name in ("scale_sigma", "slip_per_m", "turn_slip_per_m", "turn_slip_per_rad"):
+        for name in ("scale_sigma", "slip_per_m", "turn_slip_per_m", "turn_slip_per_rad", "robot_radius"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0")
 
@@ -49,6 +53,7 @@ class CorridorSim:
         self.scanner = SimScanner(grid, cfg.scanner, seed=int(self.rng.integers(2**63)))
         self.pose = np.array(pose, float)
         self.t = 0.0
+        self.collisions = 0  # steps a wall stopped
 
     @property
     def dt(self):
@@ -64,11 +69,26 @@ class CorridorSim:
         tx = dx * self.scale + c.slip_per_m * dist * e[0]
         ty = dy * self.scale + c.slip_per_m * dist * e[1]
         tth = dth + (c.turn_slip_per_m * dist + c.turn_slip_per_rad * abs(dth)) * e[2]
-        self.pose[:] = compose(*self.pose, tx, ty, tth)
+        new = np.array(compose(*self.pose, tx, ty, tth), float)
         self.t = round(self.t + dt, 9)
-        return [{"type": "odometry", "t": self.t, "dx": dx, "dy": dy, "dtheta": dth},
-                self.scanner.scan(tuple(self.pose), self.t),
-                self.truth_record()]
+        out = []
+        if self.blocked(new[0], new[1]) and not self.blocked(self.pose[0], self.pose[1]):
+            # the body would touch a wall: it stays (it may still turn); the wheels turned, and the
+            # encoders say so, as a robot pushing against a wall reports motion it does not make
+            new[:2] = self.pose[:2]
+            if self.blocked(new[0], new[1]):
+                new[:] = self.pose
+            self.collisions += 1
+            out.append({"type": "disturbance", "t": self.t, "kind": "collision"})
+        self.pose[:] = new
+        return out + [{"type": "odometry", "t": self.t, "dx": dx, "dy": dy, "dtheta": dth},
+                      self.scanner.scan(tuple(self.pose), self.t),
+                      self.truth_record()]
+
+    def blocked(self, x, y):
+        """Whether the body at (x, y) would overlap an obstacle or leave the map."""
+        r, c, inside = self.grid.cells(x, y)
+        return not bool(inside) or float(self.grid.obstacle_distance[r, c]) < self.cfg.robot_radius
 
     def truth_record(self):
         x, y, th = (float(v) for v in self.pose)

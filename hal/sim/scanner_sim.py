@@ -33,7 +33,7 @@ def trace(grid, x, y, theta, angles, max_range, steps=80):
     dx, dy = np.cos(theta + angles), np.sin(theta + angles)
     t = np.zeros(angles.size)
     hit = np.zeros(angles.size, bool)
-    field = grid.padded_field("obstacle", 0.0)  # off the map counts as a wall
+    field = grid.padded_field("obstacle", grid.off_map_pad(max_range))  # as the sensor model takes it
     eps = 0.5 * grid.resolution
     for _ in range(steps):  # each pass moves every beam; a beam stops within half a cell of a wall
         d = field.take(grid.padded_index(x + t * dx, y + t * dy))

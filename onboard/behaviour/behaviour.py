@@ -124,27 +124,21 @@ class ScanTask:
         return (0.0, 0.0, 0.0)
 
 
-def patrol_waypoints(bounds, margin=1.0):
-    """Back and forth along the long axis of `bounds` (xmin, xmax, ymin, ymax), m,
-    turning `margin` m from its ends (less in a short area)."""
-    xmin, xmax, ymin, ymax = bounds
-    cx, cy = 0.5 * (xmin + xmax), 0.5 * (ymin + ymax)
-    if xmax - xmin >= ymax - ymin:
-        m = min(margin, 0.25 * (xmax - xmin))
-        return [(xmin + m, cy), (xmax - m, cy)]
-    m = min(margin, 0.25 * (ymax - ymin))
-    return [(cx, ymin + m), (cx, ymax - m)]
-
-
-def make_task(name, field, cfg: BehaviourConfig, bounds=None):
+def make_task(name, field, cfg: BehaviourConfig, bounds=None, grid=None, clearance=0.2):
     """The runtime's task by name (onboard.runtime.config.TASKS): `scan` stands and scans,
     `figure-8` walks the field's figure-8, `points` visits the paper's 14 points,
     `patrol` walks back and forth along the long axis of `bounds` (default the
-    field's carpet). A map without a field (laser localization) offers scan and patrol."""
-    from onboard.behaviour.waypoints import figure8_waypoints, load_points  # hal/ holds the field-walking data
+    field's carpet), or in an occupancy map `grid` along a route planned on its free
+    space (onboard.behaviour.grid_planner). A map without a field (laser localization)
+    offers scan and patrol."""
+    from onboard.behaviour.waypoints import figure8_waypoints, load_points, patrol_waypoints
 
     if name == "scan":
         return ScanTask()
+    if name == "patrol" and grid is not None:
+        from onboard.behaviour.grid_planner import patrol_route
+
+        return WaypointFollower(patrol_route(grid, clearance), cfg)
     if name == "patrol":
         return WaypointFollower(patrol_waypoints(bounds or field.carpet), cfg)
     if field is None:

@@ -1,5 +1,6 @@
-"""Where the behaviour's tasks walk: the figure-8 over a field and the paper's
-go-to-point sequence (shipped as onboard/data/fields/paper-points.toml)."""
+"""Where the behaviour's tasks walk: the figure-8 over a field, the paper's
+go-to-point sequence (shipped as onboard/data/fields/paper-points.toml) and the
+patrol's two ends of an area."""
 
 import math
 
@@ -35,3 +36,15 @@ def load_points(path=POINTS_FILE):
         except KeyError as e:
             raise ConfigError(f"{path}: points[{i}]: missing key {e}") from None
     return out
+
+
+def patrol_waypoints(bounds, margin=1.0):
+    """Back and forth along the long axis of `bounds` (xmin, xmax, ymin, ymax), m,
+    turning `margin` m from its ends (less in a short area)."""
+    xmin, xmax, ymin, ymax = bounds
+    cx, cy = 0.5 * (xmin + xmax), 0.5 * (ymin + ymax)
+    if xmax - xmin >= ymax - ymin:
+        m = min(margin, 0.25 * (xmax - xmin))
+        return [(xmin + m, cy), (xmax - m, cy)]
+    m = min(margin, 0.25 * (ymax - ymin))
+    return [(cx, ymin + m), (cx, ymax - m)]

@@ -4,6 +4,7 @@ import math
 from dataclasses import dataclass, field
 
 from onboard.filter.config import AugmentedMclConfig, EstimateConfig, KldConfig, MotionNoise
+from onboard.laser.challengers import ChallengerConfig
 from onboard.laser.scan_model import ScanModelConfig
 from onboard.tomlconf import check_nonneg
 
@@ -29,6 +30,9 @@ class ReflectionReseed:
                 raise ValueError(f"reseed.{name} must be in [0, 1]")
 
 
+GLOBAL_CANDIDATES = 200_000  # 20 per particle: on the shared logs the first fix at the first or second scan
+
+
 @dataclass(frozen=True)
 class ScanFilterConfig:
     """The laser localizer in a map (onboard.laser.scan_localizer; [scan] table)."""
@@ -44,12 +48,22 @@ class ScanFilterConfig:
     update_min_a: float = math.pi / 6  # rad: or this much turn (AMCL's)
     reseed: ReflectionReseed = field(default_factory=ReflectionReseed)
     clearance: float = 0.2  # m: the robot's radius; recovery poses go where it can stand
+    # global localization, coarse to fine: the first scan after a uniform start scores this many
+    # uniform poses and draws the particles from them (0 or <= particles: off)
+    global_candidates: int = GLOBAL_CANDIDATES
+    # recovery: augmented MCL's random poses go to a challenger filter that must win over several
+    # scans (onboard.laser.challengers); off: straight into the tracked set, as in AMCL
+    challengers: ChallengerConfig = field(default_factory=ChallengerConfig)
+    use_challengers: bool = True
 
     def validate(self):
         if self.particles < 1:
             raise ValueError("particles must be >= 1")
+        if self.global_candidates < 0:
+            raise ValueError("global_candidates must be >= 0")
         check_nonneg(self, "clearance")
         self.reseed.validate()
+        self.challengers.validate()
         if self.update_min_d < 0 or self.update_min_a < 0:
             raise ValueError("update_min_d and update_min_a must be >= 0")
         self.model.validate()

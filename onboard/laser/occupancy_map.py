@@ -1,22 +1,30 @@
-"""Occupancy grids in ROS map_server form (`map.yaml` + PGM), with markers.
+"""Occupancy grids in ROS map_server form (`map.yaml` + a PGM or PNG image), with markers.
 
 The YAML keys read are map_server's: `image` (path, relative to the YAML),
 `resolution` (m per cell), `origin` ([x, y, yaw] of the lower-left cell, m
-and rad; yaw must be 0 here), `negate` (0 or 1), `occupied_thresh` and
-`free_thresh` (probabilities). Cell occupancy p = (255 - value) / 255 (or
-value / 255 when negated); a cell is an obstacle when p > occupied_thresh, known
-free when p < free_thresh, unknown otherwise: unknown cells are no obstacle to
-the likelihood field (as in AMCL) but no place to put the robot either.
-Our addition: `markers: [[x, y], ...]`, retro-reflective markers in the map
-frame (m). The YAML is the flat subset map_server writes (key: value, lists
-in brackets); no YAML library is needed on the robot.
+and rad; yaw must be 0 here), `negate` (0/1 or a boolean), `mode`
+(trinary, scale or raw), `occupied_thresh` and `free_thresh` (probabilities).
+With the image's shade s (0 black .. 1 white, channels averaged; map_files),
+as map_server reads it:
+- trinary (the default): occupancy p = 1 - s (s when negated); an obstacle
+  when p > occupied_thresh, known free when p < free_thresh, unknown otherwise;
+- scale: the same, and a pixel with alpha < 1 is unknown whatever its shade;
+- raw: the pixel's value v = 255 s is the occupancy in percent (0 free, 100
+  occupied, above 100 unknown; negate does not apply), p = v / 100 against the
+  same thresholds.
+Unknown cells are no obstacle to the likelihood field (as in AMCL) but no
+place to put the robot either. Our addition: `markers: [[x, y], ...]`,
+retro-reflective markers in the map frame (m), and `off_map: unknown|wall`, what
+lies beyond the image (default unknown: nothing a beam can hit, as AMCL's model
+scores an endpoint off its map; wall: the image's border is one), taken by the
+simulated scanner and the sensor model alike. No YAML library is needed on
+the robot (map_files reads the subset map YAMLs use).
 
 The likelihood field (distance to the nearest obstacle, m) and the distance
 to the nearest marker are precomputed (onboard.laser.distance_transform) and
 cached next to the map as `<map>.fields.npz`, rebuilt when the map changes.
 """
 
-import ast
 import hashlib
 import os
 from dataclasses import dataclass, field
@@ -25,9 +33,14 @@ from pathlib import Path
 import numpy as np
 
 from onboard.laser.distance_transform import distance_transform
+from onboard.laser.map_files import read_map_image, read_map_yaml
 from onboard.errors import ConfigError
 from onboard.safe_files import read_regular
 from onboard.resources import resolve
+
+MAP_MODES = ("trinary", "scale", "raw")
+OFF_MAP = ("unknown", "wall")
+FIELDS_VERSION = 2  # the cache's: 2 = float32 fields of the linear-time transform (older caches are rebuilt)
 
 
 @dataclass
@@ -36,9 +49,15 @@ class OccupancyMap:
     origin: tuple  # (x, y) of the lower-left corner of cell (0, 0), m
     obstacle: np.ndarray  # (H, W) bool, row 0 at the bottom (y up)
     markers: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) m
-    obstacle_distance: np.ndarray | None = None  # (H, W) m
-    marker_distance: np.ndarray | None = None  # (H, W) m; inf without markers
+    obstacle_distance: np.ndarray | None = None  # (H, W) float32, m
+    marker_distance: np.ndarray | None = None  # (H, W) float32, m; inf without markers
     known_free: np.ndarray | None = None  # (H, W) bool: p < free_thresh (None: every non-obstacle cell)
+    off_map: str = "unknown"  # what lies beyond the image: "unknown" (nothing to hit) or "wall"
+
+    def off_map_pad(self, far):
+        """The distance to an obstacle to assume off the map: 0 beside a wall, else `far` (m).
+        The simulated scanner and the sensor model both take it, so they agree."""
+        return 0.0 if self.off_map == "wall" else far
 
     def cells(self, x, y):
         """(row, col) integer indices of points, and whether they lie inside the map."""
@@ -100,81 +119,21 @@ class OccupancyMap:
     def compute_fields(self):
         self.__dict__.pop("_padded", None)
         self.__dict__.pop("_log_fields", None)
-        self.obstacle_distance = distance_transform(self.obstacle) * self.resolution
+        res = np.float32(self.resolution)
+        if self.off_map == "wall":  # the border is a wall: distances reach it too (a frame of obstacle cells)
+            framed = np.pad(self.obstacle, 1, constant_values=True)
+            self.obstacle_distance = np.ascontiguousarray(distance_transform(framed)[1:-1, 1:-1])
+        else:
+            self.obstacle_distance = distance_transform(self.obstacle)
+        self.obstacle_distance *= res
         if len(self.markers):
             grid = np.zeros(self.obstacle.shape, bool)
             r, c, inside = self.cells(self.markers[:, 0], self.markers[:, 1])
             grid[r[inside], c[inside]] = True
-            self.marker_distance = distance_transform(grid) * self.resolution
+            self.marker_distance = distance_transform(grid)
+            self.marker_distance *= res
         else:
-            self.marker_distance = np.full(self.obstacle.shape, np.inf)
-
-
-MAX_YAML_BYTES = 64 * 1024  # a map YAML is a dozen lines
-
-
-def read_pgm(path):
-    """A PGM image (P5 binary or P2 text, maxval <= 255) as (H, W) uint8, row 0 at the top."""
-    try:
-        data = read_regular(path)
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-    except ValueError:  # e.g. a NUL in the image name
-        raise ConfigError(f"{path!r}: not a usable file name") from None
-    tokens, pos = [], 0
-    while len(tokens) < 4:  # magic, width, height, maxval; '#' comments allowed
-        while pos < len(data) and data[pos:pos + 1].isspace():
-            pos += 1
-        if data[pos:pos + 1] == b"#":
-            pos = data.find(b"\n", pos) + 1 or len(data)
-            continue
-        end = pos
-        while end < len(data) and not data[end:end + 1].isspace():
-            end += 1
-        if end == pos:
-            raise ConfigError(f"{path}: truncated PGM header")
-        tokens.append(data[pos:end])
-        pos = end
-    magic = tokens[0]
-    try:
-        w, h, maxval = (int(t) for t in tokens[1:])
-    except ValueError:
-        raise ConfigError(f"{path}: bad PGM header {tokens!r}") from None
-    if magic not in (b"P5", b"P2") or not 0 < maxval <= 255 or w <= 0 or h <= 0:
-        raise ConfigError(f"{path}: not an 8-bit PGM (P5 or P2), got {magic!r} maxval {maxval}")
-    if magic == b"P5":
-        pixels = np.frombuffer(data, np.uint8, count=w * h, offset=pos + 1) if len(data) >= pos + 1 + w * h else None
-    else:
-        values = data[pos:].split()
-        pixels = np.array([int(v) for v in values[:w * h]], np.uint8) if len(values) >= w * h else None
-    if pixels is None:
-        raise ConfigError(f"{path}: PGM data shorter than {w}x{h}")
-    img = pixels.reshape(h, w).astype(np.float64)
-    return np.rint(img * 255.0 / maxval).astype(np.uint8)
-
-
-def read_map_yaml(path):
-    """The flat key: value YAML map_server writes, as a dict (values parsed as Python literals)."""
-    try:
-        text = read_regular(path, MAX_YAML_BYTES, text=True)
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a text file (map YAML)") from None
-    out = {}
-    for n, line in enumerate(text.splitlines(), 1):
-        line = line.split("#", 1)[0].strip()
-        if not line:
-            continue
-        key, sep, value = line.partition(":")
-        if not sep:
-            raise ConfigError(f"{path}: line {n}: expected 'key: value'")
-        value = value.strip()
-        try:
-            out[key.strip()] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            out[key.strip()] = value.strip("'\"")  # a bare string (the image name)
-    return out
+            self.marker_distance = np.broadcast_to(np.float32(np.inf), self.obstacle.shape)  # no markers: no memory
 
 
 def _number(meta, key, default, where):
@@ -182,6 +141,21 @@ def _number(meta, key, default, where):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
         raise ConfigError(f"{where}: '{key}' must be a number, got {v!r}")
     return float(v)
+
+
+def occupancy(shade, alpha, mode, negate, occupied_thresh, free_thresh):
+    """(obstacle, known free) (H, W) bool of an image's shade and alpha under a map_server mode (module doc).
+    The shade array is overwritten."""
+    p = shade  # worked in place: the image's shade is not needed after this
+    if mode == "raw":
+        np.rint(np.multiply(p, 255.0, out=p), out=p)
+        p /= 100.0
+        unknown = p > 1.0
+    else:
+        if not negate:
+            np.subtract(1.0, p, out=p)
+        unknown = alpha < 1.0 if mode == "scale" and alpha is not None else np.zeros(shade.shape, bool)
+    return (p > occupied_thresh) & ~unknown, (p < free_thresh) & ~unknown
 
 
 def map_digest(yaml_path):
@@ -218,22 +192,27 @@ def load_map(yaml_path, cache=True):
         raise ConfigError(f"{where}: 'occupied_thresh' must be in (0, 1)")
     if not 0 <= free_thresh <= occ:
         raise ConfigError(f"{where}: 'free_thresh' must be in [0, occupied_thresh]")
-    image_path = Path(yaml_path).parent / str(meta["image"])
-    img = read_pgm(image_path)
     negate = meta.get("negate", 0)
-    if negate not in (0, 1):
-        raise ConfigError(f"{where}: 'negate' must be 0 or 1")
-    p = img / 255.0 if negate else (255.0 - img) / 255.0
+    if negate not in (0, 1):  # True and False are 1 and 0
+        raise ConfigError(f"{where}: 'negate' must be 0, 1, true or false, got {negate!r}")
+    mode = meta.get("mode", "trinary")
+    if mode not in MAP_MODES:
+        raise ConfigError(f"{where}: 'mode' must be one of {', '.join(MAP_MODES)}, got {mode!r}")
+    off_map = meta.get("off_map", "unknown")
+    if off_map not in OFF_MAP:
+        raise ConfigError(f"{where}: 'off_map' must be one of {', '.join(OFF_MAP)}, got {off_map!r}")
+    image_path = Path(yaml_path).parent / str(meta["image"])
+    obstacle, known_free = occupancy(*read_map_image(image_path), mode, bool(negate), occ, free_thresh)
     try:
         markers = np.array(meta.get("markers", []), float).reshape(-1, 2)
     except (TypeError, ValueError):
         raise ConfigError(f"{where}: 'markers' must be a list of [x, y] pairs (m)") from None
     if not np.isfinite(markers).all():
         raise ConfigError(f"{where}: 'markers' must be finite")
-    m = OccupancyMap(float(res), (float(origin[0]), float(origin[1])), (p > occ)[::-1].copy(), markers,
-                     known_free=(p < free_thresh)[::-1].copy())
+    m = OccupancyMap(float(res), (float(origin[0]), float(origin[1])), obstacle[::-1].copy(), markers,
+                     known_free=known_free[::-1].copy(), off_map=off_map)
     cache_path = Path(str(yaml_path) + ".fields.npz")
-    stamp = np.array([os.path.getmtime(yaml_path), os.path.getmtime(image_path)])
+    stamp = np.array([os.path.getmtime(yaml_path), os.path.getmtime(image_path), FIELDS_VERSION])
     if cache and cache_path.exists():
         try:
             with np.load(cache_path) as z:

@@ -24,16 +24,18 @@ import numpy as np
 
 from onboard.angles import wrap_angle
 from onboard.errors import ConfigError, LogError
+from onboard.laser.challengers import Challengers
 from onboard.laser.config import ScanFilterConfig
 from onboard.logs.records import SCAN
 from onboard.filter.estimate import best_cluster_estimate
 from onboard.filter.motion_model import compose
 from onboard.filter.particle_filter import AugmentedMcl, ParticleFilter, log_mean_exp
 from onboard.filter.particle_filter import reseed_count
-from onboard.laser.scan_model import marker_fit, scan_log_likelihood, select_beams
+from onboard.laser.scan_model import marker_fit, select_beams, tempered_log_likelihood
 
 
 MAX_DT = 1.0  # s: a larger gap between odometry records (clock jump) counts as this
+GLOBAL_BLOCK_CELLS = 2_000_000  # pose x beam endpoints scored at a time by the global start
 
 
 def scan_arrays(rec):
@@ -69,6 +71,8 @@ class ScanLocalizer:
         self.standable = grid.standable(cfg.clearance)  # where recovery poses go
         self.free = np.argwhere(self.standable)
         self.augmented = AugmentedMcl(cfg.augmented)
+        self.challengers = Challengers(cfg.challengers, self.rng, self.pf.carpet)
+        self.recoveries = 0  # times the challengers took over
         self.injected = 0  # augmented MCL's random poses
         self.reseeded = 0  # poses drawn from reflections
         self.marker_fit = 1.0  # smoothed
@@ -79,9 +83,32 @@ class ScanLocalizer:
         self.reset_uniform()
 
     def reset_uniform(self):
-        """Global localization: poses uniform over where the robot can stand, any heading."""
+        """Global localization: poses uniform over where the robot can stand, any heading;
+        the next scan picks them from `global_candidates` (`_start_from_candidates`)."""
         self.pf.reset_to(self._free_poses(self.pf.max_particles))
         self.updates, self.marker_fit, self._estimate = 0, 1.0, self.estimate()
+        self._global_start, self._searching = True, True
+        self.challengers.active = False
+
+    def _start_from_candidates(self, beams):
+        """Coarse to fine: the particle set drawn from `global_candidates` scored on this scan."""
+        self.pf.pose[:] = self._candidates(beams, self.pf.n)
+        self.pf.p[:] = 1.0 / self.pf.n
+
+    def _candidates(self, beams, n):
+        """n poses drawn (systematic resampling) by their tempered likelihood on this scan from
+        `global_candidates` poses uniform over the free space, scored in blocks (the beam
+        endpoints of all at once would not fit in memory)."""
+        c = self.cfg
+        k = max(c.global_candidates, n)
+        block = max(1, GLOBAL_BLOCK_CELLS // max(len(beams), 1))
+        poses = self._free_poses(k)
+        logw = np.concatenate([tempered_log_likelihood(poses[:, i:i + block], beams, self.grid, c.model)[0]
+                               for i in range(0, k, block)])
+        w = np.exp(logw - logw.max())
+        cdf = np.cumsum(w / w.sum())
+        pick = np.searchsorted(cdf, (self.rng.random() + np.arange(n)) / n)
+        return poses[:, np.minimum(pick, k - 1)]
 
     def spread(self, sigma_xy, sigma_theta):
         """Widen the particle set (m, rad)."""
@@ -95,10 +122,13 @@ class ScanLocalizer:
             self.reset_gaussian(pose, sigma_xy, sigma_theta)
 
     def reset_gaussian(self, pose, sigma_xy=0.2, sigma_theta=0.1):
-        """A Gaussian cloud around `pose` (x, y, theta), as AMCL's initial pose."""
+        """A Gaussian cloud around `pose` (x, y, theta), as AMCL's initial pose: no global start,
+        no search (a challenger only if augmented MCL asks for one)."""
         self.pf.reset_gaussian(*pose, sigma_xy, sigma_theta)
         self.pf.p[:] = 1.0 / self.pf.n
         self.updates, self.marker_fit, self._estimate = 0, 1.0, self.estimate()
+        self._global_start, self._searching = False, False
+        self.challengers.active = False
 
     @property
     def bounds(self):
@@ -108,7 +138,7 @@ class ScanLocalizer:
     def counters(self):
         """Counters for the runtime's stats."""
         return {"scans_used": self.updates, "scans_skipped": self.skipped, "injected": self.injected,
-                "reseeded": self.reseeded, "particles": self.pf.n}
+                "reseeded": self.reseeded, "recoveries": self.recoveries, "particles": self.pf.n}
 
     def odometry(self, t, dx, dy, dtheta):
         """Robot-frame displacement (m, m, rad) since the previous odometry input, at time t (s)."""
@@ -120,6 +150,7 @@ class ScanLocalizer:
         x, y, theta = compose(e.x, e.y, e.theta, dx, dy, dtheta)
         self._estimate = dataclasses.replace(e, x=float(x), y=float(y), theta=float(theta))
         self.pf.predict(dx, dy, dtheta, dt, self.cfg.motion)
+        self.challengers.predict(dx, dy, dtheta, dt, self.cfg.motion)
 
     @property
     def fit(self):
@@ -150,20 +181,43 @@ class ScanLocalizer:
         beams = select_beams(angles, ranges, reflector, c.model)  # chosen once, read by every term below
         if len(beams) == 0:  # nothing in range: no evidence, the particles stay as they are
             return self._estimate
-        hit, marker = scan_log_likelihood(self.pf.pose, beams, self.grid, c.model, parts=True)
+        if self._global_start and c.global_candidates > self.pf.n:
+            self._start_from_candidates(beams)  # this scan's evidence is in the chosen set: no second weighting
+        tempered, hit = tempered_log_likelihood(self.pf.pose, beams, self.grid, c.model)
         w_avg = log_mean_exp(hit) / len(beams)  # the likelihood field's mean, per beam (log)
-        self.pf.weight(hit + marker)
+        if not self._global_start:
+            self.pf.weight(tempered)
+        self._global_start = False
         fit = marker_fit(self.pf.pose, self.pf.p, beams, self.grid, c.model) if c.reseed.enabled else float("nan")
         if math.isfinite(fit):
             self.marker_fit += c.reseed.smoothing * (fit - self.marker_fit)
         p_inject = self.augmented.injection_probability(w_avg)
+        if c.augmented.enabled and c.use_challengers:
+            self._challenge(beams, tempered, p_inject)
         self.pf.resample_uniform()
-        if c.augmented.enabled:
+        if c.augmented.enabled and not c.use_challengers:
             self._inject(p_inject)
         if math.isfinite(fit):
             self._reseed(beams)
         self._estimate = self.estimate()
         return self._estimate
+
+    def _challenge(self, beams, tracked, probability):
+        """Recovery through the challenger filter: started (from this scan's best places among
+        `global_candidates` uniform poses) when augmented MCL's trigger fires or while searching
+        after a uniform start, weighted by the same scans, and handed the tracked set when it
+        has won (onboard.laser.challengers)."""
+        ch, c = self.challengers, self.cfg
+        searching = self._searching and self.updates <= c.challengers.search_updates  # after a uniform start
+        if not ch.active and (searching or self.rng.random() < probability):
+            ch.start(self._candidates(beams, ch.pf.n))  # a search of the whole map, this scan's best places
+            self.injected += ch.pf.n
+        if not ch.active:
+            return
+        loglik = tempered_log_likelihood(ch.pf.pose, beams, self.grid, c.model)[0]
+        if ch.update(loglik, tracked, len(beams)):
+            self.pf.reset_to(ch.poses(self.pf.n, self.rng))
+            self.recoveries += 1
 
     def _inject(self, probability):
         """Augmented MCL: replace a binomial(n, probability) draw of particles by

@@ -34,13 +34,14 @@ import numpy as np
 
 
 COMBINATIONS = ("product", "mixture")
+EFFECTIVE_BEAMS = 30.0  # chosen by measurement on the shared real logs (docs/results/laser-logs.md)
 
 
 @dataclass(frozen=True)
 class ScanModelConfig:
     z_hit: float = 0.95
     z_rand: float = 0.05
-    sigma_hit: float = 0.2  # m
+    sigma_hit: float = 0.1  # m: on the shared real logs (5 cm maps) 0.1 keeps 97 % of scans within 20 cm, 0.2 94 %
     max_range: float = 30.0  # m
     max_beams: int = 60
     use_markers: bool = True
@@ -50,11 +51,17 @@ class ScanModelConfig:
     # reflection (a glossy surface, a safety vest) costs the product the particles that are right
     combination: str = "mixture"
     laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the scanner in the robot frame (m, m, rad)
+    # Neighbouring beams are not independent (one wall, one error in the map or the pose):
+    # a scan's log-likelihood counts as this many independent beams, scaled by
+    # effective_beams / beams used (0: every beam independent, the plain product)
+    effective_beams: float = EFFECTIVE_BEAMS
 
     def validate(self):
         for name in ("sigma_hit", "max_range", "gamma", "sigma_b"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
+        if not self.effective_beams >= 0:
+            raise ValueError("effective_beams must be >= 0 (0: no tempering)")
         if self.combination not in COMBINATIONS:
             raise ValueError(f"combination must be one of {', '.join(COMBINATIONS)}, got '{self.combination}'")
         if self.max_beams < 1:
@@ -133,11 +140,27 @@ def scan_log_likelihood(poses, beams, grid, cfg: ScanModelConfig, parts=False):
         return (np.zeros(n), np.zeros(n)) if parts else np.zeros(n)
     flat = endpoint_index(poses, beams.angles, beams.ranges, grid, cfg)
     log_hit, log_marker = log_fields(grid, cfg)
-    hit = log_hit.take(flat).sum(axis=1)
+    hit = log_hit.take(flat).sum(axis=1).astype(np.float64)  # float32 fields and sums (pairwise: ~1e-7 relative)
     marker = np.zeros(n)
     if beams.marker.any() and np.isfinite(grid.marker_distance).any():
-        marker = log_marker.take(flat[:, beams.marker]).sum(axis=1)
+        marker = log_marker.take(flat[:, beams.marker]).sum(axis=1).astype(np.float64)
     return (hit, marker) if parts else hit + marker
+
+
+def tempering(n_beams, cfg: ScanModelConfig):
+    """The exponent the likelihood field's part of a scan's log-likelihood is scaled by:
+    effective_beams / n_beams (at most 1). The marker terms are not scaled: each is one
+    sighting of one marker already (`marker_beams`), not one of many correlated beams."""
+    if cfg.effective_beams <= 0 or n_beams <= 0:
+        return 1.0
+    return min(1.0, cfg.effective_beams / n_beams)
+
+
+def tempered_log_likelihood(poses, beams, grid, cfg: ScanModelConfig):
+    """log p(z | x, m) for poses (3, N) with the likelihood field tempered (`tempering`):
+    (tempered total (N,), the likelihood field's untempered sum (N,))."""
+    hit, marker = scan_log_likelihood(poses, beams, grid, cfg, parts=True)
+    return tempering(len(beams), cfg) * hit + marker, hit
 
 
 def _marker_terms(log_p_hit, d_b, cfg: ScanModelConfig):
@@ -171,7 +194,7 @@ def log_fields(grid, cfg: ScanModelConfig):
     key = (cfg.z_hit, cfg.z_rand, cfg.sigma_hit, cfg.max_range, cfg.gamma, cfg.sigma_b, cfg.combination)
     cache = grid.__dict__.setdefault("_log_fields", {})
     if key not in cache:
-        d_hit = grid.padded_field("obstacle", cfg.max_range)
+        d_hit = grid.padded_field("obstacle", grid.off_map_pad(cfg.max_range))
         norm = 1.0 / (math.sqrt(2 * math.pi) * cfg.sigma_hit)
         p_hit = cfg.z_hit * norm * np.exp(-0.5 * (d_hit / cfg.sigma_hit) ** 2) + cfg.z_rand / cfg.max_range
         log_p_hit = np.log(p_hit)

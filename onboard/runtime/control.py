@@ -11,6 +11,7 @@ ThreadAuthenticator.)
 
 Requests and replies are msgpack maps (at most MAX_REQUEST bytes):
   {"cmd": "set_pose", "x": m, "y": m, "theta": rad}   a Gaussian cloud there
+      (optional "sigma_xy": m, "sigma_theta": rad: its spread; default the localizer's)
   {"cmd": "relocalize"}                               global localization again
   {"cmd": "set_condition", "condition": "dst+fa"}     the paper's switches (legged filter)
   {"cmd": "record_start", "name": "match-3"}         start recording [runtime] recordings/match-3.log

@@ -195,9 +195,11 @@ class Driver:
         elif event in ("put-down", "lost"):
             self.reset(None)  # put down (or moved) somewhere else: particles over the whole field
 
-    def reset(self, pose):
-        """The localizer reset (None: global localization), and its estimate at once."""
-        self.loc.reset(pose)
+    def reset(self, pose, sigma_xy=None, sigma_theta=None):
+        """The localizer reset (None: global localization; else a Gaussian cloud at pose,
+        the localizer's default spread unless given), and its estimate at once."""
+        spread = {k: v for k, v in (("sigma_xy", sigma_xy), ("sigma_theta", sigma_theta)) if v is not None}
+        self.loc.reset(pose, **spread)
         self.estimate = self.loc.estimate()
 
     def control(self, rec):
@@ -210,7 +212,11 @@ class Driver:
                        for v, limit in zip(pose, (LENGTH_LIMIT, LENGTH_LIMIT, ANGLE_LIMIT))):
                 raise ConfigError(f"set_pose: x, y (|v| <= {LENGTH_LIMIT:g} m) and theta (|v| <= {ANGLE_LIMIT:.3g} rad) "
                                   "must be finite numbers")
-            self.reset(tuple(float(v) for v in pose))
+            spread = [rec.get(k) for k in ("sigma_xy", "sigma_theta")]
+            if not all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 100)
+                       for v in spread):
+                raise ConfigError("set_pose: sigma_xy and sigma_theta, when given, must be numbers in [0, 100]")
+            self.reset(tuple(float(v) for v in pose), *spread)
         elif cmd == "relocalize":
             self.reset(None)
         elif cmd == "set_condition":

@@ -59,6 +59,8 @@ def add_arguments(p):
     p.add_argument("--record", metavar="LOG", help="record every HAL input (and seed, config) to LOG")
     p.add_argument("--force", action="store_true", help="let --record replace an existing file")
     p.add_argument("--seed", type=int, help="filter seed (default 0; a replay uses the recorded one)")
+    p.add_argument("--initial-pose", metavar="X,Y,THETA[,SXY,STHETA]",
+                   help="start from a Gaussian cloud there (m, rad; spread default 0.2 m, 0.1 rad) instead of anywhere")
     p.add_argument("--task", choices=TASKS, help="what the robot does (default: [runtime].task)")
     p.add_argument("--calibration", metavar="CAL", help="distance-correction TOML (default: [runtime].calibration)")
     p.add_argument("--cycles", type=int, help="stop after this many cycles")
@@ -88,13 +90,15 @@ class Launch:
     task: str | None = None
     calibration: DistanceCorrection | str | None = None  # a calibration, or its TOML path
     fast: bool = False  # a virtual clock: as fast as the CPU allows
+    initial_pose: str | None = None  # "x,y,theta[,sigma_xy,sigma_theta]" (settings.parse_initial_pose)
 
 
 def launch_from_args(args) -> Launch:
     """The Launch the command line asks for."""
     return Launch(robot=load_robot_config(args.config), robot_given=args.config is not None, hal=args.hal,
                   camera=args.camera, scanner=args.scanner, map=args.map, telemetry=args.telemetry,
-                  record=args.record, force=args.force, seed=args.seed, task=args.task, calibration=args.calibration, fast=args.fast)
+                  record=args.record, force=args.force, seed=args.seed, task=args.task, calibration=args.calibration,
+                  fast=args.fast, initial_pose=args.initial_pose)
 
 
 def parse_launch(argv) -> Launch:
@@ -163,21 +167,21 @@ def _settings(launch, robot, rt, backend, field):
             calibration = load_calibration(rt.calibration)
         odometry = odometry_calibration(rt) if rt.calibration or rt.odometry_calibration else None
         s = with_overrides(s, robot=robot if launch.robot_given else None, calibration=calibration, seed=launch.seed,
-                           map=launch.map, odometry=odometry)
+                           map=launch.map, odometry=odometry, initial_pose=launch.initial_pose)
         if "robot" not in header or launch.robot_given:  # a robot's recording runs as it ran
             s = without_uncorrected_distances(s)
         if launch.robot_given:
             s = dataclasses.replace(s, robot=dataclasses.replace(s.robot, runtime=rt))
         else:  # the recorded loop, with this launch's outputs and task
             rt = dataclasses.replace(s.robot.runtime, hal=rt.hal, telemetry=rt.telemetry, task=rt.task)
+            if not (isinstance(header.get("robot"), dict) and "runtime" in header["robot"]):
+                rt = dataclasses.replace(rt, rate=_log_rate(header, rt.rate))  # a simulated or imported log's own
             s = dataclasses.replace(s, robot=dataclasses.replace(s.robot, runtime=rt))
         return s, rt
     world = {"map": launch.map, "map_sha256": None} if launch.map else world_of_header(header, default_field=field)
     if world.get("map"):  # recorded so that a replay from elsewhere finds it, and knows if it changed
         world.update(map=portable("maps", world["map"]), map_sha256=map_digest(world["map"]))
-        rate = header.get("rate")
-        if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0:  # the sim's scan rate
-            rt = dataclasses.replace(rt, rate=float(rate))
+        rt = dataclasses.replace(rt, rate=_log_rate(header, rt.rate))  # the sim's scan rate
     if calibration is None:
         calibration = load_calibration(rt.calibration or None)
     table = Path(rt.colour_table) if rt.colour_table else SIM_COLOUR_TABLE
@@ -186,9 +190,18 @@ def _settings(launch, robot, rt, backend, field):
     except OSError as e:
         raise ConfigError(f"{table}: cannot read the colour table: {e.strerror}") from None
     robot = dataclasses.replace(robot, runtime=rt)
-    return without_uncorrected_distances(RunSettings(robot=robot, seed=launch.seed or 0, calibration=calibration,
-                                                     colour_table=colour_table, odometry=odometry_calibration(rt),
-                                                     **world)), rt
+    s = RunSettings(robot=robot, seed=launch.seed or 0, calibration=calibration, colour_table=colour_table,
+                    odometry=odometry_calibration(rt), **world)
+    return without_uncorrected_distances(with_overrides(s, initial_pose=launch.initial_pose)), rt
+
+
+def _log_rate(header, default):
+    """The record rate a source's header states (`rate`, records per second: a simulator's or
+    an imported log's scan rate), else `default`."""
+    rate = header.get("rate")
+    if isinstance(rate, (int, float)) and not isinstance(rate, bool) and 0 < rate <= 1000:
+        return float(rate)
+    return default
 
 
 def odometry_calibration(rt):
@@ -210,6 +223,10 @@ def _runtime(launch, s, rt, backend, opened):
     driver = build_driver(s)
     if driver.camera is not None:
         warnings += driver.camera.warnings()  # a colour table that cannot see some landmarks
+    if s.kind == "laser" and s.initial_pose is None and not len(driver.loc.grid.markers):
+        from onboard.laser.symmetry import symmetry_warning
+
+        warnings += [w for w in (symmetry_warning(driver.loc.grid, s.map),) if w]  # markers would break it
     settings = settings_header(s)
     static = static_settings(settings)
     rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": backend.header.get("source", "robot"),

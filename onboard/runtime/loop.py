@@ -71,7 +71,9 @@ class Runtime:
         self.cfg = runtime_cfg
         self.out = outputs or Outputs()
         self.clock, self.sleep = clock, sleep
-        self.task = make_task(runtime_cfg.task, driver.field, behaviour_cfg, bounds=driver.loc.bounds)
+        grid = getattr(driver.loc, "grid", None)  # a laser robot's map: patrol plans its route on it
+        self.task = make_task(runtime_cfg.task, driver.field, behaviour_cfg, bounds=driver.loc.bounds, grid=grid,
+                              clearance=driver.loc.cfg.clearance if grid is not None else 0.2)
         self.head = HeadScanner(behaviour_cfg)
         self.estimates = None  # set to a list to collect (t, x, y, theta) per sensor record (tests, bench)
         self.cycles = self.hal_errors = self.telemetry_errors = 0

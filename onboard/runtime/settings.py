@@ -9,6 +9,7 @@ reads them back, so that a replay is the robot's run; a log without them
 """
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 from onboard import __version__
@@ -36,6 +37,8 @@ class RunSettings:
     colour_table: bytes | None = None  # vision's colour table file; None: the simulator's
     odometry: OdometryCalibration = IDENTITY_ODOMETRY  # applied to every odometry increment
     notes: tuple = ()  # one-line notes on what was chosen for the user (e.g. no calibration: no distances)
+    # where the robot starts: (x, y, theta, sigma_xy, sigma_theta) m and rad, a Gaussian cloud; None: anywhere
+    initial_pose: tuple | None = None
 
     @property
     def kind(self) -> str:
@@ -66,6 +69,8 @@ def settings_header(s: RunSettings) -> dict:
            "odometry_calibration": None if s.odometry.is_identity else s.odometry.to_dict()}
     if s.notes:
         out["notes"] = list(s.notes)
+    if s.initial_pose is not None:
+        out["initial_pose"] = list(s.initial_pose)
     if s.kind == "laser":
         out.update(map=str(s.map), map_sha256=s.map_sha256)
     else:
@@ -124,8 +129,32 @@ def settings_from_header(header, where="header") -> RunSettings:
         raise LogError(f"{where}: {key}: {e}") from None
     seed = header.get("localizer_seed")
     seed = seed if isinstance(seed, int) and not isinstance(seed, bool) else 0
+    try:
+        initial = parse_initial_pose(header["initial_pose"]) if header.get("initial_pose") is not None else None
+    except ConfigError as e:
+        raise LogError(f"{where}: initial_pose: {e}") from None
     return dataclasses.replace(RunSettings(robot=robot, seed=seed, calibration=calibration, colour_table=table,
-                                           odometry=odometry), **world_of_header(header, where))
+                                           odometry=odometry, initial_pose=initial), **world_of_header(header, where))
+
+
+INITIAL_SIGMA = (0.2, 0.1)  # m, rad: an initial pose's default spread (as AMCL's initial_cov ~ 0.25 m, 0.26 rad)
+
+
+def parse_initial_pose(value) -> tuple:
+    """(x, y, theta, sigma_xy, sigma_theta) from "x,y,theta[,sxy,stheta]" or a list of 3 or 5
+    numbers (m, rad); ConfigError naming what is wrong."""
+    parts = value.split(",") if isinstance(value, str) else value
+    try:
+        nums = [float(v) for v in parts]
+    except (TypeError, ValueError):
+        raise ConfigError(f"an initial pose is x,y,theta[,sigma_xy,sigma_theta] (m, rad), got {value!r}") from None
+    if len(nums) not in (3, 5) or not all(math.isfinite(v) for v in nums):
+        raise ConfigError(f"an initial pose is 3 or 5 finite numbers x,y,theta[,sigma_xy,sigma_theta], got {value!r}")
+    if len(nums) == 3:
+        nums += INITIAL_SIGMA
+    if nums[3] < 0 or nums[4] < 0 or abs(nums[0]) > 1e4 or abs(nums[1]) > 1e4:
+        raise ConfigError(f"an initial pose's sigmas must be >= 0 and x, y within 10 km, got {value!r}")
+    return tuple(nums)
 
 
 def world_of_header(header, where="header", default_field=None) -> dict:
@@ -142,7 +171,7 @@ def world_of_header(header, where="header", default_field=None) -> dict:
 
 
 def with_overrides(s: RunSettings, robot=None, condition=None, calibration=None, seed=None, particles=None,
-                   field=None, map=None, odometry=None) -> RunSettings:
+                   field=None, map=None, odometry=None, initial_pose=None) -> RunSettings:
     """`s` with what the user gave on the command line instead of what was recorded
     (None keeps the recorded value). A new map is not checked against the recorded digest."""
     robot = robot or s.robot
@@ -166,6 +195,8 @@ def with_overrides(s: RunSettings, robot=None, condition=None, calibration=None,
         out = dataclasses.replace(out, field=field)
     if map is not None:
         out = dataclasses.replace(out, map=str(map), map_sha256=None, field=None)
+    if initial_pose is not None:
+        out = dataclasses.replace(out, initial_pose=parse_initial_pose(initial_pose))
     return out
 
 
@@ -193,6 +224,9 @@ def build_localizer(s: RunSettings):
         from onboard.laser.occupancy_map import load_map, map_digest
         from onboard.laser.scan_localizer import ScanLocalizer
 
+        if not s.map:
+            raise LogError("the log names no map (an imported log): give --map MAP.yaml "
+                           "(`legged-mcl map from-log` builds one from a log with poses)")
         if s.map_sha256 is not None and map_digest(s.map) != s.map_sha256:
             raise LogError(f"{s.map}: the map has changed since the log was recorded (SHA-256 differs); "
                            "give --map to replay in it anyway")
@@ -222,9 +256,12 @@ def build_driver(s: RunSettings):
         camera = CameraReader(s.field, vision)
     legs = LegOdometry(s.robot.legs) if s.robot.runtime.odometry == "legs" else None
     safety = SafetyMonitor(s.robot.safety) if s.robot.safety.enabled else None
-    return Driver(localizer, field=s.field, camera=camera, leg_odometry=legs, safety=safety,
-                  max_step=s.robot.runtime.max_odometry_step, max_turn=s.robot.runtime.max_odometry_turn,
-                  odometry=s.odometry)
+    driver = Driver(localizer, field=s.field, camera=camera, leg_odometry=legs, safety=safety,
+                    max_step=s.robot.runtime.max_odometry_step, max_turn=s.robot.runtime.max_odometry_turn,
+                    odometry=s.odometry)
+    if s.initial_pose is not None:
+        driver.reset(s.initial_pose[:3], *s.initial_pose[3:])
+    return driver
 
 
 def landmark_settings(field, filter_cfg, calibration=IDENTITY, seed=0, safety=False) -> RunSettings:

@@ -26,7 +26,7 @@ from onboard.errors import LeggedMclError
 from onboard.landmarks.field import load_field
 from onboard.landmarks.localizer import Localizer
 
-from tools.common import add_filter_options, filter_config
+from tools.common import add_filter_options, filter_config, shared_data
 from tools.instruction_counts import differenced
 from tools.experiments.sim_calibration import simulated_calibration
 
@@ -50,6 +50,10 @@ def add_arguments(p):
     p.add_argument("--frames", nargs="+", metavar="FRAME", help="--vision on these frames (PNG/PPM YCbCr, raw .yuv) "
                                                                  "instead of rendered ones")
     p.add_argument("--table", metavar="TABLE", help="--vision with this colour table (a file or a rUNSWift .cal)")
+    p.add_argument("--laser-logs", nargs="*", metavar="LOG.gz", help="localization on real CARMEN logs (default: "
+                   "the shared ACES and CSAIL logs): a map from the even scans, the odd ones localized from a uniform "
+                   "start over --seeds seeds")
+    p.add_argument("--seeds", type=int, default=10, help="--laser-logs: seeds per log (default 10)")
     p.add_argument("--kld", action="store_true", help="the legged filter with KLD-sampling off and on: particles, "
                                                      "error and time per frame on 120 s figure-8 runs")
     add_filter_options(p, seed_help="seed of the filter")
@@ -92,6 +96,8 @@ def run(args):
         return bench_scan(args)
     if args.kld:
         return bench_kld(args, cfg)
+    if args.laser_logs is not None:
+        return bench_laser_logs(args)
     if args.instructions and args.cycles is None:
         return count_instructions(args, cfg)  # the counted child processes build their own input
     field, cycles = bench_input()
@@ -413,4 +419,92 @@ def bench_scan(args):
     for kld in (False, True):
         ms, n = _scan_update_ms(grid, kld)
         print(f"  KLD-sampling {'on ' if kld else 'off'}: {ms:.2f} ms at {n} particles (of at most 10000)")
+    seconds, peak_mb = bench_map_load()
+    print(f"loading a {MAP_SIDE}x{MAP_SIDE} PNG map with its distance fields (a fresh process, no cache): "
+          f"{seconds:.2f} s, peak resident memory {peak_mb:.0f} MB (budget {MAP_LOAD_BUDGET_S:g} s, "
+          f"{MAP_LOAD_BUDGET_MB:g} MB)")
+    return 0
+
+
+MAP_SIDE = 2048  # cells: f1tenth's levine.png is this size
+MAP_LOAD_BUDGET_S, MAP_LOAD_BUDGET_MB = 3.0, 150.0
+
+
+def synthetic_map_png(path, side=MAP_SIDE, seed=INPUT_SEED):
+    """A side x side building-like PNG map (walls of random rooms, free space inside and
+    out to the border), written with Pillow; its YAML beside it."""
+    from PIL import Image
+
+    rng = np.random.default_rng(seed)
+    img = np.full((side, side), 254, np.uint8)
+    for _ in range(400):  # wall segments, 2 cells thick
+        x, y = rng.integers(0, side - 200, 2)
+        length = int(rng.integers(50, 200))
+        if rng.random() < 0.5:
+            img[y:y + 2, x:x + length] = 0
+        else:
+            img[y:y + length, x:x + 2] = 0
+    Image.fromarray(img).save(path)
+    yaml = os.path.splitext(path)[0] + ".yaml"
+    with open(yaml, "w") as f:
+        f.write(f"image: {os.path.basename(path)}\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n"
+                "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    return yaml
+
+
+def bench_map_load():
+    """(seconds, peak MB) of `load_map` on a synthetic 2048x2048 PNG map in a child process."""
+    import resource
+
+    with tempfile.TemporaryDirectory() as tmp:
+        yaml = synthetic_map_png(os.path.join(tmp, "big.png"))
+        probe = ("import sys, time, resource; from onboard.laser.occupancy_map import load_map; t = time.perf_counter(); "
+                 "load_map(sys.argv[1], cache=False); print(time.perf_counter() - t); "
+                 "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+        res = subprocess.run([sys.executable, "-c", probe, yaml], capture_output=True, text=True)
+        if res.returncode != 0:
+            raise LeggedMclError(f"map load benchmark failed: {res.stderr.strip().splitlines()[-1:]}")
+        seconds, peak_kb = res.stdout.split()
+    del resource
+    return float(seconds), float(peak_kb) / 1024
+
+
+def shared_carmen_logs():
+    """The shared corrected CARMEN logs (tools.common.shared_data)."""
+    folder = shared_data("carmen")
+    return sorted(str(p) for p in folder.iterdir() if p.name.endswith((".log", ".log.gz"))) if folder else []
+
+
+def bench_laser_logs(args):
+    """Per real log and seed: time to first fix, share within 20 cm / 10 deg after it, median and
+    max error, jumps over 1 m, time per scan; then from the first corrected pose."""
+    from tools.experiments.laser_logs import localize, odd_scan_records, prepare
+
+    logs = args.laser_logs or shared_carmen_logs()
+    if not logs:
+        raise LeggedMclError("no CARMEN log given and none found under ../shared/data/carmen")
+    if args.seeds < 1:
+        raise LeggedMclError(f"--seeds must be >= 1, got {args.seeds}")
+    print("real laser logs: a map from the even scans (map from-log), the odd scans localized in it; "
+          "errors against the logs' corrected poses")
+    print(f"{'log':>24} {'seed':>4} | {'first fix s':>11} {'within':>7} {'median cm':>9} {'max cm':>7} {'jumps':>5} "
+          f"{'ms/scan':>7}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for path in logs:
+            log, yaml = prepare(path, tmp)
+            header, records = odd_scan_records(log)
+            runs = []
+            for seed in range(args.seeds):
+                r = localize(header, records, yaml, seed=seed)
+                runs.append(r)
+                print(f"{os.path.basename(path)[:24]:>24} {seed:>4} | {r.first_fix_s:>11.1f} {100 * r.within:>6.1f}% "
+                      f"{r.median_cm:>9.1f} {r.max_cm:>7.0f} {r.jumps:>5} {r.ms_per_scan:>7.1f}", flush=True)
+            t = localize(header, records, yaml, seed=0, start="truth")
+            print(f"{'':>24} {'all':>4} | {max(r.first_fix_s for r in runs):>11.1f} "
+                  f"{100 * min(r.within for r in runs):>6.1f}% {max(r.median_cm for r in runs):>9.1f} "
+                  f"{max(r.max_cm for r in runs):>7.0f} {sum(r.jumps for r in runs):>5} "
+                  f"{np.mean([r.ms_per_scan for r in runs]):>7.1f}  (worst over {args.seeds} seeds; "
+                  f"{runs[0].scans} scans)")
+            print(f"{'':>24} {'true':>4} | from the first corrected pose: within {100 * t.within:.1f}%, median "
+                  f"{t.median_cm:.1f} cm, max {t.max_cm:.0f} cm, jumps {t.jumps}")
     return 0

@@ -1,7 +1,7 @@
 """`legged-mcl control ENDPOINT COMMAND [ARGS] --server-key ROBOT.key --key CLIENT.key_secret`:
 one request over the robot's CURVE-authenticated control channel (onboard/runtime/control.py).
 
-  set-pose X Y THETA | relocalize | set-condition NAME | record-start NAME | record-stop | status
+  set-pose X Y THETA [SIGMA_XY SIGMA_THETA] | relocalize | set-condition NAME | record-start NAME | record-stop | status
 
 record-start NAME records to the robot's [runtime] recordings directory, NAME.log (never over a file).
 """
@@ -16,7 +16,7 @@ def add_arguments(p):
     p.add_argument("endpoint", metavar="ENDPOINT", help="e.g. tcp://robot:5557")
     p.add_argument("command", choices=("set-pose", "relocalize", "set-condition", "record-start", "record-stop",
                                        "status"))
-    p.add_argument("args", nargs="*", help="set-pose: X Y THETA (m, m, rad); set-condition: NAME; record-start: NAME (a file name in the robot's recordings directory)")
+    p.add_argument("args", nargs="*", help="set-pose: X Y THETA [SIGMA_XY SIGMA_THETA] (m, m, rad); set-condition: NAME; record-start: NAME (a file name in the robot's recordings directory)")
     p.add_argument("--server-key", metavar="ROBOT.key", required=True, help="the robot's public key")
     p.add_argument("--key", metavar="CLIENT.key_secret", required=True, help="this client's secret key")
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the reply")
@@ -24,15 +24,18 @@ def add_arguments(p):
 
 def message(command, args):
     cmd = command.replace("-", "_")
-    need = {"set_pose": 3, "set_condition": 1, "record_start": 1}.get(cmd, 0)
-    if len(args) != need:
-        raise LeggedMclError(f"{command} takes {need} argument(s), got {len(args)}")
+    need = {"set_pose": (3, 5), "set_condition": (1,), "record_start": (1,)}.get(cmd, (0,))
+    if len(args) not in need:
+        raise LeggedMclError(f"{command} takes {' or '.join(map(str, need))} argument(s), got {len(args)}")
     if cmd == "set_pose":
         try:
-            x, y, theta = (float(a) for a in args)
+            values = [float(a) for a in args]
         except ValueError:
-            raise LeggedMclError("set-pose takes X Y THETA as numbers") from None
-        return {"cmd": cmd, "x": x, "y": y, "theta": theta}
+            raise LeggedMclError("set-pose takes X Y THETA [SIGMA_XY SIGMA_THETA] as numbers") from None
+        out = {"cmd": cmd, "x": values[0], "y": values[1], "theta": values[2]}
+        if len(values) == 5:
+            out.update(sigma_xy=values[3], sigma_theta=values[4])
+        return out
     if cmd == "set_condition":
         return {"cmd": cmd, "condition": args[0]}
     if cmd == "record_start":

@@ -35,6 +35,8 @@ def add_arguments(p):
                                                          "exit 1 at the first that differs")
     p.add_argument("--field", help="use this field instead of the log's")
     p.add_argument("--map", metavar="YAML", help="a laser robot's log: use this map instead of the log's")
+    p.add_argument("--initial-pose", metavar="X,Y,THETA[,SXY,STHETA]",
+                   help="start from a Gaussian cloud there (m, rad; spread default 0.2 m, 0.1 rad) instead of the log's start")
     p.add_argument("--odometry-calibration", metavar="ODOM.toml",
                    help="odometry calibration ([odometry] table; default: --calibration's, else as recorded)")
     add_filter_options(p, seed_default=None, seed_help="filter seed (default: the recorded one)")
@@ -60,7 +62,7 @@ def settings_of(header, args):
                        condition=args.condition, seed=args.seed, particles=args.particles,
                        calibration=load_calibration(args.calibration) if args.calibration else None,
                        field=load_field(args.field) if args.field else None, map=args.map,
-                       odometry=_odometry(args))
+                       odometry=_odometry(args), initial_pose=args.initial_pose)
     if args.condition is None and ("robot" not in header or args.config):  # the default, as `run` takes it
         s = without_uncorrected_distances(s)
     return s
@@ -68,7 +70,8 @@ def settings_of(header, args):
 
 def run(args):
     if args.verify and any(v is not None for v in (args.config, args.condition, args.calibration, args.seed,
-                                                     args.particles, args.field, args.map, args.odometry_calibration)):
+                                                     args.particles, args.field, args.map, args.odometry_calibration,
+                                                     args.initial_pose)):
         raise LeggedMclError("--verify checks the recorded run: it takes no option that changes the filter")
     reader = LogReader(args.log)
     settings = settings_of(reader.header, args)

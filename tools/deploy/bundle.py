@@ -37,7 +37,7 @@ from onboard.deploy.robot_files import load_files
 from onboard.errors import DeployError
 from onboard.landmarks.distance_correction import calibration_from_dict
 from onboard.landmarks.field import load_field
-from onboard.laser.occupancy_map import read_map_yaml
+from onboard.laser.map_files import read_map_yaml
 from onboard.resources import resolve
 from onboard.runtime.config import load_robot_config
 from onboard.runtime.launcher import Launch, build

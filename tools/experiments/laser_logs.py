@@ -1,0 +1,103 @@
+"""Localization on real laser logs: import, a map from the even scans, the odd
+scans localized in it (off-board; `legged-mcl bench --laser-logs`, tests).
+
+Per run: time to the first fix (the first scan whose estimate is within 20 cm
+and 10 deg of the log's corrected pose), the share of scans within 20 cm / 10
+deg after it, the median and maximum error after it, the number of jumps (the
+estimate moving over 1 m more than the truth did between two scans) and the
+time per scan. The corrected poses are a SLAM result: errors against them
+measure agreement with it.
+"""
+
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from onboard.errors import LeggedMclError
+from onboard.logs.log_format import LogReader
+
+FIX_XY, FIX_THETA = 0.20, math.radians(10.0)  # m, rad: "within 20 cm / 10 deg"
+JUMP = 1.0  # m
+
+
+@dataclass
+class LogRun:
+    first_fix_s: float  # s since the first scan (inf: never)
+    within: float  # share of scans after the first fix within 20 cm / 10 deg
+    median_cm: float  # after the first fix
+    max_cm: float
+    jumps: int
+    ms_per_scan: float
+    scans: int
+
+
+def prepare(log_gz, workdir):
+    """(imported log, map YAML from its even scans) in `workdir`, made once."""
+    from tools.cli import main
+
+    name = os.path.basename(log_gz).split(".")[0]
+    log, yaml = os.path.join(workdir, f"{name}.log"), os.path.join(workdir, f"{name}-even.yaml")
+    for done, argv in ((log, ["import", "carmen", log_gz, "--out", log]),
+                       (yaml, ["map", "from-log", log, "--scans", "even", "--out", yaml])):
+        if not os.path.exists(done) and main(argv) != 0:
+            raise LeggedMclError(f"{log_gz}: `legged-mcl {' '.join(argv[:2])}` failed (said above)")
+    return log, yaml
+
+
+def odd_scan_records(log):
+    """(header, records): the log with its even scans (and their truth) left out."""
+    reader = LogReader(log)
+    out, k, held_truth = [], 0, None
+    for rec in reader:
+        if rec.get("type") == "truth":
+            held_truth = rec  # goes out with its scan, if that scan is kept
+            continue
+        if rec.get("type") == "scan":
+            k += 1
+            if k % 2 == 1:  # scans 0, 2, ... (the even ones, counting from 0) built the map
+                held_truth = None
+                continue
+            if held_truth is not None:
+                out.append(held_truth)
+                held_truth = None
+        out.append(rec)
+    return reader.header, out
+
+
+def localize(header, records, map_yaml, seed=0, particles=None, start=None, robot=None):
+    """One replay of `records` in `map_yaml` as `legged-mcl replay` runs it; `start`: None
+    (uniform) or "truth" (a Gaussian at the first scan's corrected pose). Returns LogRun."""
+    from onboard.runtime.driver import sensor_steps
+    from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
+
+    s = with_overrides(settings_from_header(header), robot=robot, map=map_yaml, seed=seed, particles=particles)
+    driver = build_driver(s)
+    if start == "truth":  # placed at the first corrected pose: what came before it does not matter
+        at = next(i for i, r in enumerate(records) if r.get("type") == "truth")
+        first, records = records[at], records[at:]
+        driver.reset((first["x"], first["y"], first["theta"]), 0.1, 0.05)
+    rows, t_first, t0 = [], None, time.perf_counter()
+    for step in sensor_steps(driver, iter(records)):
+        if step.truth is None:
+            continue
+        e = step.estimate
+        t_first = step.t if t_first is None else t_first
+        rows.append((step.t, e.x, e.y, e.theta, *step.truth))
+    elapsed = time.perf_counter() - t0
+    a = np.array(rows)
+    err = np.hypot(a[:, 1] - a[:, 4], a[:, 2] - a[:, 5])
+    dth = np.abs((a[:, 3] - a[:, 6] + np.pi) % (2 * np.pi) - np.pi)
+    ok = (err <= FIX_XY) & (dth <= FIX_THETA)
+    first = int(np.argmax(ok)) if ok.any() else None
+    moved_est = np.hypot(np.diff(a[:, 1]), np.diff(a[:, 2]))
+    moved_truth = np.hypot(np.diff(a[:, 4]), np.diff(a[:, 5]))
+    after = slice(first, None) if first is not None else slice(0, 0)
+    jumps = int(np.sum((moved_est - moved_truth)[first or 0:] > JUMP)) if first is not None else 0
+    return LogRun(first_fix_s=(a[first, 0] - a[0, 0]) if first is not None else math.inf,
+                  within=float(ok[after].mean()) if first is not None else 0.0,
+                  median_cm=100 * float(np.median(err[after])) if first is not None else math.inf,
+                  max_cm=100 * float(err[after].max()) if first is not None else math.inf,
+                  jumps=jumps, ms_per_scan=1000 * elapsed / len(a), scans=len(a))
