@@ -10,6 +10,7 @@ from conftest import driver_of
 from pathlib import Path
 
 import msgpack
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -92,6 +93,80 @@ def test_mutated_maps_are_config_errors(edits):
             load_map(d / "m.yaml", cache=False)
         except ConfigError:
             pass
+    finally:
+        shutil.rmtree(d)
+
+
+def _small_png():
+    import struct
+    import zlib
+
+    rows = b"".join(bytes([k % 5]) + bytes((7 * k + 3 * c) % 256 for c in range(12)) for k in range(9))
+
+    def chunk(kind, body):
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 4, 9, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(rows)) + chunk(b"IEND", b""))
+
+
+@FUZZ
+@given(edits=EDITS, crc_fixed=st.booleans())
+def test_mutated_png_maps_are_config_errors(edits, crc_fixed):
+    """A damaged PNG is a one-line ConfigError (with the CRCs recomputed, the damage reaches
+    the decoder: zlib, the filters, the sizes)."""
+    import struct
+    import zlib
+
+    from onboard.laser.map_files import read_png
+
+    data = bytearray(_mutate(_small_png(), edits))
+    if crc_fixed:  # rewrite every CRC it can find, so the parser gets past them
+        pos = 8
+        while pos + 12 <= len(data):
+            (length,) = struct.unpack(">I", data[pos:pos + 4])
+            if pos + 12 + length > len(data):
+                break
+            data[pos + 8 + length:pos + 12 + length] = struct.pack(">I", zlib.crc32(bytes(data[pos + 4:pos + 8 + length])))
+            pos += 12 + length
+    try:
+        shade, alpha = read_png(bytes(data), "m.png")
+        assert shade.ndim == 2 and np.isfinite(shade).all()
+    except ConfigError as e:
+        assert "\n" not in str(e)
+
+
+@FUZZ
+@given(text=st.text(max_size=400))
+def test_random_map_yaml_is_parsed_or_refused_in_one_line(text):
+    from onboard.laser.map_files import read_map_yaml
+
+    d, p = _scratch("m.yaml", text.encode("utf-8", "replace"))
+    try:
+        read_map_yaml(p)
+    except ConfigError as e:
+        assert "\n" not in str(e)
+    finally:
+        shutil.rmtree(d)
+
+
+CARMEN = ("PARAM robot_frontlaser_offset 0.1 h 0\nODOM 0 0 0 0 0 0 0.1 h 0.1\nODOM 0.2 0 0.1 0 0 0 0.5 h 0.5\n"
+          "FLASER 3 1.0 2.0 50 0.2 0 0.1 0.2 0 0.1 0.5 h 0.5\nODOM 0.2 0 0.1 0 0 0 0 h 0\n"
+          "ROBOTLASER1 0 -1.57 3.14 1.57 8 0.01 0 3 1 2 8 0 0.3 0 0 0.2 0 0 0 0 0 0 0 0.9 h 0.9\n")
+
+
+@FUZZ
+@given(edits=EDITS)
+def test_mutated_carmen_logs_import_or_are_one_line_errors(edits):
+    from tools.importers.carmen import CarmenError, read_carmen
+
+    d, p = _scratch("c.log", _mutate(CARMEN.encode(), edits))
+    try:
+        imp = read_carmen(p)
+        times = [r["t"] for r in imp.records]
+        assert times == sorted(times)
+    except CarmenError as e:
+        assert "\n" not in str(e)
     finally:
         shutil.rmtree(d)
 
