@@ -237,8 +237,10 @@ def test_marker_experiment_bad_options(tmp_path, capsys):
 def test_the_laser_robot_config_is_the_defaults():
     from onboard.runtime.config import load_robot_config
 
+    from onboard.laser.config import ScannerSpec
+
     robot = load_robot_config("pma0")
-    assert robot.scan == ScanFilterConfig()
+    assert robot.scan == ScanFilterConfig() and robot.scanner == ScannerSpec()
     assert robot.runtime.task == "patrol" and robot.runtime.hal.startswith("sim://?map=")
 
 

@@ -304,3 +304,21 @@ def test_a_bag_imports_back_with_its_scans_and_odometry(tmp_path, storage):
     times = [r["t"] for r in recs[1:]]
     assert times == sorted(times)
     assert main(["import", "rosbag", str(bag), "--scan-topic", "/nope", "--out", str(tmp_path / "x.log")]) == 2
+
+
+def test_the_simulated_scanner_is_the_robots(tmp_path):
+    """sim://?map=... simulates the robot's [scanner] (angles, beams, range); the URL overrides."""
+    from onboard.runtime.launcher import build, parse_launch
+
+    robot = tmp_path / "robot.toml"
+    robot.write_text("[runtime]\nrate = 10.0\ntask = \"scan\"\n[scanner]\nangle_min = -1.5707963\n"
+                     "angle_increment = 0.0174533\nbeams = 181\nmax_range = 8.0\n")
+    for url, beams, max_range in (("sim://?map=corridor", 181, 8.0), ("sim://?map=corridor&max_range=3&beams=91", 91, 3.0)):
+        runtime, _ = build(parse_launch(["--hal", url, "--config", str(robot), "--fast", "--telemetry", "none"]))
+        try:
+            cfg = runtime.backend.sim.scanner.cfg
+            assert (cfg.beams, cfg.max_range) == (beams, max_range) and cfg.angle_min == pytest.approx(-1.5707963)
+            scan = next(r for r in runtime.backend.poll() if r["type"] == "scan")
+            assert len(scan["ranges"]) == beams and max(scan["ranges"]) < max_range
+        finally:
+            runtime.close()

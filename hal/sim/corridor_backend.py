@@ -7,7 +7,8 @@ under the latest walk command and returns that period's odometry, scan and
 truth records; the first poll also gives the starting truth. Parameters:
 `map` (a map_server YAML, required), `seed` (int, 0), `x`, `y`, `theta` (start
 pose, map frame, m and rad; default where the patrol route starts, facing along
-it), `people` (moving occluders, 0), `max_range` (m, 4), `config` (a TOML
+it), `people` (moving occluders, 0), `max_range` (m) and `beams` (default the
+robot's [scanner]: angles, beams, range; a SICK S300's without one), `config` (a TOML
 file with a [corridor] table of CorridorSimConfig settings). The loop should
 run at the scan rate (`[runtime] rate = 10`); a faster loop simulates faster.
 """
@@ -17,6 +18,7 @@ import dataclasses
 from hal.base import Backend
 from hal.sim.corridor_sim import CorridorSim, CorridorSimConfig, corridor_header
 from onboard.errors import ConfigError, HalError
+from onboard.laser.config import ScannerSpec
 from onboard.laser.occupancy_map import load_map
 from onboard.tomlconf import from_table, read_toml
 
@@ -32,20 +34,24 @@ class CorridorBackend(Backend):
         self._started = False
 
     @classmethod
-    def from_url(cls, params, **_):
+    def from_url(cls, params, scanner=None, **_):
+        spec = scanner if scanner is not None else ScannerSpec()  # the robot's [scanner]
         map_path = params.get("map")
         seed = params.get("seed", int, 0)
         xyz = [params.get(k, float) for k in ("x", "y", "theta")]
         if any(v is not None for v in xyz) and any(v is None for v in xyz):
             raise HalError(f"{params.url}: give all of x, y and theta, or none")
         people = params.get("people", int, 0)
-        max_range = params.get("max_range", float, 4.0)
+        max_range = params.get("max_range", float, spec.max_range)
+        beams = params.get("beams", int, spec.beams)
         config = params.get("config")
         params.done()
-        if people < 0 or not max_range > 0:
-            raise HalError(f"{params.url}: 'people' must be >= 0 and 'max_range' > 0")
+        if people < 0 or not max_range > 0 or beams < 1:
+            raise HalError(f"{params.url}: 'people' must be >= 0, 'max_range' > 0 and 'beams' >= 1")
         cfg = load_corridor_config(config)
-        cfg = dataclasses.replace(cfg, scanner=dataclasses.replace(cfg.scanner, people=people, max_range=max_range))
+        cfg = dataclasses.replace(cfg, scanner=dataclasses.replace(
+            cfg.scanner, people=people, max_range=max_range, beams=beams, angle_min=spec.angle_min,
+            angle_increment=spec.angle_increment))
         return cls(map_path, seed, None if xyz[0] is None else tuple(xyz), cfg)
 
     def walk(self, vx, vy, vtheta):

@@ -43,11 +43,11 @@ class SimBackend(Backend):
         self._started = False
 
     @classmethod
-    def from_url(cls, params, field=None, **_):
+    def from_url(cls, params, field=None, **context):
         if "map" in params.query:  # a robot with a laser scanner in an occupancy map
             from hal.sim.corridor_backend import CorridorBackend
 
-            return CorridorBackend.from_url(params)
+            return CorridorBackend.from_url(params, **context)
         if field is None:
             raise HalError(f"{params.url}: the simulator needs a field")
         seed = params.get("seed", int, 0)

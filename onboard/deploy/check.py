@@ -229,7 +229,7 @@ class Check:
         rt = dataclasses.replace(self.robot.runtime, hal=self._hal())
         opened, kinds = [], {}
         try:
-            backend = open_sources(rt, self.field, opened)
+            backend = open_sources(rt, self.field, opened, scanner=self.robot.scanner if self.robot else None)
             end = time.monotonic() + self.listen
             while time.monotonic() < end and not backend.finished:
                 for rec in backend.poll():

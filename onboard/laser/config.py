@@ -30,6 +30,24 @@ class ReflectionReseed:
                 raise ValueError(f"reseed.{name} must be in [0, 1]")
 
 
+@dataclass(frozen=True)
+class ScannerSpec:
+    """The range scanner the robot carries ([scanner] table): what a simulated backend
+    simulates (a real driver reports its own angles in each scan). Default: a SICK S300,
+    270 degrees at 0.5 degree, 30 m."""
+
+    angle_min: float = math.radians(-135.0)  # rad, scanner frame, CCW
+    angle_increment: float = math.radians(0.5)  # rad
+    beams: int = 541
+    max_range: float = 30.0  # m
+
+    def validate(self):
+        if self.beams < 1 or not self.max_range > 0 or not self.angle_increment > 0:
+            raise ValueError("beams must be >= 1, max_range and angle_increment > 0")
+        if abs(self.angle_min) > 2 * math.pi or self.angle_increment * (self.beams - 1) > 2 * math.pi + 1e-9:
+            raise ValueError("angle_min and beams x angle_increment must lie within one turn")
+
+
 GLOBAL_CANDIDATES = 200_000  # 20 per particle: on the shared logs the first fix at the first or second scan
 
 

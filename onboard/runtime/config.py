@@ -12,7 +12,7 @@ from onboard.behaviour.behaviour import BehaviourConfig
 from onboard.errors import ConfigError
 from onboard.resources import resolve
 from onboard.landmarks.config import FilterConfig
-from onboard.laser.config import ScanFilterConfig
+from onboard.laser.config import ScanFilterConfig, ScannerSpec
 from onboard.runtime.leg_odometry import LegGeometry
 from onboard.runtime.safety import SafetyConfig
 from onboard.tomlconf import check_positive, from_table, read_toml
@@ -93,7 +93,8 @@ class RuntimeConfig:
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """One robot's TOML file: [filter], [runtime], [behaviour], [legs], [camera], [vision], [scan] and [safety] tables."""
+    """One robot's TOML file: [filter], [runtime], [behaviour], [legs], [camera], [vision], [scan], [scanner] and
+    [safety] tables."""
 
     filter: FilterConfig = field(default_factory=FilterConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
@@ -102,6 +103,7 @@ class RobotConfig:
     camera: CameraModel = field(default_factory=CameraModel)
     vision: VisionConfig = field(default_factory=VisionConfig)  # what vision accepts as a landmark
     scan: ScanFilterConfig = field(default_factory=ScanFilterConfig)  # laser localization in a map
+    scanner: ScannerSpec = field(default_factory=ScannerSpec)  # the range scanner (what a simulator simulates)
     safety: SafetyConfig = field(default_factory=SafetyConfig)  # fallen / picked-up states (onboard/runtime/safety.py)
 
 

@@ -120,7 +120,7 @@ def build(launch: Launch, backend=None):
     field = load_field(rt.field)
     opened = []
     try:
-        backend = open_sources(rt, field, opened, backend)
+        backend = open_sources(rt, field, opened, backend, scanner=robot.scanner)
         settings, rt = _settings(launch, robot, rt, backend, field)
         runtime, warnings = _runtime(launch, settings, rt, backend, opened)
     except BaseException:
@@ -131,15 +131,16 @@ def build(launch: Launch, backend=None):
     return runtime, warnings
 
 
-def open_sources(rt, field, opened, backend=None):
+def open_sources(rt, field, opened, backend=None, scanner=None):
     """The HAL backend [runtime] hal names (or `backend`), combined with the camera and
-    the scanner [runtime] names; appends what it opens to `opened` (the caller closes them)."""
+    the scanner [runtime] names; appends what it opens to `opened` (the caller closes them).
+    `scanner`: the robot's [scanner] (what a simulated backend simulates)."""
     if backend is None:
-        backend = open_backend(rt.hal, field=field)
+        backend = open_backend(rt.hal, field=field, scanner=scanner)
     opened.append(backend)
     for extra in (rt.camera, rt.scanner):
         if extra:
-            backend = CombinedBackend(backend, open_backend(extra, field=field))
+            backend = CombinedBackend(backend, open_backend(extra, field=field, scanner=scanner))
             opened.append(backend)
     return backend
 
