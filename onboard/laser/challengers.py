@@ -18,7 +18,6 @@ tracked set does, by `promote_margin` nats per beam on average (after
 
 from dataclasses import dataclass
 
-
 from onboard.filter.particle_filter import ParticleFilter, log_mean_exp
 
 
@@ -51,7 +50,7 @@ class Challengers:
         self.age = self.wins = 0
 
     def start(self, poses):
-        """Random poses (3, particles) to search from."""
+        """The poses (3, particles) to search from (the caller's best places on this scan)."""
         self.pf.reset_to(poses)
         self.active, self.age, self.wins = True, 0, 0
 

@@ -30,7 +30,7 @@ from onboard.logs.records import SCAN
 from onboard.filter.estimate import best_cluster_estimate
 from onboard.filter.motion_model import compose
 from onboard.filter.particle_filter import AugmentedMcl, ParticleFilter, log_mean_exp
-from onboard.filter.particle_filter import reseed_count
+from onboard.filter.particle_filter import low_variance_resample, reseed_count
 from onboard.laser.scan_model import marker_fit, select_beams, tempered_log_likelihood
 
 
@@ -105,10 +105,7 @@ class ScanLocalizer:
         poses = self._free_poses(k)
         logw = np.concatenate([tempered_log_likelihood(poses[:, i:i + block], beams, self.grid, c.model)[0]
                                for i in range(0, k, block)])
-        w = np.exp(logw - logw.max())
-        cdf = np.cumsum(w / w.sum())
-        pick = np.searchsorted(cdf, (self.rng.random() + np.arange(n)) / n)
-        return poses[:, np.minimum(pick, k - 1)]
+        return poses[:, low_variance_resample(np.exp(logw - logw.max()), self.rng, n)]
 
     def spread(self, sigma_xy, sigma_theta):
         """Widen the particle set (m, rad)."""

@@ -51,9 +51,9 @@ class ScanModelConfig:
     # reflection (a glossy surface, a safety vest) costs the product the particles that are right
     combination: str = "mixture"
     laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the scanner in the robot frame (m, m, rad)
-    # Neighbouring beams are not independent (one wall, one error in the map or the pose):
-    # a scan's log-likelihood counts as this many independent beams, scaled by
-    # effective_beams / beams used (0: every beam independent, the plain product)
+    # Neighbouring beams are not independent (one wall, one error in the map or the pose): the
+    # likelihood field's part of a scan's log-likelihood counts as this many independent beams,
+    # scaled by effective_beams / beams used (0: every beam independent); marker terms are not (`tempering`)
     effective_beams: float = EFFECTIVE_BEAMS
 
     def validate(self):

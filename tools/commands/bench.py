@@ -454,8 +454,6 @@ def synthetic_map_png(path, side=MAP_SIDE, seed=INPUT_SEED):
 
 def bench_map_load():
     """(seconds, peak MB) of `load_map` on a synthetic 2048x2048 PNG map in a child process."""
-    import resource
-
     with tempfile.TemporaryDirectory() as tmp:
         yaml = synthetic_map_png(os.path.join(tmp, "big.png"))
         probe = ("import sys, time, resource; from onboard.laser.occupancy_map import load_map; t = time.perf_counter(); "
@@ -465,7 +463,6 @@ def bench_map_load():
         if res.returncode != 0:
             raise LeggedMclError(f"map load benchmark failed: {res.stderr.strip().splitlines()[-1:]}")
         seconds, peak_kb = res.stdout.split()
-    del resource
     return float(seconds), float(peak_kb) / 1024
 
 
@@ -475,9 +472,24 @@ def shared_carmen_logs():
     return sorted(str(p) for p in folder.iterdir() if p.name.endswith((".log", ".log.gz"))) if folder else []
 
 
+def _scan_config_from(config, header):
+    """None, or the log's robot with the [scan] table of `config` (--config; settings to compare),
+    keeping what the log says of its scanner (the model's laser_pose and max_range)."""
+    if not config:
+        return None
+    from onboard.runtime.config import load_robot_config
+    from onboard.runtime.settings import settings_from_header
+
+    mine = settings_from_header(header).robot
+    scan = load_robot_config(config).scan
+    model = dataclasses.replace(scan.model, laser_pose=mine.scan.model.laser_pose, max_range=mine.scan.model.max_range)
+    return dataclasses.replace(mine, scan=dataclasses.replace(scan, model=model))
+
+
 def bench_laser_logs(args):
     """Per real log and seed: time to first fix, share within 20 cm / 10 deg after it, median and
-    max error, jumps over 1 m, time per scan; then from the first corrected pose."""
+    max error, jumps over 1 m, time per scan; then from the first corrected pose. `--config ROBOT.toml`
+    runs its [scan] settings instead of the defaults."""
     from tools.experiments.laser_logs import localize, odd_scan_records, prepare
 
     logs = args.laser_logs or shared_carmen_logs()
@@ -493,13 +505,14 @@ def bench_laser_logs(args):
         for path in logs:
             log, yaml = prepare(path, tmp)
             header, records = odd_scan_records(log)
+            robot = _scan_config_from(args.config, header)
             runs = []
             for seed in range(args.seeds):
-                r = localize(header, records, yaml, seed=seed)
+                r = localize(header, records, yaml, seed=seed, robot=robot)
                 runs.append(r)
                 print(f"{os.path.basename(path)[:24]:>24} {seed:>4} | {r.first_fix_s:>11.1f} {100 * r.within:>6.1f}% "
                       f"{r.median_cm:>9.1f} {r.max_cm:>7.0f} {r.jumps:>5} {r.ms_per_scan:>7.1f}", flush=True)
-            t = localize(header, records, yaml, seed=0, start="truth")
+            t = localize(header, records, yaml, seed=0, start="truth", robot=robot)
             print(f"{'':>24} {'all':>4} | {max(r.first_fix_s for r in runs):>11.1f} "
                   f"{100 * min(r.within for r in runs):>6.1f}% {max(r.median_cm for r in runs):>9.1f} "
                   f"{max(r.max_cm for r in runs):>7.0f} {sum(r.jumps for r in runs):>5} "

@@ -95,7 +95,7 @@ def localize(header, records, map_yaml, seed=0, particles=None, start=None, robo
     moved_est = np.hypot(np.diff(a[:, 1]), np.diff(a[:, 2]))
     moved_truth = np.hypot(np.diff(a[:, 4]), np.diff(a[:, 5]))
     after = slice(first, None) if first is not None else slice(0, 0)
-    jumps = int(np.sum((moved_est - moved_truth)[first or 0:] > JUMP)) if first is not None else 0
+    jumps = int(np.sum((moved_est - moved_truth)[first:] > JUMP)) if first is not None else 0
     return LogRun(first_fix_s=(a[first, 0] - a[0, 0]) if first is not None else math.inf,
                   within=float(ok[after].mean()) if first is not None else 0.0,
                   median_cm=100 * float(np.median(err[after])) if first is not None else math.inf,
