@@ -16,6 +16,14 @@ def wrap_angle_fast(a):
     return a - TWO_PI * np.rint(a * (1.0 / TWO_PI))
 
 
+def wrap_angle_in_place(a):
+    """`wrap_angle_fast` on a float array, in place (one temporary); returns it."""
+    turns = np.rint(a * (1.0 / TWO_PI))
+    turns *= TWO_PI
+    a -= turns
+    return a
+
+
 def circular_mean(angles, weights=None):
     """Weighted circular mean of `angles` (rad), in [-pi, pi].
 

@@ -34,7 +34,9 @@ def read_regular(path, limit=DEFAULT_LIMIT, text=False):
         size = os.fstat(f.fileno()).st_size
         if size > limit:
             raise OSError(errno.EFBIG, f"{size} bytes, more than the {limit} this reader takes", str(path))
-        data = f.read(limit + 1)
+        data = f.read(size + 1)  # (not limit + 1: read(n) allocates n bytes first, a table's limit is 64 MB)
+        if len(data) > size:  # grew while read: read on, up to the limit
+            data += f.read(limit + 1 - len(data))
     if len(data) > limit:  # grew while read
         raise OSError(errno.EFBIG, f"more than the {limit} bytes this reader takes", str(path))
     return data.decode("utf-8") if text else data

@@ -213,6 +213,7 @@ def test_checks_power_against_a_drifting_bias(field):
     assert flagged[0.05] >= 17 and flagged[0.10] == 20
 
 
+@pytest.mark.slow  # renders 3600 frames (38 s): run with -m slow
 def test_per_kind_polynomials_beat_a_shared_one_on_frames_through_vision(field):
     """Rendered frames through vision: beacons read shorter than goals, so one polynomial for
     both over-corrects the goals; one per kind keeps every band within 3 % on another run."""

@@ -139,6 +139,36 @@ def test_bench_cycles_and_timing(capsys):
     assert "median us" in out and "growth:" in out
 
 
+def test_bench_runs_a_written_input_and_refuses_a_bad_one(tmp_path, capsys):
+    from tools.commands.bench_inputs import write_bench_input
+
+    path = tmp_path / "input.msgpack"
+    assert write_bench_input(path, seconds=1.0) == 30
+    assert main(["bench", "--cycles", "45", "--input", str(path)]) == 0  # wraps around the 30 cycles
+    (tmp_path / "bad.msgpack").write_bytes(b"\x93\x01\x02")
+    assert main(["bench", "--cycles", "5", "--input", str(tmp_path / "bad.msgpack")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a bench input" in err[0]
+
+
+def test_bench_budget_quick_prints_a_table_that_parses(capsys):
+    """`bench --budget --quick` (short inputs): every budget row, counted where valgrind is
+    installed, with its budget, margin, wall clock and a result."""
+    from tools.commands.bench_budget import parse_table
+    from tools.instruction_counts import available
+
+    assert main(["bench", "--budget", "--quick"]) in (0, 1)  # 1: a figure over its budget
+    rows = parse_table(capsys.readouterr().out)
+    assert len(rows) == 5 and all(r["result"] in ("PASS", "FAIL", "UNCOUNTED") for r in rows.values())
+    filt = next(r for name, r in rows.items() if name.startswith("filter cycle, 400 particles"))
+    memory = next(r for name, r in rows.items() if name.startswith("peak resident memory of that loop"))
+    assert filt["budget"] == "1.20 M" and memory["budget"] == "48.00 MB" and memory["counted"].endswith(" MB")
+    assert filt["wall clock (median)"].endswith(" ms")
+    if available():
+        assert all(r["result"] != "UNCOUNTED" for r in rows.values())
+        assert 0.2 < float(filt["counted"].split()[0]) < 3.0  # M instructions: a count, not a placeholder
+
+
 def test_demo_runs_and_reports(capsys):
     assert main(["demo", "--seconds", "40", "--every", "15"]) == 0
     out = capsys.readouterr().out

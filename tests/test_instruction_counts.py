@@ -15,6 +15,10 @@ def test_a_pinned_child_runs_numpys_baseline_kernels_only():
     env = pinned_env()
     assert set(env["NPY_DISABLE_CPU_FEATURES"].split()) == set(dispatch)
     assert env["PYTHONHASHSEED"] == "0" and env["OPENBLAS_NUM_THREADS"] == "1"
+    import platform
+
+    if platform.machine() == "x86_64":
+        assert env["OPENBLAS_CORETYPE"] == "Nehalem"  # BLAS's own CPU dispatch pinned too
 
 
 def test_host_lines_say_what_the_count_ran_on():

@@ -52,7 +52,7 @@ def test_a_bug_in_a_model_function_is_counted_logged_and_surfaced(field, monkeyp
     def broken(*a, **k):
         raise ZeroDivisionError("a deliberate bug")
 
-    monkeypatch.setattr(localizer_module, "observation_likelihood", broken)
+    monkeypatch.setattr(localizer_module, "rows_likelihood", broken)
     published = []
 
     class Telemetry:

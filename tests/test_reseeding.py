@@ -97,7 +97,8 @@ def _reseeded_after_one_frame(field, calibration, condition, distances, landmark
     from onboard.landmarks.localizer import Localizer
 
     cfg = apply_condition(FilterConfig(), condition)
-    cfg = dataclasses.replace(cfg, reseed=dataclasses.replace(cfg.reseed, distances=distances, single_landmark=False))
+    cfg = dataclasses.replace(cfg, reseed=dataclasses.replace(cfg.reseed, distances=distances, single_landmark=False,
+                                                              min_every=1))
     loc = Localizer(field, cfg, calibration, seed=1)
     lm, b, d = view((0.0, 0.0, 0.0), landmarks)
     loc.landmarks(0.0, [{"landmark": field.landmarks[i].id, "bearing": float(bi), "distance": float(di),

@@ -3,6 +3,7 @@
 import os
 import signal
 import threading
+import time
 
 import pytest
 from conftest import driver_of, FakeClock
@@ -166,6 +167,28 @@ def test_recorder_drops_rather_than_blocks(tmp_path):
     assert len(recs) == 1 + (10 - rec.dropped) + 1
 
 
+def test_a_stalled_disk_holds_at_most_the_byte_bound_of_frames(tmp_path):
+    """Camera frames waiting for the writer are bounded in bytes too (4096 records of 100 kB
+    frames would be 400 MB): past the bound frames are dropped and counted, small records
+    still go in, and once the writer catches up frames are taken again."""
+    frame = {"type": "frame", "t": 0.0, "width": 208, "height": 160, "format": "ycbcr", "data": bytes(208 * 160 * 3)}
+    rec = Recorder(tmp_path / "r.log", {"type": "header", "t": 0.0, "version": 1, "field": "paper"},
+                   max_queued_bytes=3 * len(frame["data"]))
+    disk = threading.Event()
+    write = rec.writer.write
+    rec.writer.write = lambda r: (disk.wait(), write(r))
+    frames = [rec.put(dict(frame, t=0.1 * i)) for i in range(10)]
+    small = rec.put({"type": "odometry", "t": 1.0, "dx": 0.0, "dy": 0.0, "dtheta": 0.0})
+    assert 3 <= sum(frames) <= 4 and small  # 3 queued (+1 the writer may have taken) and the odometry
+    disk.set()
+    deadline = time.monotonic() + 5
+    while rec._q.qsize() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert rec.put(dict(frame, t=2.0))  # caught up: frames go in again
+    rec.close(t=2.0)
+    assert rec.dropped == 10 - sum(frames)
+
+
 def test_sigterm_stops_the_loop_and_flushes_the_recording(field, tmp_path):
     log = tmp_path / "run.log"
     runtime, _ = build(parse_launch(["--hal", "sim://?seed=1", "--telemetry", "none", "--record", str(log)]))
@@ -193,6 +216,31 @@ def test_sigterm_stops_the_loop_and_flushes_the_recording(field, tmp_path):
     assert sum(r["type"] == "landmarks" for r in recs) == runtime.driver.frames
 
 
+def test_a_looped_replay_plays_the_log_again_with_the_clock_running_on(field, tmp_path):
+    """replay://log?loop=3: the same records three times over, each pass's times after the last's."""
+    log = tmp_path / "run.log"
+    live, _ = build(parse_launch(["--hal", "sim://?seed=2&scenario=figure-8", "--telemetry", "none", "--record",
+                                  str(log), "--fast", "--cycles", "40"]))
+    live.run(cycles=40)
+    live.backend.close()
+    live.recorder.close(t=live.sensor_t)
+    once = [r for r in read_log(log)][1:]
+    backend = open_backend(f"replay://{log}?loop=3", field=field)
+    got = []
+    while not backend.finished:
+        got += backend.poll()
+    assert len(got) == 3 * len(once) and backend.status()["replay_pass"] == 3
+    span = once[-1]["t"] - once[0]["t"]
+    sensors = sum(r["type"] == "landmarks" for r in once)
+    for k in range(3):
+        part = got[k * len(once):(k + 1) * len(once)]
+        assert [dict(r, t=0) for r in part] == [dict(r, t=0) for r in once]  # the same records
+        shift = k * (span + span / (sensors - 1))  # a frame's interval between passes
+        assert all(abs(r["t"] - (o["t"] + shift)) < 1e-9 for r, o in zip(part, once))
+    times = [r["t"] for r in got]
+    assert times == sorted(times)
+
+
 @pytest.mark.parametrize("url, message", [
     ("bogus://x", "unknown backend scheme 'bogus'"),
     ("sim://?seed=abc", "parameter 'seed' must be int"),
@@ -201,6 +249,7 @@ def test_sigterm_stops_the_loop_and_flushes_the_recording(field, tmp_path):
     ("sim://?scenario=dance", "unknown scenario 'dance'"),
     ("replay://", "no device or path (replay://path/to.log)"),
     ("replay:///nonexistent/run.log", "cannot open"),
+    ("replay:///x.log?loop=0", "'loop' must be in 1..1000000"),
     ("serial://", "no device"),
     ("serial:///dev/does-not-exist?baud=115200", "cannot open"),
     ("serial:///dev/null?baud=fast", "parameter 'baud' must be int"),

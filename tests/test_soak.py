@@ -93,3 +93,14 @@ def test_every_documented_kind_is_known():
 
     for kind in FAULTS:
         assert kind in tools.commands.faults.__doc__
+
+
+def test_a_soak_with_camera_frames_runs_vision_and_reports_its_memory(capsys):
+    """--frames: the simulator renders frames and the loop's vision turns them into observations."""
+    from tools.cli import main
+
+    assert main(["soak", "--frames", "--serial"]) == 2  # the fake controller has no camera
+    assert "--frames" in capsys.readouterr().err
+    r = Soak(0.05, parse_spec("bad-bearing:60"), fast=True, frames=True).run()
+    assert r["crashes"] == 0 and r["records_lost"] == 0 and r["frames"] >= 80
+    assert 0 < r["memory_start_mb"] <= r["memory_cycle_max_mb"] <= r["peak_memory_mb"]

@@ -173,6 +173,7 @@ def test_shipped_table_is_the_simulators():
     np.testing.assert_array_equal(shipped.lut, table.lut)
 
 
+@pytest.mark.slow  # renders 3000 frames (24 s): run with -m slow
 def test_localization_from_frames_within_1_5x_of_landmark_level(field, calibration):
     """Condition all on the same figure-8 trajectory, through rendered frames and
     vision versus the landmark-level simulator (each with its own calibration)."""

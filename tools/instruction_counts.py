@@ -5,8 +5,9 @@ divides, so start-up cancels and both see the same content. The counted
 process runs pinned: numpy's runtime SIMD dispatch is switched off
 (`NPY_DISABLE_CPU_FEATURES` = every target it could dispatch to), so it runs
 its baseline kernels (SSE up to 4.2 on x86-64, NEON on ARM64: the 128-bit
-vectors a 576 MHz ARM core has) whatever the host's CPU offers, and BLAS
-runs one thread. `host_lines()` says what the count ran on, so two hosts'
+vectors a 576 MHz ARM core has) whatever the host's CPU offers; BLAS runs
+one thread with its SSE4.2 (Nehalem) kernels on x86-64 (OpenBLAS dispatches
+on the CPU by itself: `OPENBLAS_CORETYPE`). `host_lines()` says what the count ran on, so two hosts'
 figures can be compared: docs/performance.md has what moves them.
 """
 
@@ -37,8 +38,11 @@ def numpy_simd():
 def pinned_env():
     """The environment a counted process runs in (see the module doc)."""
     _, dispatch, _ = numpy_simd()
-    return dict(os.environ, NPY_DISABLE_CPU_FEATURES=" ".join(dispatch), OPENBLAS_NUM_THREADS="1",
-                OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONHASHSEED="0")  # one set/dict order every run
+    env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=" ".join(dispatch), OPENBLAS_NUM_THREADS="1",
+               OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONHASHSEED="0")  # one set/dict order every run
+    if platform.machine() in ("x86_64", "AMD64"):
+        env["OPENBLAS_CORETYPE"] = "Nehalem"  # OpenBLAS picks its kernels by CPU too: SSE4.2's, as numpy's baseline
+    return env
 
 
 def cpu_model():
@@ -72,31 +76,54 @@ def host_lines():
             f"python {platform.python_version()} {platform.python_implementation()} {sys.executable} "
             f"({platform.python_compiler()}, {platform.python_build()[1]}; configure {' '.join(flags) or 'defaults'}); "
             f"numpy {np.__version__}, SIMD baseline {' '.join(baseline) or 'none'}; dispatch "
-            f"{' '.join(offered) or 'none'} offered by this CPU, all pinned off (NPY_DISABLE_CPU_FEATURES)",
+            f"{' '.join(offered) or 'none'} offered by this CPU, all pinned off (NPY_DISABLE_CPU_FEATURES); "
+            f"BLAS one thread{', Nehalem kernels' if 'OPENBLAS_CORETYPE' in pinned_env() else ''}",
             f"{valgrind_version()}, callgrind, instructions of the whole process, (I(2N) - I(N)) / N"]
+
+
+def _callgrind_cmd(cmd, out):
+    return ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}"] + cmd
+
+
+def _collected(res):
+    m = re.search(r"Collected\s*:\s*(\d+)", res.stderr)
+    if res.returncode != 0 or not m:
+        raise LeggedMclError(f"callgrind run failed: {res.stderr.strip().splitlines()[-1:]}")
+    return int(m.group(1))
 
 
 def callgrind_total(cmd):
     """Instructions callgrind counts for a whole command run pinned (one-line error if it fails)."""
+    return callgrind_totals([cmd])[0]
+
+
+def callgrind_totals(cmds):
+    """`callgrind_total` of each command, run side by side (one process per core at most)."""
     with tempfile.TemporaryDirectory() as tmp:
-        full = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg.out"] + cmd
-        res = subprocess.run(full, capture_output=True, text=True, env=pinned_env())
-        m = re.search(r"Collected\s*:\s*(\d+)", res.stderr)
-        if res.returncode != 0 or not m:
-            raise LeggedMclError(f"callgrind run failed: {res.stderr.strip().splitlines()[-1:]}")
-        return int(m.group(1))
+        results, width = [], max(1, min(len(cmds), os.cpu_count() or 1))
+        for start in range(0, len(cmds), width):
+            procs = [subprocess.Popen(_callgrind_cmd(c, f"{tmp}/cg{start + i}.out"), stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.PIPE, text=True, env=pinned_env())
+                     for i, c in enumerate(cmds[start:start + width])]
+            for p in procs:
+                _, err = p.communicate()
+                results.append(_collected(subprocess.CompletedProcess(p.args, p.returncode, "", err)))
+        return results
+
+
+def available():
+    """Whether valgrind is there to count with."""
+    return shutil.which("valgrind") is not None
 
 
 def differenced(make_cmd, n, quiet=False):
     """(I(2n) - I(n)) / n for a command taking a cycle count: start-up cancels. Prints the host first."""
-    if shutil.which("valgrind") is None:
+    if not available():
         raise LeggedMclError("valgrind not found (apt-get install valgrind)")
     if not quiet:
         print("\n".join(host_lines()), flush=True)
-    totals = []
-    for cycles in (n, 2 * n):
-        totals.append(callgrind_total(make_cmd(cycles)))
-        if not quiet:
-            print(f"  {cycles} cycles: {totals[-1]:,} instructions", flush=True)
+    totals = callgrind_totals([make_cmd(n), make_cmd(2 * n)])
+    if not quiet:
+        for cycles, total in zip((n, 2 * n), totals):
+            print(f"  {cycles} cycles: {total:,} instructions", flush=True)
     return (totals[1] - totals[0]) / n
-

@@ -2,14 +2,19 @@
 
 `weighted_estimate` is the weighted mean (circular for theta) and covariance;
 `best_cluster_estimate` restricts it to the densest cluster so a cloud split
-between two hypotheses reports one of them, not the midpoint.
+between two hypotheses reports one of them, not the midpoint. (The estimate is
+computed every cycle: it is written for few numpy calls; tests/reference_models.py
+has the plain form.)
 """
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from onboard.angles import wrap_angle_fast
+from onboard.angles import wrap_angle_in_place
+from onboard.filter.motion_model import compose_one
 
 
 @dataclass(frozen=True)
@@ -25,26 +30,78 @@ class Estimate:
     weight: float
 
 
+def carried_estimate(est, dx, dy, dtheta, carpet):
+    """`est` moved by a robot-frame odometry increment (dx, dy m, dtheta rad; the
+    motion model's deterministic part, eq. 1) and kept on the carpet (xmin, xmax,
+    ymin, ymax): the estimate between sensor updates, as AMCL's is the last
+    update's carried by odometry. Covariance, confidence and weight are the update's."""
+    x, y, theta = compose_one(est.x, est.y, est.theta, dx, dy, dtheta)
+    return Estimate(min(max(x, carpet[0]), carpet[1]), min(max(y, carpet[2]), carpet[3]), theta, est.cov,
+                    est.confidence, est.weight)
+
+
 def weighted_estimate(pose, w):
     """Weighted mean (circular mean of theta) and covariance of poses (3, N).
     Weights need not be normalised; all-zero weights count equally."""
-    total = float(w.sum())
-    if not np.isfinite(total) or total <= 0:
+    mean, cov = _weighted_moments(pose, w, float(w.sum()))
+    return np.array(mean), cov
+
+
+def _weighted_moments(pose, w, total):
+    """`weighted_estimate` with the weights' sum given: ((x, y, theta) floats, cov (3, 3))."""
+    if not math.isfinite(total) or total <= 0:
         w = np.ones_like(w)
         total = float(len(w))
     wn = w / total  # (not w * (1 / total): 1 / a subnormal total overflows)
-    mx, my = pose[:2] @ wn
-    mt = float(np.arctan2(np.sin(pose[2]) @ wn, np.cos(pose[2]) @ wn))
-    d = pose - np.array([[mx], [my], [mt]])
-    d[2] = wrap_angle_fast(d[2])
-    cov = (d * wn) @ d.T
-    return np.array([mx, my, mt]), cov
+    mean = np.dot(pose, wn)  # x and y; theta's is replaced by the circular mean
+    theta = pose[2]
+    mean[2] = math.atan2(np.dot(np.sin(theta), wn), np.dot(np.cos(theta), wn))
+    d = pose - mean[:, None]  # deviations from the mean, theta's wrapped
+    wrap_angle_in_place(d[2])
+    return tuple(mean.tolist()), np.dot(d * wn, d.T)
+
+
+@functools.lru_cache(maxsize=16)
+def _cluster_grid(carpet, cell):
+    """The cluster grid over the carpet (xmin, xmax, ymin, ymax), cells of `cell` m:
+    (nx, ny, origin (2, 1) m, last cell (2, 1), cell-id weights (2,)); the ids are
+    on a grid padded by one empty cell on every side (rows of ny + 2)."""
+    xmin, xmax, ymin, ymax = (float(v) for v in carpet)
+    nx = int(math.ceil((xmax - xmin) / cell))
+    ny = int(math.ceil((ymax - ymin) / cell))
+    return (nx, ny, np.array([[xmin], [ymin]]), np.array([[nx - 1], [ny - 1]], np.intp),
+            np.array([ny + 2, 1], np.intp))
+
+
+def best_cluster(pose, p, carpet, cell):
+    """The best cluster of poses (3, N) with probabilities p: bin them on a grid of
+    `cell` m over the carpet (xmin, xmax, ymin, ymax), sum p over every 3x3 block
+    of cells and take the (first) block with the most. Returns the members'
+    indices, or None when every particle is a member (the usual case once
+    converged)."""
+    nx, ny, origin, last, id_weights = _cluster_grid(tuple(carpet), cell)
+    py = ny + 2
+    # Particles are on the carpet (ParticleFilter keeps them there), so only the
+    # far edge needs clamping into the last cell.
+    cells = ((pose[:2] - origin) * (1.0 / cell)).astype(np.intp)
+    np.minimum(cells, last, out=cells)
+    cell_id = np.dot(id_weights, cells)
+    cell_id += py + 1  # on the padded grid, so the 3x3 box sums need no edge cases
+    grid = np.bincount(cell_id, weights=p, minlength=(nx + 2) * py).reshape(nx + 2, py)
+    rows = grid[:-2] + grid[1:-1]
+    rows += grid[2:]
+    block = rows[:, :-2] + rows[:, 1:-1]
+    block += rows[:, 2:]  # block (i, j) covers padded cells i..i+2, j..j+2
+    bi, bj = divmod(int(block.argmax()), ny)
+    in_block = np.zeros((nx + 2, py), dtype=bool)
+    in_block[bi : bi + 3, bj : bj + 3] = True
+    member = in_block.ravel().take(cell_id)
+    return None if member.all() else np.flatnonzero(member)
 
 
 def best_cluster_estimate(pose, p, carpet, cfg, probabilities=True):
-    """Estimate from the best cluster: bin particles on a grid of cfg.cluster_cell m,
-    sum probability over every 3x3 block of cells, keep the particles of the best
-    block, and take their weighted mean.
+    """Estimate from the best cluster (`best_cluster`, cells of cfg.cluster_cell m):
+    the weighted mean of its particles.
 
     confidence = (mean probability in the cluster) * (share of probability in it)
                  * exp(-position spread / cfg.confidence_spread):
@@ -52,32 +109,17 @@ def best_cluster_estimate(pose, p, carpet, cfg, probabilities=True):
     With importance weights (`probabilities` False: p sums to 1 and says nothing
     by itself of how well the particles explain the data) the first factor is 1.
     """
-    xmin, xmax, ymin, ymax = carpet
-    cell = cfg.cluster_cell
-    nx = int(np.ceil((xmax - xmin) / cell))
-    ny = int(np.ceil((ymax - ymin) / cell))
-    # Particles are on the carpet (ParticleFilter keeps them there), so only the
-    # far edge needs clamping into the last cell.
-    cells = ((pose[:2] - np.array([[xmin], [ymin]])) * (1.0 / cell)).astype(np.intp)
-    np.minimum(cells, np.array([[nx - 1], [ny - 1]]), out=cells)
-    # Cell ids on a grid padded by one empty cell on every side, so the 3x3 box
-    # sums below need no edge cases.
-    py = ny + 2
-    cell_id = cells[0] * py + cells[1] + (py + 1)
-    grid = np.bincount(cell_id, weights=p, minlength=(nx + 2) * py).reshape(nx + 2, py)
-    # 3x3 box sum: block (i, j) covers padded cells i..i+2, j..j+2.
-    rows = grid[:-2] + grid[1:-1] + grid[2:]
-    block = rows[:, :-2] + rows[:, 1:-1] + rows[:, 2:]
-    bi, bj = divmod(int(np.argmax(block)), ny)
-    in_block = np.zeros((nx + 2, py), dtype=bool)
-    in_block[bi : bi + 3, bj : bj + 3] = True
-    member = in_block.ravel()[cell_id]
-    pm = p[member]
+    members = best_cluster(pose, p, carpet, cfg.cluster_cell)
     total = float(p.sum())
-    mean, cov = weighted_estimate(pose[:, member], pm)
+    if members is None:
+        pm, in_cluster = p, total
+    else:
+        pose, pm = pose.take(members, axis=1), p.take(members)
+        in_cluster = float(pm.sum())
+    (x, y, theta), cov = _weighted_moments(pose, pm, in_cluster)
     n_member = len(pm)
-    weight = float(block[bi, bj]) / total if total > 0 else n_member / len(p)
-    spread = float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))
-    mean_p = (float(pm.sum()) / n_member if n_member else 0.0) if probabilities else 1.0
-    confidence = min(1.0, max(0.0, mean_p * weight * float(np.exp(-spread / cfg.confidence_spread))))
-    return Estimate(float(mean[0]), float(mean[1]), float(mean[2]), cov, confidence, weight)
+    weight = in_cluster / total if total > 0 else n_member / len(p)
+    spread = math.sqrt(max(float(cov[0, 0] + cov[1, 1]), 0.0))
+    mean_p = (in_cluster / n_member if n_member else 0.0) if probabilities else 1.0
+    confidence = min(1.0, max(0.0, mean_p * weight * math.exp(-spread / cfg.confidence_spread)))
+    return Estimate(x, y, theta, cov, confidence, weight)

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from onboard.angles import wrap_angle, wrap_angle_fast
+from onboard.angles import TWO_PI, wrap_angle, wrap_angle_in_place
 
 
 def motion_sigmas(dx, dy, dtheta, dt, noise):
@@ -31,17 +31,42 @@ def compose(x, y, theta, dx, dy, dtheta, wrap=wrap_angle):
     return x + (c * dx - s * dy), y + (s * dx + c * dy), wrap(theta + dtheta)
 
 
+def compose_one(x, y, theta, dx, dy, dtheta):
+    """`compose` for one pose (floats), in plain Python math: theta wrapped to [-pi, pi)."""
+    mid = theta + 0.5 * dtheta
+    c, s = math.cos(mid), math.sin(mid)
+    return x + (c * dx - s * dy), y + (s * dx + c * dy), (theta + dtheta + math.pi) % TWO_PI - math.pi
+
+
 def sample_motion(pose, dx, dy, dtheta, dt, noise, rng):
     """Apply a noisy robot-frame increment to `pose` (3, N) = (x, y, theta) in place.
 
     dx forward, dy left (m), dtheta CCW (rad), dt the time it took (s).
     Each particle draws its own increment; it is composed in the particle's frame
-    at the mid-point heading (exact for a constant-curvature step).
+    at the mid-point heading (exact for a constant-curvature step): `compose`,
+    written in place over the draws' buffer.
     """
     sigma_t, sigma_r = motion_sigmas(dx, dy, dtheta, dt, noise)
     e = rng.standard_normal((3, pose.shape[1]))
-    ldx = dx + sigma_t * e[0]
-    ldy = dy + sigma_t * e[1]
-    ldt = dtheta + sigma_r * e[2]
-    pose[0], pose[1], pose[2] = compose(pose[0], pose[1], pose[2], ldx, ldy, ldt, wrap_angle_fast)
+    ldx, ldy, ldt = e  # each particle's increment (eq. 1's a plus noise)
+    ldx *= sigma_t
+    ldx += dx
+    ldy *= sigma_t
+    ldy += dy
+    ldt *= sigma_r
+    ldt += dtheta
+    x, y, theta = pose
+    mid = ldt * 0.5
+    mid += theta
+    c = np.cos(mid)
+    s = np.sin(mid, out=mid)
+    along, across = c * ldx, s * ldy
+    along -= across
+    x += along  # x + (c dx - s dy)
+    np.multiply(s, ldx, out=along)
+    np.multiply(c, ldy, out=across)
+    along += across
+    y += along  # y + (s dx + c dy)
+    theta += ldt
+    wrap_angle_in_place(theta)
     return pose

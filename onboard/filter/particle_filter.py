@@ -32,7 +32,9 @@ def low_variance_resample(weights, rng, m=None):
     total = c[-1]
     if not np.isfinite(total) or total <= 0:
         return np.arange(m) % n
-    u = (rng.random() + np.arange(m)) * (total / m)
+    u = np.arange(m, dtype=float)  # (a float range: no integer-to-float cast per element)
+    u += rng.random()
+    u *= total / m
     return np.minimum(np.searchsorted(c, u, side="right"), n - 1)
 
 
@@ -191,8 +193,8 @@ class ParticleFilter:
             idx = low_variance_resample(self.p, self.rng)
         else:
             idx = kld_resample(self.pose, self.p, self.rng, self.kld, self.max_particles)
-        self.pose = self.pose[:, idx]
-        self.p = self.p[idx]
+        self.pose = self.pose.take(idx, axis=1)  # (take: a third of fancy indexing's cost)
+        self.p = self.p.take(idx)
 
     def weight(self, log_likelihood):
         """Importance weighting (AMCL style, beside the capped step): p *= likelihood,
@@ -216,11 +218,15 @@ class ParticleFilter:
         return best_cluster_estimate(self.pose, self.p, self.carpet, cfg)
 
 
-def reseed_count(fit, n_particles, cfg):
-    """How many particles to replace: cfg.min_fraction of the set while the smoothed
-    fit is at or above cfg.fit_threshold, rising linearly to cfg.max_fraction as it
-    falls to 0."""
+def reseed_fraction(fit, cfg):
+    """The share of the set to replace: cfg.min_fraction while the smoothed fit is at
+    or above cfg.fit_threshold, rising linearly to cfg.max_fraction as it falls to 0."""
     if not cfg.enabled:
-        return 0
+        return 0.0
     deficit = max(0.0, 1.0 - fit / cfg.fit_threshold) if cfg.fit_threshold > 0 and np.isfinite(fit) else 0.0
-    return int(round(max(cfg.min_fraction, cfg.max_fraction * deficit) * n_particles))
+    return max(cfg.min_fraction, cfg.max_fraction * deficit)
+
+
+def reseed_count(fit, n_particles, cfg):
+    """How many particles to replace: `reseed_fraction` of n_particles."""
+    return int(round(reseed_fraction(fit, cfg) * n_particles))

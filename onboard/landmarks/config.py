@@ -72,6 +72,11 @@ class ReseedConfig:
     every frame at least `min_fraction` is (the paper's "a few particles with
     low probability are replaced" each frame: it keeps fresh hypotheses from
     the observations in the set even when a wrong cluster explains them well).
+    While the fit is good enough that only the minimum applies, that minimum is
+    replaced every `min_every`-th frame with observations, min_every times as
+    many at once: the same rate, a quarter of the triangulations at the
+    default (each costs as much as a sensor update, whatever its size); 1 is
+    every frame.
     `single_landmark`: with only one ranged landmark to go on, seed a circle of
     candidates around it (our addition: the paper's reseeding needs two or
     three landmarks).
@@ -86,6 +91,7 @@ class ReseedConfig:
     distances: str = "always"
     fit_threshold: float = 0.8
     min_fraction: float = 0.01
+    min_every: int = 2
     max_fraction: float = 0.25
     smoothing: float = 0.3
     bearing_sigma: float = math.radians(4.0)
@@ -93,6 +99,8 @@ class ReseedConfig:
 
     def validate(self):
         check_nonneg(self, "fit_threshold", "bearing_sigma", "distance_sigma")
+        if not isinstance(self.min_every, int) or isinstance(self.min_every, bool) or not 1 <= self.min_every <= 1000:
+            raise ValueError(f"min_every must be an integer in 1..1000, got {self.min_every!r}")
         if self.distances not in RESEED_DISTANCES:
             raise ValueError(f"distances must be one of {', '.join(RESEED_DISTANCES)}, got '{self.distances}'")
         for n in ("min_fraction", "max_fraction", "smoothing"):

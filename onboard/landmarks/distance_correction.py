@@ -21,6 +21,7 @@ sane slope at its ends (the tangent it is extrapolated along). Other tables
 (statistics, provenance, odometry) are allowed and ignored here.
 """
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,6 +73,28 @@ class DistanceCorrection:
                 given = np.isin(kinds, [k for k, _ in self.kinds])
                 value, in_range = np.where(given, value, x), in_range & given
         return value, in_range
+
+    def correct_one(self, x: float, kind=None):
+        """`correct` for one distance (a float) of landmark kind `kind`, in plain Python:
+        a frame has a few observations, and numpy's per-call cost would be most of it.
+        Returns (corrected distance, in range)."""
+        cal = self._by_kind.get(kind) if kind is not None else None
+        if cal is None:
+            if kind is not None and self.kinds and not self.has_shared:
+                return x, False  # a kind without a polynomial, and no shared one: uncorrected, and flagged
+            cal = self
+        lo, hi = cal.valid_range
+        xc = min(max(x, lo), hi)
+        value = slope = 0.0
+        for a in reversed(cal.coefficients):  # Horner, as `_polynomial`
+            slope = slope * xc + value
+            value = value * xc + a
+        return value + slope * (x - xc), lo <= x <= hi
+
+    @functools.cached_property
+    def _by_kind(self) -> dict:
+        """{kind: its own DistanceCorrection} for the kinds that have one."""
+        return dict(self.kinds)
 
     def _polynomial(self, x):
         lo, hi = self.valid_range

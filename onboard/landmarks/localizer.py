@@ -13,12 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.filter.estimate import carried_estimate
 from onboard.landmarks.distance_correction import IDENTITY
 from onboard.logs.records import LANDMARKS, is_landmark_id
 from onboard.landmarks.landmark_history import LandmarkHistory
-from onboard.landmarks.sensor_model import observation_likelihood
+from onboard.landmarks.sensor_model import observation_rows, rows_likelihood
 from onboard.filter.particle_filter import AugmentedMcl, ParticleFilter
-from onboard.filter.particle_filter import reseed_count
+from onboard.filter.particle_filter import reseed_fraction
 from onboard.landmarks.reseeding import triangulate
 
 MAX_DT = 1.0  # s: a larger gap between odometry records (clock jump) counts as this
@@ -35,6 +36,9 @@ class Observations:
 
     def __len__(self):
         return len(self.index)
+
+
+NO_OBSERVATIONS = Observations(np.zeros(0, np.intp), np.zeros(0), np.zeros(0), np.zeros(0))  # an empty frame's
 
 
 @dataclass
@@ -63,12 +67,15 @@ class Localizer:
         self.pf = ParticleFilter(cfg.particles, self.rng, field.carpet, kld=cfg.kld)
         self.history = LandmarkHistory(cfg.landmark_history, len(field.landmarks)) if cfg.history else None
         self.unique = np.array([lm.unique for lm in field.landmarks])
-        self._kinds = np.array([lm.kind for lm in field.landmarks])  # for the per-kind distance correction
+        self._all_unique = bool(self.unique.all())  # no look-alikes to expand, no observation to drop for reseeding
+        self._kinds = [lm.kind for lm in field.landmarks]  # for the per-kind distance correction
         self.look_alikes = [field.look_alikes(i) for i in range(len(field.landmarks))]
         self.fit = 1.0  # smoothed per-observation likelihood of the particle set (the interface's fit)
         self.augmented = AugmentedMcl(cfg.augmented) if cfg.augmented.enabled else None
         self.last_odometry_t = None
         self.stats = LocalizerStats()
+        self._quiet_frames = 0  # frames since the last minimum-only reseeding (ReseedConfig.min_every)
+        self._estimate = None  # the estimate since the set last changed but by motion (see `estimate`)
         self.pf.reset_uniform()
 
     # -- inputs ---------------------------------------------------------------
@@ -81,11 +88,13 @@ class Localizer:
         if self.history is not None:
             self.history.clear()
         self.fit = 1.0
+        self._estimate = None
 
     def spread(self, sigma_xy, sigma_theta):
         """Widen the particle set (after a get-up turned the body); the landmark
         history, measured from the old pose, is dropped."""
         self.pf.spread(sigma_xy, sigma_theta)
+        self._estimate = None
         if self.history is not None:
             self.history.clear()
 
@@ -106,6 +115,8 @@ class Localizer:
         self.last_odometry_t = t
         self.stats.odometry += 1
         self.pf.predict(dx, dy, dtheta, dt, self.cfg.motion)
+        if self._estimate is not None:
+            self._estimate = carried_estimate(self._estimate, dx, dy, dtheta, self.field.carpet)
         if self.history is not None:
             self.history.move(dx, dy, dtheta)
 
@@ -117,18 +128,21 @@ class Localizer:
         obs = self._arrays(observations)
         if self.history is not None:
             self.history.expire(t)
-            ranged = np.isfinite(obs.distance) & self.unique[obs.index]
-            self.history.add(t, obs.index[ranged], obs.distance[ranged], obs.bearing[ranged], obs.confidence[ranged])
+            if len(obs):
+                ranged = np.isfinite(obs.distance) & self.unique[obs.index]
+                self.history.add(t, obs.index[ranged], obs.distance[ranged], obs.bearing[ranged], obs.confidence[ranged])
         if len(obs):
-            likelihood, n_factors = self._likelihood(self.pf.pose, obs)
+            rows = self._rows(obs)
+            likelihood = rows_likelihood(self.pf.pose, rows)
             self.pf.update(likelihood, self.cfg.capped_step)
-            frame_fit = (float(likelihood.sum()) / len(likelihood)) ** (1.0 / max(n_factors, 1))
+            frame_fit = (float(likelihood.sum()) / len(likelihood)) ** (1.0 / max(rows.n_factors, 1))
             a = self.cfg.reseed.smoothing
             self.fit = (1.0 - a) * self.fit + a * frame_fit
-            self._reseed(obs)
+            self._reseed(obs, rows)
             if self.augmented is not None:
-                self._inject(obs, self.augmented.injection_probability(math.log(max(frame_fit, 1e-300))))
+                self._inject(rows, self.augmented.injection_probability(math.log(max(frame_fit, 1e-300))))
             self.pf.resample()
+            self._estimate = None
         return self.estimate()
 
     def sense(self, t, record):
@@ -136,7 +150,13 @@ class Localizer:
         return self.landmarks(t, record["observations"])
 
     def estimate(self):
-        return self.pf.estimate(self.cfg.estimate)
+        """The best-cluster estimate of the particle set (onboard.filter.estimate), computed
+        after each frame with observations (or a reset) changed the set; between them,
+        when only motion updates moved it, that estimate carried by the odometry
+        (`carried_estimate`), as AMCL publishes its last update's pose through odom."""
+        if self._estimate is None:
+            self._estimate = self.pf.estimate(self.cfg.estimate)
+        return self._estimate
 
     @property
     def bounds(self):
@@ -152,8 +172,13 @@ class Localizer:
 
     # -- internals ------------------------------------------------------------
     def _arrays(self, observations):
+        """Validate one frame's observation dicts and correct their distances (FA), in
+        plain Python over the few observations of a frame; then arrays."""
+        if not observations:
+            return NO_OBSERVATIONS
         index, bearing, distance, confidence = [], [], [], []
         max_d = self.cfg.sensor.max_distance
+        correct = self.calibration.correct_one if self._corrects_distances else None
         for o in observations:
             lid = o.get("landmark") if isinstance(o, dict) else None
             i = self.field.index.get(lid) if is_landmark_id(lid) else None
@@ -167,86 +192,88 @@ class Localizer:
                 continue
             if d is not None and not (_finite(d) and 0 < d <= max_d):
                 self.stats.unusable_distances += 1  # kept as a bearing-only observation
+            d = float(d) if _finite(d) and 0 < d <= max_d else math.nan
+            if correct is not None and d == d:
+                d, in_range = correct(d, self._kinds[i])  # eq. 11, each kind its polynomial
+                if not in_range:
+                    c = c * self.cfg.sensor.out_of_range_confidence
+                if not d > 0:
+                    d = math.nan  # a correction extrapolated far below its range can reach zero: no distance
             index.append(i)
             bearing.append(b)
-            distance.append(d if _finite(d) and 0 < d <= max_d else np.nan)
+            distance.append(d)
             confidence.append(c)
         self.stats.observations += len(index)
-        obs = Observations(
-            np.array(index, dtype=np.intp), np.array(bearing, float), np.array(distance, float), np.array(confidence, float)
-        )
-        if self._corrects_distances and len(obs):
-            ranged = np.isfinite(obs.distance)
-            corrected, in_range = self.calibration.correct(np.where(ranged, obs.distance, 1.0),
-                                                           self._kinds[obs.index])  # each kind its polynomial
-            # a correction extrapolated far below its range can reach zero: no distance then
-            obs.distance = np.where(ranged & (corrected > 0), corrected, np.nan)
-            outside = ranged & ~in_range
-            obs.confidence = np.where(outside, obs.confidence * self.cfg.sensor.out_of_range_confidence, obs.confidence)
-        return obs
+        return Observations(np.array(index, dtype=np.intp), np.array(bearing, float), np.array(distance, float),
+                            np.array(confidence, float))
 
     @property
     def _corrects_distances(self):
         """FA on and a calibration to apply (eq. 11)."""
         return self.cfg.distance_correction and not self.calibration.is_identity
 
-    def _likelihood(self, pose, obs):
-        """Eq. 5 for poses (3, n) against one frame's observations."""
-        if self.unique[obs.index].all():
+    def _rows(self, obs):
+        """One frame's observations as sensor-model rows (eq. 5's factors): a row per
+        observation of a unique landmark, one per look-alike of a non-unique one."""
+        if self._all_unique or self.unique[obs.index].all():
             cand_index, cand_obs = obs.index, np.arange(len(obs))
         else:
             groups = [self.look_alikes[i] for i in obs.index]
             cand_index = np.concatenate(groups)
             cand_obs = np.repeat(np.arange(len(obs)), [len(g) for g in groups])
-        return observation_likelihood(
-            pose,
-            self.field.xy,
-            cand_index,
-            cand_obs,
-            (obs.bearing, obs.distance, obs.confidence),
-            self.cfg.sensor,
-            self.cfg.distance_updates,
-        )
+        return observation_rows(self.field.xy, cand_index, cand_obs, (obs.bearing, obs.distance, obs.confidence),
+                                self.cfg.sensor, self.cfg.distance_updates)
 
-    def _reseed(self, obs):
+    def _reseed(self, obs, rows):
         """Replace the least probable particles by triangulated poses, as many as
-        the smoothed fit says (sensor resetting)."""
-        n = reseed_count(self.fit, self.pf.n, self.cfg.reseed)
+        the smoothed fit says (sensor resetting); while only the minimum applies,
+        every cfg.reseed.min_every-th frame, that many times the minimum."""
+        cfg = self.cfg.reseed
+        fraction = reseed_fraction(self.fit, cfg)
+        if fraction <= cfg.min_fraction and cfg.min_every > 1:
+            self._quiet_frames += 1
+            if self._quiet_frames < cfg.min_every:
+                return
+            fraction *= self._quiet_frames
+        self._quiet_frames = 0
+        n = int(round(fraction * self.pf.n))
         if n == 0:
             return
         index, bearing, distance = self._reseed_inputs(obs)
         if len(index) == 0:
             return
-        if self.cfg.reseed.distances == "corrected" and not self._corrects_distances:
+        if cfg.distances == "corrected" and not self._corrects_distances:
             distance = np.full(len(index), np.nan)  # raw distances: triangulate from bearings alone
-        poses = triangulate(self.field.xy[index], bearing, distance, n, self.rng, self.cfg.reseed)
+        poses = triangulate(self.field.xy[index], bearing, distance, n, self.rng, cfg)
         poses = poses[:, self.pf.on_carpet(poses)]
         if poses.shape[1] == 0:
             return
-        likelihood, _ = self._likelihood(poses, obs)
-        self.pf.replace_least_probable(poses, likelihood, self.cfg.capped_step)
+        self.pf.replace_least_probable(poses, rows_likelihood(poses, rows), self.cfg.capped_step)
         self.stats.reseeded += poses.shape[1]
 
-    def _inject(self, obs, probability):
+    def _inject(self, rows, probability):
         """Augmented MCL: a binomial(n, probability) draw of the least probable particles
         become random poses on the carpet, through the capped step like reseeded ones."""
         k = int(self.rng.binomial(self.pf.n, min(probability, 1.0)))
         if k == 0:
             return
         poses = self.pf.uniform_poses(k)
-        likelihood, _ = self._likelihood(poses, obs)
-        self.pf.replace_least_probable(poses, likelihood, self.cfg.capped_step)
+        self.pf.replace_least_probable(poses, rows_likelihood(poses, rows), self.cfg.capped_step)
         self.stats.injected += k
 
     def _reseed_inputs(self, obs):
         """Unique landmarks to triangulate from: this frame's, or with HST the merged
         history (eq. 9) plus this frame's bearing-only sightings of other landmarks."""
-        keep = self.unique[obs.index]
-        index, bearing, distance = obs.index[keep], obs.bearing[keep], obs.distance[keep]
-        if self.history is None or len(self.history) == 0:
+        index, bearing, distance = obs.index, obs.bearing, obs.distance
+        if not self._all_unique:
+            keep = self.unique[index]
+            index, bearing, distance = index[keep], bearing[keep], distance[keep]
+        if self.history is None or not self.history.valid.any():
             return _first_per_landmark(index, bearing, distance)
         h_index, h_d, h_o, _ = self.history.merged()
-        extra = ~np.isin(index, h_index)
+        in_history = np.zeros(len(self.field.landmarks), bool)
+        in_history[h_index] = True
+        extra = ~in_history[index]
         return (
             np.concatenate([h_index, index[extra]]),
             np.concatenate([h_o, bearing[extra]]),
@@ -256,8 +283,13 @@ class Localizer:
 
 def _first_per_landmark(index, bearing, distance):
     """One observation per landmark (a frame may report a landmark twice)."""
-    _, first = np.unique(index, return_index=True)
-    return index[first], bearing[first], distance[first]
+    if len(index) == 1:
+        return index, bearing, distance
+    first = {}  # landmark -> its first observation (plain Python: np.unique imports numpy.ma, 1 MB resident)
+    for k, i in enumerate(index.tolist()):
+        first.setdefault(i, k)
+    keep = [first[i] for i in sorted(first)]  # by landmark, as np.unique orders them
+    return index[keep], bearing[keep], distance[keep]
 
 
 def _finite(v) -> bool:

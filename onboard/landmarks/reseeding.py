@@ -10,6 +10,7 @@ Measurement noise is sampled into every candidate, so a reseeded cloud has
 the spread the measurements allow.
 """
 
+import math
 from itertools import combinations
 
 import numpy as np
@@ -30,19 +31,32 @@ def poses_from_two_ranges(l1, l2, d1, b1, d2, b2):
     b1, b2. Of the two circle intersections, the one where l2 lies on the side
     of l1 that the bearings say. Inconsistent distances (circles apart) give the
     closest point on the line between them. Returns x, y, theta."""
-    ex, ey = l2[0] - l1[0], l2[1] - l1[1]
-    base = np.hypot(ex, ey)
-    ex, ey = ex / base, ey / base
-    a = (d1 * d1 - d2 * d2 + base * base) / (2.0 * base)
-    h = np.sqrt(np.maximum(d1 * d1 - a * a, 0.0))
-    # Seen from the robot, l2 is counter-clockwise of l1 (sin(b2 - b1) > 0) exactly
-    # when the robot stands to the left of the directed line l1 -> l2.
-    side = np.where(np.sin(b2 - b1) > 0, 1.0, -1.0)
-    x = l1[0] + a * ex - side * h * ey
-    y = l1[1] + a * ey + side * h * ex
-    t1 = np.arctan2(l1[1] - y, l1[0] - x) - b1
-    t2 = np.arctan2(l2[1] - y, l2[0] - x) - b2
-    return x, y, wrap_angle(t1 + 0.5 * wrap_angle(t2 - t1))
+    xy = np.stack(np.broadcast_arrays(*(np.asarray(v, float) for v in (l1[0], l2[0], l1[1], l2[1])))).reshape(2, 2, -1)
+    pose = _two_ranges(xy, np.stack(np.broadcast_arrays(d1, d2)).reshape(2, -1),
+                       np.stack(np.broadcast_arrays(b1, b2)).reshape(2, -1))
+    return tuple(pose.reshape((3,) + np.shape(d1 + b1 + d2 + b2 + l1[0])))
+
+
+def _two_ranges(xy, d, b):
+    """`poses_from_two_ranges` stacked: landmarks xy (2 coordinates, 2 landmarks, m or 1)
+    m, distances d and bearings b (2 landmarks, m). Returns poses (3, m)."""
+    e = xy[:, 1] - xy[:, 0]  # l1 -> l2
+    base = np.hypot(e[0], e[1])
+    e /= base
+    dsq = d * d
+    a = (dsq[0] - dsq[1] + base * base) / (2.0 * base)  # along l1 -> l2
+    # across it: seen from the robot, l2 is counter-clockwise of l1 (sin(b2 - b1) > 0)
+    # exactly when the robot stands to the left of the directed line l1 -> l2
+    h = np.copysign(np.sqrt(np.maximum(dsq[0] - a * a, 0.0)), np.sin(b[1] - b[0]))
+    pose = np.empty((3, d.shape[1]))
+    np.multiply(a, e, out=pose[:2])
+    pose[:2] += xy[:, 0]
+    pose[0] -= h * e[1]
+    pose[1] += h * e[0]
+    t = np.arctan2(xy[1] - pose[1], xy[0] - pose[0])  # (2, m): field-frame direction to each landmark
+    t -= b  # the heading each says
+    np.arctan2(np.sin(t).sum(axis=0), np.cos(t).sum(axis=0), out=pose[2])  # their circular mean
+    return pose
 
 
 def poses_from_three_bearings(l1, l2, l3, b1, b2, b3):
@@ -77,7 +91,7 @@ def triangulate(landmark_xy, bearing, distance, n, rng, cfg):
     Noise: bearing cfg.bearing_sigma rad, distance cfg.distance_sigma relative.
     """
     k = len(bearing)
-    ranged = np.flatnonzero(np.isfinite(distance))
+    ranged = [i for i, v in enumerate(distance.tolist()) if math.isfinite(v)]
     methods = []
     if len(ranged) >= 2:
         methods.append("ranges")
@@ -87,27 +101,32 @@ def triangulate(landmark_xy, bearing, distance, n, rng, cfg):
         methods.append("circle")
     if not methods or n <= 0:
         return np.zeros((3, 0))
-    counts = np.full(len(methods), n // len(methods))
-    counts[: n % len(methods)] += 1
-    out = []
-    for method, m in zip(methods, counts):
-        if method == "circle":
-            i = ranged[0]
-            d = distance[i] * (1.0 + cfg.distance_sigma * rng.standard_normal(m))
-            b = bearing[i] + cfg.bearing_sigma * rng.standard_normal(m)
-            phi = rng.uniform(-np.pi, np.pi, m)
-            out.append(poses_from_range_bearing(landmark_xy[i, 0], landmark_xy[i, 1], d, b, phi))
-            continue
-        width = 2 if method == "ranges" else 3
-        pool = ranged if method == "ranges" else np.arange(k)
-        groups = np.array(list(combinations(pool, width)))
-        pick = groups[rng.integers(len(groups), size=m)].T  # (width, m)
-        b = bearing[pick] + cfg.bearing_sigma * rng.standard_normal(pick.shape)
-        xy = landmark_xy[pick].transpose(2, 0, 1)  # (2, width, m)
-        if method == "ranges":
-            d = distance[pick] * (1.0 + cfg.distance_sigma * rng.standard_normal(pick.shape))
-            out.append(poses_from_two_ranges(xy[:, 0], xy[:, 1], d[0], b[0], d[1], b[1]))
-        else:
-            out.append(poses_from_three_bearings(xy[:, 0], xy[:, 1], xy[:, 2], b[0], b[1], b[2]))
-    poses = np.concatenate([np.stack(o) for o in out], axis=1)
-    return poses[:, np.isfinite(poses).all(axis=0)]
+    each, extra = divmod(n, len(methods))
+    out = [_triangulated(method, each + (j < extra), landmark_xy, bearing, distance, ranged, rng, cfg)
+           for j, method in enumerate(methods) if each + (j < extra) > 0]
+    return out[0] if len(out) == 1 else np.concatenate(out, axis=1)
+
+
+def _triangulated(method, n, landmark_xy, bearing, distance, ranged, rng, cfg):
+    """n candidate poses (3, <= n) by one of `triangulate`'s methods."""
+    k = len(bearing)
+    if method == "circle":
+        i = ranged[0]
+        e = rng.standard_normal((2, n))
+        d = distance[i] * (1.0 + cfg.distance_sigma * e[0])
+        b = bearing[i] + cfg.bearing_sigma * e[1]
+        phi = rng.uniform(-np.pi, np.pi, n)
+        return np.stack(poses_from_range_bearing(landmark_xy[i, 0], landmark_xy[i, 1], d, b, phi))
+    width = 2 if method == "ranges" else 3
+    groups = list(combinations(ranged if method == "ranges" else range(k), width))
+    # one group (the usual two or three landmarks): the same for every candidate, broadcast
+    pick = np.array(groups).T if len(groups) == 1 else np.array(groups)[rng.integers(len(groups), size=n)].T
+    e = rng.standard_normal((2 * width if method == "ranges" else width, n))  # (width, 1 or n) picks
+    b = bearing[pick] + cfg.bearing_sigma * e[:width]
+    xy = landmark_xy[pick].transpose(2, 0, 1)  # (2, width, 1 or n)
+    if method == "ranges":
+        return _two_ranges(xy, distance[pick] * (1.0 + cfg.distance_sigma * e[width:]), b)
+    # one triple: its landmarks as floats, so that what depends on them alone is plain arithmetic
+    l1, l2, l3 = landmark_xy[list(groups[0])].tolist() if len(groups) == 1 else (xy[:, 0], xy[:, 1], xy[:, 2])
+    pose = np.stack(poses_from_three_bearings(l1, l2, l3, b[0], b[1], b[2]))
+    return pose[:, np.isfinite(pose).all(axis=0)]  # degenerate geometry: NaN

@@ -25,7 +25,6 @@ to the nearest marker are precomputed (onboard.laser.distance_transform) and
 cached next to the map as `<map>.fields.npz`, rebuilt when the map changes.
 """
 
-import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -162,6 +161,8 @@ def map_digest(yaml_path):
     """SHA-256 (hex) of a map: its YAML and its image, so a log can say which map it ran on."""
     yaml_path = resolve("maps", yaml_path)
     meta = read_map_yaml(yaml_path)
+    import hashlib  # here, not at the top: it loads OpenSSL (3.6 MB resident), which a landmark robot never needs
+
     h = hashlib.sha256()
     for path in (Path(yaml_path), Path(yaml_path).parent / str(meta.get("image", ""))):
         try:

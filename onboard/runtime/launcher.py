@@ -27,7 +27,6 @@ from hal.registry import open_backend
 from onboard.errors import ConfigError, LeggedMclError
 from onboard.landmarks.distance_correction import DistanceCorrection, load_calibration
 from onboard.landmarks.field import load_field
-from onboard.laser.occupancy_map import map_digest
 from onboard.logs.log_format import LOG_VERSION
 from onboard.resources import portable
 from onboard.safe_files import read_regular
@@ -181,6 +180,8 @@ def _settings(launch, robot, rt, backend, field):
         return s, rt
     world = {"map": launch.map, "map_sha256": None} if launch.map else world_of_header(header, default_field=field)
     if world.get("map"):  # recorded so that a replay from elsewhere finds it, and knows if it changed
+        from onboard.laser.occupancy_map import map_digest  # a laser robot's (no laser imports for the others)
+
         world.update(map=portable("maps", world["map"]), map_sha256=map_digest(world["map"]))
         rt = dataclasses.replace(rt, rate=_log_rate(header, rt.rate))  # the sim's scan rate
     if calibration is None:
@@ -316,9 +317,27 @@ def _clock(fast):
     return {"clock": virtual, "sleep": virtual.sleep}
 
 
+MMAP_THRESHOLD = 64 * 1024  # bytes: blocks this big get memory of their own, returned when freed
+
+
+def fix_mmap_threshold(size=MMAP_THRESHOLD):
+    """Keep glibc's mmap threshold fixed. glibc raises it each time a block above it is
+    freed; after the first camera frames (100 kB each) every frame then comes from the
+    heap, which creeps (a replay of frames with recording on grew 1.3 MB a minute to 53 MB
+    in 2.5 min; fixed, it ends at 44 MB). M_MMAP_THRESHOLD is mallopt's -3; nothing where
+    the C library has no mallopt."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).mallopt(-3, size)
+    except (OSError, AttributeError, TypeError):
+        pass
+
+
 def run(args):
     if args.cycles is not None and args.cycles < 1 or args.seconds is not None and args.seconds <= 0:
         raise LeggedMclError("--cycles must be >= 1 and --seconds > 0")
+    fix_mmap_threshold()
     runtime, warnings = build(launch_from_args(args))
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)

@@ -377,8 +377,9 @@ class Runtime:
         for stage, values in self.timings.items():
             if values:
                 v = np.fromiter(values, float) * 1e3
-                out[f"{stage}_ms_median"] = round(float(np.median(v)), 4)
-                out[f"{stage}_ms_p99"] = round(float(np.percentile(v, 99)), 4)
+                median, p99 = percentiles(v, (50, 99))
+                out[f"{stage}_ms_median"] = round(median, 4)
+                out[f"{stage}_ms_p99"] = round(p99, 4)
                 out[f"{stage}_ms_max"] = round(float(v.max()), 4)
         if self.telemetry is not None:
             out.update(self.telemetry.counters(), telemetry_errors=self.telemetry_errors)
@@ -415,8 +416,30 @@ def resident_mb():
         return 0.0
 
 
+def percentiles(values, qs):
+    """The qs-th percentiles of `values` (linear interpolation, numpy's default), as floats.
+    (Not np.percentile or np.median: they import numpy.ma, a megabyte resident.)"""
+    s = np.sort(values).tolist()
+    out = []
+    for q in qs:
+        pos = q / 100.0 * (len(s) - 1)
+        lo = int(pos)
+        hi = min(lo + 1, len(s) - 1)
+        out.append(s[lo] + (s[hi] - s[lo]) * (pos - lo))
+    return out
+
+
 def peak_resident_mb():
-    """Peak resident memory of this process (MB)."""
+    """Peak resident memory of this process (MB): /proc's VmHWM, the high-water mark of
+    this program's own memory. (getrusage's ru_maxrss survives exec on Linux: a loop
+    started by a big parent would report the parent's size.)"""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024  # kB
+    except (OSError, ValueError, IndexError):
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
 
 

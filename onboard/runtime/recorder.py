@@ -34,8 +34,18 @@ _STOP = object()
 RETRY_SECONDS = 2.0  # between attempts to resume a suspended recording
 
 
+MAX_QUEUED_BYTES = 4 * 1024 * 1024  # of image data waiting for the writer: 40 camera frames (a slow card must not fill RAM)
+
+
+def _image_bytes(record):
+    """The bulk a record carries (a camera frame's pixels), for the queue's byte bound."""
+    data = record.get("data") if isinstance(record, dict) else None
+    return len(data) if isinstance(data, (bytes, bytearray, memoryview)) else 0
+
+
 class Recorder:
-    def __init__(self, path, header, max_queue=4096, flush_every=2.0, exclusive=False, open_in_thread=False):
+    def __init__(self, path, header, max_queue=4096, flush_every=2.0, exclusive=False, open_in_thread=False,
+                 max_queued_bytes=MAX_QUEUED_BYTES):
         self.path = path
         self._dropped_put = 0  # by put(), in the caller's thread
         self._dropped_writer = 0  # by the writer thread (each counter has one writer: no lost increments)
@@ -47,6 +57,9 @@ class Recorder:
         self._lost_counted = 0  # of writer.lost
         self._header, self._exclusive = header, exclusive
         self._q = queue.Queue(maxsize=max_queue)
+        self.max_queued_bytes = max_queued_bytes
+        self._bytes_put = 0  # image bytes queued, by put() (each counter has one writer)
+        self._bytes_taken = 0  # image bytes taken off the queue, by the writer thread
         self._flush_every = flush_every
         self._trailer_t = None
         if not open_in_thread:
@@ -83,12 +96,17 @@ class Recorder:
         if self.suspended:
             self._dropped_put += 1
             return False
+        size = _image_bytes(record)
+        if size and self._bytes_put - self._bytes_taken + size > self.max_queued_bytes:
+            self._dropped_put += 1  # the writer is that far behind: frames would fill the robot's memory
+            return False
         try:
             self._q.put_nowait((record, validated))
-            return True
         except queue.Full:
             self._dropped_put += 1
             return False
+        self._bytes_put += size
+        return True
 
     def _run(self):
         if self.writer is None:
@@ -103,6 +121,8 @@ class Recorder:
                 item = self._q.get(timeout=min(self._flush_every, RETRY_SECONDS) if self.suspended else self._flush_every)
             except queue.Empty:
                 item = None
+            if item is not None and item is not _STOP:
+                self._bytes_taken += _image_bytes(item[0])  # off the queue, written or not
             if item is _STOP:
                 self._finish(last_t)
                 return

@@ -24,16 +24,24 @@ Whoever can reach the port is assumed hostile (docs/reliability.md):
   the process's file descriptors.
 """
 
+import struct
 import time
 
 import msgpack
 import numpy as np
 import zmq
 from zmq.utils import z85
-from zmq.utils.monitor import recv_monitor_message
 
 from onboard.errors import ConfigError
 from onboard.safe_msgpack import unpack
+
+def monitor_event(sock):
+    """The event of one message on a zmq monitor socket, read without blocking (zmq.Again
+    when none): its first frame is a 16-bit event and a 32-bit value (zmq_socket_monitor(3)).
+    (Not zmq.utils.monitor: it imports asyncio, and asyncio OpenSSL, 4 MB resident.)"""
+    frames = sock.recv_multipart(zmq.NOBLOCK)
+    return struct.unpack("=Hi", frames[0])[0] if len(frames) == 2 and len(frames[0]) == 6 else None
+
 
 SCHEMA_VERSION = 1
 TOPICS = ("pose", "particles", "observations", "stats", "static", "truth", "thumbnail", "error")
@@ -150,7 +158,7 @@ class Telemetry:
     def _count_connections(self):
         while True:
             try:
-                event = recv_monitor_message(self._monitor, zmq.NOBLOCK)["event"]
+                event = monitor_event(self._monitor)
             except zmq.Again:
                 return
             self.connections += 1 if event == zmq.EVENT_ACCEPTED else -1 if event == zmq.EVENT_DISCONNECTED else 0

@@ -1,18 +1,23 @@
 """Cost of one filter cycle (odometry motion update + landmark sensor update +
 history + reseeding + resampling + estimate) on a fixed, seeded simulated input.
 
-`--cycles N` runs exactly N cycles at one particle count (count instructions
-with callgrind as the difference between N and 2N, so start-up cancels);
-`--instructions` does that count itself under valgrind.
+`--cycles N` runs exactly N cycles at one particle count, over the fixed input
+cycled (`--input FILE`: the input `write_bench_input` wrote, so a counted run
+does not simulate it); `--instructions` counts instructions per cycle with
+callgrind as the difference between N and 2N cycles, N the input's length, so
+start-up cancels and both see the same records.
 
 `--loop` measures the whole on-board cycle instead (`python -m onboard`: HAL
-read, filter, behaviour, telemetry, recording) on the simulator and on a
-replay of what that run recorded: per-stage median / p99 / max, overruns at
-30 Hz and the process's peak resident memory; with `--instructions`, the
-instructions per whole cycle on the replay."""
+read, vision on rendered camera frames with `--frames-camera`, filter,
+behaviour, telemetry, recording) on the simulator and on a replay of what that
+run recorded: per-stage median / p99 / max, overruns at 30 Hz and the
+process's peak resident memory; with `--instructions`, the instructions per
+whole cycle on the replay played twice over (`replay://log?loop=2`).
+
+`--budget` prints every figure of the on-board budget in one table
+(tools.commands.bench_budget)."""
 
 import dataclasses
-import json
 import os
 import subprocess
 import sys
@@ -26,22 +31,34 @@ from onboard.errors import LeggedMclError
 from onboard.landmarks.field import load_field
 from onboard.landmarks.localizer import Localizer
 
+from tools.commands.bench_inputs import (FILTER_BUDGET, INPUT_SECONDS, INPUT_SEED, LOOP_BUDGET, MEMORY_BUDGET_MB,
+                                VISION_BUDGET, VISION_FRAMES, bench_input, count_instructions,
+                                count_loop_instructions, loop_runs, read_bench_input, run_cycles, vision_input)
 from tools.common import add_filter_options, filter_config, shared_data
 from tools.instruction_counts import differenced
 from tools.experiments.sim_calibration import simulated_calibration
 
 DEFAULT_COUNTS = (100, 400, 1000, 4000)
-INPUT_SECONDS = 60.0  # the fixed input: a 60 s figure-8 with kidnaps, cycled over
-INPUT_SEED = 12345
 
 
 def add_arguments(p):
     p.add_argument("--counts", default=",".join(map(str, DEFAULT_COUNTS)), help="particle counts to time")
     p.add_argument("--cycles", type=int, help="run exactly N cycles at --particles (default count) and exit")
+    p.add_argument("--input", metavar="FILE", help="--cycles over this input (written by --instructions) instead "
+                                                   "of simulating it")
+    p.add_argument("--input-seconds", type=float, default=INPUT_SECONDS, help="the fixed input's length, s "
+                   f"(default {INPUT_SECONDS:g})")
+    p.add_argument("--budget", action="store_true", help="every on-board budget figure in one table: counted "
+                   "instructions, wall clock, peak memory, PASS/FAIL")
+    p.add_argument("--quick", action="store_true", help="--budget with short inputs (a test of the table, not "
+                   "the figures)")
+    p.add_argument("--scaling", action="store_true", help="cost per filter cycle at 100..4000 particles and 1, 2, 4, "
+                   "8 landmarks seen (with --instructions: counted), with the fixed and per-particle parts fitted")
     p.add_argument("--repeat", type=int, default=1500, help="cycles timed per particle count")
     p.add_argument("--instructions", action="store_true", help="count x86-64 instructions per cycle with callgrind")
     p.add_argument("--loop", action="store_true", help="the whole on-board cycle (python -m onboard) instead of the filter")
     p.add_argument("--loop-cycles", type=int, default=1800, help="cycles per --loop run (default 1800: 60 s at 30 Hz)")
+    p.add_argument("--frames-camera", action="store_true", help="--loop with rendered camera frames through vision")
     p.add_argument("--legs", action="store_true", help="drift per metre of odometry from leg joint angles (simulator)")
     p.add_argument("--scan", action="store_true", help="one laser likelihood-field update (with markers) at "
                                                       "10000 particles x 60 beams, and its scaling")
@@ -59,31 +76,6 @@ def add_arguments(p):
     add_filter_options(p, seed_help="seed of the filter")
 
 
-def bench_input():
-    """Fixed seeded input: a list of (odometry record, landmarks record) pairs."""
-    field = load_field()
-    cycles, odo = [], None
-    for rec in simulate(field, "figure-8", INPUT_SECONDS, seed=INPUT_SEED, disturbance="kidnap", every=15.0):
-        if rec["type"] == "odometry":
-            odo = rec
-        elif rec["type"] == "landmarks" and odo is not None:
-            cycles.append((odo, rec))
-    return field, cycles
-
-
-def run_cycles(loc, cycles, n, timer=None):
-    """Run n filter cycles over the input (wrapping around); per-cycle seconds if timed."""
-    times = np.empty(n) if timer else None
-    for k in range(n):
-        odo, lm = cycles[k % len(cycles)]
-        t0 = timer() if timer else 0.0
-        loc.odometry(odo["t"], odo["dx"], odo["dy"], odo["dtheta"])
-        loc.landmarks(lm["t"], lm["observations"])
-        if timer:
-            times[k] = timer() - t0
-    return times
-
-
 def run(args):
     cfg = filter_config(args)
     if args.loop:
@@ -98,21 +90,39 @@ def run(args):
         return bench_kld(args, cfg)
     if args.laser_logs is not None:
         return bench_laser_logs(args)
+    if args.budget:
+        from tools.commands.bench_budget import bench_budget
+
+        return bench_budget(args, cfg)
+    if args.scaling:
+        from tools.commands.bench_budget import bench_scaling
+
+        return bench_scaling(args, cfg)
+    if args.input_seconds <= 0:
+        raise LeggedMclError(f"--input-seconds must be > 0, got {args.input_seconds:g}")
     if args.instructions and args.cycles is None:
-        return count_instructions(args, cfg)  # the counted child processes build their own input
-    field, cycles = bench_input()
-    cal = simulated_calibration(field)
+        per_cycle, _ = count_instructions(cfg, args.seed, args.condition, args.config, args.input_seconds)
+        print(f"{per_cycle / 1e6:.2f} M instructions per cycle at {cfg.particles} particles "
+              f"(condition {cfg.condition}; budget {FILTER_BUDGET / 1e6:.2f} M)")
+        return 0
     if args.cycles is not None:
         if args.cycles < 0:
             raise LeggedMclError(f"--cycles must be >= 0, got {args.cycles}")
+        if args.input:
+            field, cycles, cal = read_bench_input(args.input)
+        else:
+            field, cycles = bench_input(args.input_seconds)
+            cal = simulated_calibration(field)
         run_cycles(Localizer(field, cfg, cal, seed=args.seed), cycles, args.cycles)
         return 0
+    field, cycles = bench_input(args.input_seconds)
+    cal = simulated_calibration(field)
     try:
         counts = [int(c) for c in args.counts.split(",")]
     except ValueError:
         raise LeggedMclError(f"--counts must be comma-separated integers, got {args.counts!r}") from None
     print(f"filter cycle cost, condition {cfg.condition}, {args.repeat} cycles each "
-          f"(input: {INPUT_SECONDS:g} s figure-8 with kidnaps, {len(cycles)} frames)")
+          f"(input: {args.input_seconds:g} s of the figure-8 cycled over, {len(cycles)} frames)")
     print(f"{'particles':>9} {'median us':>10} {'p99 us':>9} {'mean us':>9}")
     medians = []
     for n in counts:
@@ -127,56 +137,14 @@ def run(args):
     return 0
 
 
-def count_instructions(args, cfg, n=150):
-    """Instructions per filter cycle: callgrind totals of `bench --cycles 2n` minus `--cycles n`, over n."""
-    def cmd(cycles):
-        c = [sys.executable, "-m", "tools.cli", "bench", "--cycles", str(cycles),
-             "--particles", str(cfg.particles), "--seed", str(args.seed)]
-        c += ["--condition", args.condition] if args.condition else []
-        c += ["--config", args.config] if args.config else []
-        return c
-
-    per_cycle = differenced(cmd, n)
-    print(f"{per_cycle / 1e6:.2f} M instructions per cycle at {cfg.particles} particles "
-          f"(condition {cfg.condition}; budget 2.40 M)")
-    return 0
-
-
-LOOP_SIM_URL = f"sim://?seed={INPUT_SEED}&disturbance=kidnap&every=15"
-LOOP_BUDGET = 4.8e6  # instructions per whole cycle without vision
-MEMORY_BUDGET_MB = 64.0  # the ERS-7's RAM
-
-
-def _onboard(hal, cycles, tmp, name, extra=()):
-    """Run `python -m onboard` fast on `hal`; returns its final stats."""
-    stats = os.path.join(tmp, f"{name}.json")
-    cmd = [sys.executable, "-m", "onboard", "--hal", hal, "--fast", "--quiet", "--telemetry", "tcp://127.0.0.1:*",
-           "--record", os.path.join(tmp, f"{name}.log"), "--stats-json", stats, *extra]
-    if cycles is not None:
-        cmd += ["--cycles", str(cycles)]
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    if res.returncode != 0:
-        raise LeggedMclError(f"python -m onboard failed: {res.stderr.strip().splitlines()[-1:]}")
-    with open(stats) as f:
-        return json.load(f)
-
-
 def bench_loop(args, cfg):
     if args.loop_cycles < 10:
         raise LeggedMclError(f"--loop-cycles must be >= 10, got {args.loop_cycles}")
-    field = load_field()
     with tempfile.TemporaryDirectory() as tmp:
-        cal = os.path.join(tmp, "cal.toml")
-        with open(cal, "w") as f:
-            f.write(simulated_calibration(field).to_toml())
-        robot = os.path.join(tmp, "robot.toml")
-        with open(robot, "w") as f:
-            f.write(f"[filter]\nparticles = {cfg.particles}\n")
-        extra = ("--calibration", cal, "--config", robot, "--task", "figure-8")
-        sim = _onboard(LOOP_SIM_URL, args.loop_cycles, tmp, "sim", extra)
-        replay = _onboard(f"replay://{os.path.join(tmp, 'sim.log')}", None, tmp, "replay", ("--config", robot))
+        sim, replay, log, robot = loop_runs(cfg.particles, args.loop_cycles, tmp, args.frames_camera)
         print(f"whole on-board cycle at {cfg.particles} particles, {args.loop_cycles} cycles "
-              f"(python -m onboard --fast; telemetry to a socket with no subscriber; recording on)")
+              f"(python -m onboard --fast; {'rendered camera frames through vision; ' if args.frames_camera else ''}"
+              "telemetry to a socket with no subscriber; recording on)")
         print(f"{'stage':>10} | {'sim median':>10} {'p99':>7} {'max':>7} | {'replay median':>13} {'p99':>7} {'max':>7}  (ms)")
         for stage in ("hal", "vision", "filter", "behaviour", "telemetry", "recording", "total", "gc"):
             row = [f"{st.get(f'{stage}_ms_{q}', float('nan')):.3f}" for st in (sim, replay) for q in ("median", "p99", "max")]
@@ -185,15 +153,7 @@ def bench_loop(args, cfg):
             print(f"{name}: {st['cycles']} cycles, overruns at 30 Hz {st['overruns']}, "
                   f"peak resident memory {st['peak_memory_mb']:.1f} MB (budget {MEMORY_BUDGET_MB:.0f} MB)")
         if args.instructions:
-            log = os.path.join(tmp, "sim.log")
-            n = min(300, args.loop_cycles // 2)
-
-            def cmd(cycles):
-                return [sys.executable, "-m", "onboard", "--hal", f"replay://{log}", "--fast", "--quiet",
-                        "--telemetry", "tcp://127.0.0.1:*", "--record", os.path.join(tmp, "cg.log"), "--force",
-                        "--config", robot, "--cycles", str(cycles)]
-
-            per_cycle = differenced(cmd, n)
+            per_cycle = count_loop_instructions(log, robot, replay["cycles"], tmp)
             print(f"{per_cycle / 1e6:.2f} M instructions per whole cycle (replay, telemetry and recording on; "
                   f"budget {LOOP_BUDGET / 1e6:.1f} M)")
     return 0
@@ -223,26 +183,7 @@ def bench_legs(args, seconds=120.0):
     return 0
 
 
-VISION_BUDGET = 1.5e6  # instructions per 208x160 frame (the performance issue's target)
-VISION_FRAMES = 60  # the fixed input: frames rendered at seeded random poses
-
-
 BIAS_FRAMES = 300  # rendered frames for the raw-distance bias report
-
-
-def vision_input(n=VISION_FRAMES, seed=INPUT_SEED):
-    """(field, vision, [(frame, pan, pose)]): a fixed, seeded set of rendered frames."""
-    from hal.sim.render import Renderer
-    from onboard.vision.detector import default_vision
-
-    field = load_field()
-    renderer, rng = Renderer(field), np.random.default_rng(seed)
-    frames = []
-    for _ in range(n):
-        pose = (rng.uniform(-2.0, 2.0), rng.uniform(-1.3, 1.3), rng.uniform(-np.pi, np.pi))
-        pan = float(rng.uniform(-1.3, 1.3))
-        frames.append((renderer.frame(pose, pan, 0.0, rng), pan, pose))
-    return field, default_vision(field), frames
 
 
 def vision_bias(field, vision, frames):
@@ -456,9 +397,9 @@ def bench_map_load():
     """(seconds, peak MB) of `load_map` on a synthetic 2048x2048 PNG map in a child process."""
     with tempfile.TemporaryDirectory() as tmp:
         yaml = synthetic_map_png(os.path.join(tmp, "big.png"))
-        probe = ("import sys, time, resource; from onboard.laser.occupancy_map import load_map; t = time.perf_counter(); "
-                 "load_map(sys.argv[1], cache=False); print(time.perf_counter() - t); "
-                 "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+        probe = ("import sys, time; from onboard.laser.occupancy_map import load_map; "
+                 "from onboard.runtime.loop import peak_resident_mb; t = time.perf_counter(); "
+                 "load_map(sys.argv[1], cache=False); print(time.perf_counter() - t); print(peak_resident_mb() * 1024)")
         res = subprocess.run([sys.executable, "-c", probe, yaml], capture_output=True, text=True)
         if res.returncode != 0:
             raise LeggedMclError(f"map load benchmark failed: {res.stderr.strip().splitlines()[-1:]}")

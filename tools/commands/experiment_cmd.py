@@ -65,7 +65,7 @@ def make_setups(args):
     # and "a few" particles replaced in every frame
     paper_cfg = dataclasses.replace(cfg, reseed=dataclasses.replace(
         cfg.reseed, single_landmark=False, distances="corrected",
-        min_fraction=PAPER_RESEED_FRACTION, max_fraction=PAPER_RESEED_FRACTION))
+        min_fraction=PAPER_RESEED_FRACTION, min_every=1, max_fraction=PAPER_RESEED_FRACTION))
     behaviour = BehaviourConfig()
     return {
         "paper": ex.Setup(field, paper_cfg, cal, sim_cfg, behaviour),

@@ -33,6 +33,8 @@ def add_arguments(p):
     p.add_argument("--faults", default="all", help="all, or kind[:per-minute],... (see tools/commands/faults.py)")
     p.add_argument("--serial", action="store_true", help="through the fake controller on a pty (real time)")
     p.add_argument("--fast", action="store_true", help="a virtual clock: as fast as the CPU allows")
+    p.add_argument("--frames", action="store_true", help="the simulator renders camera frames for the loop's vision "
+                                                          "(default: landmark observations)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", metavar="LOG", help="keep the recording here (default: a temporary file)")
     p.add_argument("--force", action="store_true", help="let --record replace an existing file")
@@ -46,17 +48,18 @@ PROGRESS_SECONDS = 10.0  # wall time between progress lines
 class Soak:
     """One soak run: build, run with faults, check the recording."""
 
-    def __init__(self, minutes, rates, serial=False, fast=False, seed=0, record=None, progress=None):
+    def __init__(self, minutes, rates, serial=False, fast=False, seed=0, record=None, progress=None, frames=False):
         import socket
 
         from hal.combined import CombinedBackend
         from hal.devices.zmq_camera_backend import ZmqCameraBackend
         from hal.registry import open_backend
         from onboard.landmarks.field import load_field
-        from onboard.runtime.launcher import build, parse_launch
+        from onboard.runtime.launcher import build, fix_mmap_threshold, parse_launch
         from tools.commands.faults import CAMERA_FAULTS, ExternalFaults, FaultLog, FaultyBackend, SerialFaults
         from tools.experiments.sim_calibration import simulated_calibration
 
+        fix_mmap_threshold()  # as `python -m onboard` does
         self.minutes, self.rates, self.serial, self.fast = minutes, rates, serial, fast
         self.progress = progress  # a file to print a progress line to every PROGRESS_SECONDS, or None
         self.rng = np.random.default_rng(seed)
@@ -73,7 +76,7 @@ class Soak:
             self.fake = FakeController(load_field(), seed=seed).start()
             hal = f"serial://{self.fake.device}?baud=1000000"
         else:
-            hal = f"sim://?seed={seed}&scenario=figure-8"
+            hal = f"sim://?seed={seed}&scenario=figure-8" + ("&camera=frames" if frames else "")
         argv = ["--hal", hal, "--task", "figure-8", "--record", record, "--force", "--telemetry", "tcp://127.0.0.1:*",
                 "--seed", str(seed)] + (["--fast"] if fast else [])
         # the distance correction fitted on a separate simulated run, as the demo does; recorded in the log's header
@@ -255,7 +258,9 @@ class Soak:
                 "records_handed": self.handed, "records_in_log": in_log, "records_dropped_counted": dropped,
                 "records_lost": self.handed - in_log - dropped, "recording_gaps": gaps, "log_warning": warning,
                 "trailer": trailer, "mean_error_m": float(err.mean()) if len(err) else None,
-                "total_ms_p99": stats.get("total_ms_p99"), "peak_memory_mb": stats.get("peak_memory_mb")}
+                "total_ms_p99": stats.get("total_ms_p99"), "peak_memory_mb": stats.get("peak_memory_mb"),
+                "memory_start_mb": float(self.trace[0, 2]) if self._traced else None,  # after the first cycle
+                "memory_cycle_max_mb": float(np.nanmax(self.trace[: self._traced, 2])) if self._traced else None}
 
 
 def table(r):
@@ -310,7 +315,10 @@ def run(args):
               "add --serial to include them", file=sys.stderr)
     if args.record and not args.force and os.path.lexists(args.record):  # before the run, not after it
         raise LeggedMclError(f"{args.record}: exists; give --force to record over it")
-    soak = Soak(args.minutes, rates, args.serial, args.fast, args.seed, args.record, progress=sys.stderr)
+    if args.frames and args.serial:
+        raise LeggedMclError("--frames: the fake controller has no camera; drop --serial")
+    soak = Soak(args.minutes, rates, args.serial, args.fast, args.seed, args.record, progress=sys.stderr,
+                frames=args.frames)
     for w in soak.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(f"soak: {args.minutes:g} min of loop time, faults: {', '.join(sorted(rates))}", file=sys.stderr, flush=True)

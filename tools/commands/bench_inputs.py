@@ -1,0 +1,190 @@
+"""The benchmarks' fixed inputs and the counted runs over them (shared by
+`legged-mcl bench` and `bench --budget`, tools.commands.bench and
+tools.commands.bench_budget).
+
+Filter: 15 s of the simulated figure-8 (seed 12345), cycled over; a counted
+run reads it from a file (`write_bench_input`) so that N and 2N cycles, N its
+length, see the same records and start-up cancels. Loop: `python -m onboard`
+on the simulator, then on a replay of its recording played twice over.
+Vision: 60 frames rendered at seeded random poses.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+from hal.sim.scenarios import simulate
+from onboard.errors import LeggedMclError
+from onboard.landmarks.field import load_field
+from tools.experiments.sim_calibration import simulated_calibration
+from tools.instruction_counts import differenced
+
+INPUT_SECONDS = 15.0  # the fixed input: 15 s of the figure-8, cycled over (each wrap back to its start: a kidnap)
+INPUT_SEED = 12345
+
+
+def bench_input(seconds=INPUT_SECONDS, landmarks_seen=None):
+    """Fixed seeded input: a list of (odometry record, landmarks record) pairs. With
+    `landmarks_seen` k, every frame sees exactly k landmarks instead of what the
+    simulated camera saw: the k nearest to the true pose (past the field's six,
+    the nearest again), bearing and distance with 3 deg and 5 % noise."""
+    field = load_field()
+    rng = np.random.default_rng(INPUT_SEED)
+    cycles, odo, truth = [], None, None
+    for rec in simulate(field, "figure-8", seconds, seed=INPUT_SEED):
+        if rec["type"] == "odometry":
+            odo = rec
+        elif rec["type"] == "truth":
+            truth = rec
+        elif rec["type"] == "landmarks" and odo is not None:
+            if landmarks_seen is not None and truth is not None:
+                rec = dict(rec, observations=_observations(field, truth, landmarks_seen, rng))
+            cycles.append((odo, rec))
+    return field, cycles
+
+
+def _observations(field, truth, k, rng):
+    """k landmark observations from the true pose (see `bench_input`)."""
+    dx, dy = field.xy[:, 0] - truth["x"], field.xy[:, 1] - truth["y"]
+    d = np.hypot(dx, dy)
+    order = np.argsort(d)
+    picks = [int(order[i % len(order)]) for i in range(k)]
+    b = np.angle(np.exp(1j * (np.arctan2(dy, dx) - truth["theta"])))
+    return [{"landmark": field.landmarks[i].id, "bearing": float(np.angle(np.exp(1j * (b[i] + rng.normal(0, 0.05))))),
+             "distance": float(d[i] * (1.0 + rng.normal(0, 0.05))), "confidence": 1.0} for i in picks]
+
+
+def write_bench_input(path, seconds=INPUT_SECONDS, landmarks_seen=None):
+    """The fixed input and its distance calibration, as msgpack: what `--cycles N --input` runs.
+    Returns the number of cycles in it."""
+    import msgpack
+
+    field, cycles = bench_input(seconds, landmarks_seen)
+    with open(path, "wb") as f:
+        f.write(msgpack.packb({"calibration": simulated_calibration(field).to_toml(), "cycles": cycles}))
+    return len(cycles)
+
+
+def read_bench_input(path):
+    """(field, cycles, calibration) from a `write_bench_input` file; LeggedMclError if unreadable."""
+    import tomllib
+
+    import msgpack
+
+    from onboard.landmarks.distance_correction import calibration_from_dict
+
+    try:
+        with open(path, "rb") as f:
+            data = msgpack.unpackb(f.read())
+        cycles = [tuple(c) for c in data["cycles"]]
+        cal = calibration_from_dict(tomllib.loads(data["calibration"]), path)
+    except (OSError, ValueError, KeyError, TypeError, msgpack.UnpackException, tomllib.TOMLDecodeError) as e:
+        raise LeggedMclError(f"{path}: not a bench input ({e})") from None
+    if not cycles:
+        raise LeggedMclError(f"{path}: not a bench input (no cycles)")
+    return load_field(), cycles, cal
+
+
+def run_cycles(loc, cycles, n, timer=None):
+    """Run n filter cycles over the input (wrapping around); per-cycle seconds if timed."""
+    times = np.empty(n) if timer else None
+    for k in range(n):
+        odo, lm = cycles[k % len(cycles)]
+        t0 = timer() if timer else 0.0
+        loc.odometry(odo["t"], odo["dx"], odo["dy"], odo["dtheta"])
+        loc.landmarks(lm["t"], lm["observations"])
+        if timer:
+            times[k] = timer() - t0
+    return times
+
+
+FILTER_BUDGET = 1.2e6  # instructions per filter cycle at 400 particles (the performance issue's target)
+
+
+def count_instructions(cfg, seed=0, condition=None, config=None, seconds=INPUT_SECONDS, quiet=False,
+                       landmarks_seen=None):
+    """(instructions per filter cycle, input cycles): callgrind totals of `bench --cycles 2n` minus
+    `--cycles n` over the fixed input written once to a file, n its length (so both runs see it whole)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "input.msgpack")
+        n = write_bench_input(path, seconds, landmarks_seen)
+
+        def cmd(cycles):
+            c = [sys.executable, "-m", "tools.cli", "bench", "--cycles", str(cycles), "--input", path,
+                 "--particles", str(cfg.particles), "--seed", str(seed)]
+            c += ["--condition", condition] if condition else []
+            c += ["--config", config] if config else []
+            return c
+
+        return differenced(cmd, n, quiet=quiet), n
+
+
+LOOP_SIM_URL = f"sim://?seed={INPUT_SEED}&disturbance=kidnap&every=15"
+LOOP_BUDGET = 4.8e6  # instructions per whole cycle, a camera frame through vision included: 25 % of 576 MHz / 30 Hz
+MEMORY_BUDGET_MB = 48.0  # the loop's peak resident memory (the ERS-7 has 64 MB)
+
+
+def _onboard(hal, cycles, tmp, name, extra=()):
+    """Run `python -m onboard` fast on `hal`; returns its final stats."""
+    stats = os.path.join(tmp, f"{name}.json")
+    cmd = [sys.executable, "-m", "onboard", "--hal", hal, "--fast", "--quiet", "--telemetry", "tcp://127.0.0.1:*",
+           "--record", os.path.join(tmp, f"{name}.log"), "--stats-json", stats, *extra]
+    if cycles is not None:
+        cmd += ["--cycles", str(cycles)]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise LeggedMclError(f"python -m onboard failed: {res.stderr.strip().splitlines()[-1:]}")
+    with open(stats) as f:
+        return json.load(f)
+
+
+def loop_runs(particles, cycles, tmp, frames=False):
+    """The whole on-board loop on the simulator (rendered frames through vision with
+    `frames`) and on a replay of its recording: (sim stats, replay stats, log, robot TOML)."""
+    field = load_field()
+    cal = os.path.join(tmp, "cal.toml")
+    with open(cal, "w") as f:
+        f.write(simulated_calibration(field).to_toml())
+    robot = os.path.join(tmp, "robot.toml")
+    with open(robot, "w") as f:
+        f.write(f"[filter]\nparticles = {particles}\n")
+    extra = ("--calibration", cal, "--config", robot, "--task", "figure-8")
+    url = LOOP_SIM_URL + ("&camera=frames" if frames else "")
+    sim = _onboard(url, cycles, tmp, "sim", extra)
+    log = os.path.join(tmp, "sim.log")
+    replay = _onboard(f"replay://{log}", None, tmp, "replay", ("--config", robot))
+    return sim, replay, log, robot
+
+
+def count_loop_instructions(log, robot, cycles, tmp, quiet=False):
+    """Instructions per whole cycle: callgrind of the recorded log replayed once and twice over
+    (`replay://log?loop=2`), telemetry and recording on; the difference is one whole pass."""
+    def cmd(n):
+        return [sys.executable, "-m", "onboard", "--hal", f"replay://{log}?loop=2", "--fast", "--quiet",
+                "--telemetry", "tcp://127.0.0.1:*", "--record", os.path.join(tmp, "cg.log"), "--force",
+                "--config", robot, "--cycles", str(n)]
+
+    return differenced(cmd, cycles, quiet=quiet)
+
+
+VISION_BUDGET = 1.5e6  # instructions per 208x160 frame (the performance issue's target)
+VISION_FRAMES = 60  # the fixed input: frames rendered at seeded random poses
+
+
+def vision_input(n=VISION_FRAMES, seed=INPUT_SEED):
+    """(field, vision, [(frame, pan, pose)]): a fixed, seeded set of rendered frames."""
+    from hal.sim.render import Renderer
+    from onboard.vision.detector import default_vision
+
+    field = load_field()
+    renderer, rng = Renderer(field), np.random.default_rng(seed)
+    frames = []
+    for _ in range(n):
+        pose = (rng.uniform(-2.0, 2.0), rng.uniform(-1.3, 1.3), rng.uniform(-np.pi, np.pi))
+        pan = float(rng.uniform(-1.3, 1.3))
+        frames.append((renderer.frame(pose, pan, 0.0, rng), pan, pose))
+    return field, default_vision(field), frames
