@@ -2,9 +2,10 @@
 
 `weighted_estimate` is the weighted mean (circular for theta) and covariance;
 `best_cluster_estimate` restricts it to the densest cluster so a cloud split
-between two hypotheses reports one of them, not the midpoint. (The estimate is
-computed every cycle: it is written for few numpy calls; tests/reference_models.py
-has the plain form.)
+between two hypotheses reports one of them, not the midpoint. (It is computed
+after every sensor update: it is written for few numpy calls;
+tests/reference_models.py has the plain form.) `carried_estimate` moves an
+estimate by odometry between updates.
 """
 
 import functools
@@ -69,8 +70,10 @@ def _cluster_grid(carpet, cell):
     xmin, xmax, ymin, ymax = (float(v) for v in carpet)
     nx = int(math.ceil((xmax - xmin) / cell))
     ny = int(math.ceil((ymax - ymin) / cell))
-    return (nx, ny, np.array([[xmin], [ymin]]), np.array([[nx - 1], [ny - 1]], np.intp),
-            np.array([ny + 2, 1], np.intp))
+    arrays = np.array([[xmin], [ymin]]), np.array([[nx - 1], [ny - 1]], np.intp), np.array([ny + 2, 1], np.intp)
+    for a in arrays:
+        a.setflags(write=False)  # cached, shared by every call
+    return (nx, ny, *arrays)
 
 
 def best_cluster(pose, p, carpet, cell):

@@ -1,7 +1,7 @@
 """Vision-based Monte Carlo Localization: the paper's landmark MCL, one call per input.
 
 Wires the particle machinery (`particle_filter`) to the landmark sensor model
-(`landmark_model`), the landmark history (`landmark_history`), reseeding
+(`sensor_model`), the landmark history (`landmark_history`), reseeding
 (`reseeding`) and the distance correction (`distance_correction`).
 Per camera frame (`landmarks`): correct distances (FA) -> history (HST) ->
 sensor update + capped step (eqs. 4-6, DST) -> reseed -> resample (eq. 3) ->
@@ -27,7 +27,7 @@ MAX_DT = 1.0  # s: a larger gap between odometry records (clock jump) counts as 
 
 @dataclass
 class Observations:
-    """One frame's usable observations as arrays (see `landmark_model`)."""
+    """One frame's usable observations as arrays (see `sensor_model`)."""
 
     index: np.ndarray  # (K,) landmark indices into field.landmarks
     bearing: np.ndarray  # (K,) rad, body frame
@@ -132,6 +132,7 @@ class Localizer:
                 ranged = np.isfinite(obs.distance) & self.unique[obs.index]
                 self.history.add(t, obs.index[ranged], obs.distance[ranged], obs.bearing[ranged], obs.confidence[ranged])
         if len(obs):
+            self._estimate = None  # the set changes: computed afresh (also when a step below fails)
             rows = self._rows(obs)
             likelihood = rows_likelihood(self.pf.pose, rows)
             self.pf.update(likelihood, self.cfg.capped_step)
@@ -142,7 +143,6 @@ class Localizer:
             if self.augmented is not None:
                 self._inject(rows, self.augmented.injection_probability(math.log(max(frame_fit, 1e-300))))
             self.pf.resample()
-            self._estimate = None
         return self.estimate()
 
     def sense(self, t, record):

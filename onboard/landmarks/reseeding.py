@@ -48,7 +48,7 @@ def _two_ranges(xy, d, b):
     # across it: seen from the robot, l2 is counter-clockwise of l1 (sin(b2 - b1) > 0)
     # exactly when the robot stands to the left of the directed line l1 -> l2
     h = np.copysign(np.sqrt(np.maximum(dsq[0] - a * a, 0.0)), np.sin(b[1] - b[0]))
-    pose = np.empty((3, d.shape[1]))
+    pose = np.empty((3,) + np.broadcast_shapes(xy.shape[2:], d.shape[1:], b.shape[1:]))
     np.multiply(a, e, out=pose[:2])
     pose[:2] += xy[:, 0]
     pose[0] -= h * e[1]
