@@ -12,25 +12,43 @@ import numpy as np
 
 from onboard.angles import wrap_angle, wrap_angle_fast
 from onboard.landmarks.landmark_history import expired
+from onboard.landmarks.sensor_model import MIN_DISTANCE
+
+
+def bearing_similarity(measured, expected, sharpness=50.0):
+    """Eq. 4: s = exp(-50 w^2) if w < 1 else exp(-50 (2 - w)^2), w = |a_meas - a_exp| / pi
+    with the difference in [0, 2 pi). Both branches are exp(-50 (d / pi)^2) for the
+    difference d wrapped to [-pi, pi], which is what is computed."""
+    w = wrap_angle_fast(measured - expected)
+    return np.exp((-sharpness / (np.pi * np.pi)) * (w * w))
+
+
+def distance_similarity(measured, expected, sigma_rel):
+    """The relative-error distance similarity: exp(-0.5 (ln(d_meas / d_exp) / sigma_rel)^2)."""
+    r = np.log(measured / np.maximum(expected, MIN_DISTANCE)) / sigma_rel
+    return np.exp(-0.5 * r * r)
+
+
+def expected_bearing_distance(pose, landmark_xy):
+    """Bearing (rad, body frame) and distance (m) of each landmark (K, 2) from each
+    particle pose (3, N): two (K, N) arrays."""
+    ddx = landmark_xy[:, 0:1] - pose[0]
+    ddy = landmark_xy[:, 1:2] - pose[1]
+    return np.arctan2(ddy, ddx) - pose[2], np.hypot(ddx, ddy)
 
 
 def observation_likelihood(pose, field_xy, cand_index, cand_obs, obs, sensor, use_distance):
     """Eq. 5 as a product of eq. 4's similarities (and the distance similarity),
     each raised to its observation's confidence, the best over look-alikes."""
     bearing, distance, confidence = obs
-    lxy = field_xy[cand_index]
-    ddx = lxy[:, 0:1] - pose[0]
-    ddy = lxy[:, 1:2] - pose[1]
-    exp_b, exp_d = np.arctan2(ddy, ddx) - pose[2], np.hypot(ddx, ddy)
-    w = wrap_angle_fast(bearing[cand_obs, None] - exp_b)
-    s = np.exp((-sensor.bearing_sharpness / (np.pi * np.pi)) * (w * w))
+    exp_b, exp_d = expected_bearing_distance(pose, field_xy[cand_index])
+    s = bearing_similarity(bearing[cand_obs, None], exp_b, sensor.bearing_sharpness)
     n_factors = len(bearing)
     if use_distance:
         has_d = np.isfinite(distance[cand_obs])
         if has_d.any():
             d = np.where(has_d, distance[cand_obs], 1.0)[:, None]
-            r = np.log(d / np.maximum(exp_d, 1e-6)) / sensor.distance_sigma
-            s = s * np.where(has_d[:, None], np.exp(-0.5 * r * r), 1.0)
+            s = s * np.where(has_d[:, None], distance_similarity(d, exp_d, sensor.distance_sigma), 1.0)
             n_factors += int(np.isfinite(distance).sum())
     if len(cand_obs) != len(bearing):
         starts = np.flatnonzero(np.r_[True, cand_obs[1:] != cand_obs[:-1]])
@@ -179,6 +197,6 @@ class LandmarkHistory:
         return merge_observations(self.index[v], self.px[v], self.py[v], self.conf[v], self.n_landmarks)
 
 
-__all__ = ["observation_likelihood", "compose", "sample_motion", "low_variance_resample", "weighted_estimate",
+__all__ = ["bearing_similarity", "distance_similarity", "expected_bearing_distance", "observation_likelihood", "compose", "sample_motion", "low_variance_resample", "weighted_estimate",
            "best_cluster", "merge_observations", "shift_vectors", "wrap_angle",
            "LandmarkHistory"]

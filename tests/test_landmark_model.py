@@ -7,7 +7,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from onboard.landmarks.config import SensorModel
-from onboard.landmarks.sensor_model import bearing_similarity, distance_similarity, expected_bearing_distance, observation_likelihood
+from onboard.landmarks.sensor_model import observation_likelihood
+from reference_models import bearing_similarity, distance_similarity, expected_bearing_distance  # eq. 4, plainly
 
 
 def test_eq4_hand_values():

@@ -16,40 +16,15 @@ from typing import NamedTuple
 
 import numpy as np
 
-from onboard.angles import wrap_angle_fast, wrap_angle_in_place
+from onboard.angles import wrap_angle_in_place
 
 MIN_DISTANCE = 1e-6  # m: an expected distance is at least this (a particle on a landmark)
-
-
-def bearing_similarity(measured, expected, sharpness=50.0):
-    """Eq. 4: s = exp(-50 w^2) if w < 1 else exp(-50 (2 - w)^2), w = |a_meas - a_exp| / pi
-    with the difference in [0, 2 pi). Both branches are exp(-50 (d / pi)^2) for the
-    difference d wrapped to [-pi, pi], which is what is computed."""
-    w = wrap_angle_fast(measured - expected)
-    return np.exp((-sharpness / (np.pi * np.pi)) * (w * w))
-
-
-def distance_similarity(measured, expected, sigma_rel):
-    """Relative-error distance similarity: exp(-0.5 (ln(d_meas / d_exp) / sigma_rel)^2).
-
-    Symmetric in ratio (10 % short scores like 10 % long), scale-free, so one
-    sigma serves near and far landmarks as similar-triangle errors do."""
-    r = np.log(measured / np.maximum(expected, MIN_DISTANCE)) / sigma_rel
-    return np.exp(-0.5 * r * r)
-
-
-def expected_bearing_distance(pose, landmark_xy):
-    """Bearing (rad, body frame) and distance (m) of each landmark (K, 2) from each
-    particle pose (3, N): two (K, N) arrays."""
-    ddx = landmark_xy[:, 0:1] - pose[0]
-    ddy = landmark_xy[:, 1:2] - pose[1]
-    return np.arctan2(ddy, ddx) - pose[2], np.hypot(ddx, ddy)
 
 
 class ObservationRows(NamedTuple):
     """One frame's observations prepared for `rows_log_likelihood`: one row per
     candidate (landmark, observation) pair, sorted by observation (see
-    `observation_log_likelihood`). Small arrays, built once per frame and used
+    `observation_likelihood`). Small arrays, built once per frame and used
     for the particle set and for any reseeded poses."""
 
     landmark_xy: np.ndarray  # (2, k, 1) m, field frame: each row's landmark
@@ -63,7 +38,7 @@ class ObservationRows(NamedTuple):
 def observation_rows(field_xy, cand_index, cand_obs, obs, sensor, use_distance):
     """`ObservationRows` for observations (bearing, distance, confidence) (K,) of the
     field's landmarks `field_xy` (L, 2) m; `cand_index` / `cand_obs` as in
-    `observation_log_likelihood`. Plain Python over the rows (a frame has a few):
+    `observation_likelihood`. Plain Python over the rows (a frame has a few):
     numpy's per-call cost would be most of it."""
     bearing, distance, confidence = (a.tolist() for a in obs)
     bearing_weight = -sensor.bearing_sharpness / (np.pi * np.pi)  # eq. 4: log s = -50 (w / pi)^2
@@ -122,24 +97,19 @@ def rows_log_likelihood(pose, rows):
     return np.maximum.reduceat(terms, rows.starts, axis=0).sum(axis=0)
 
 
-def observation_log_likelihood(pose, field_xy, cand_index, cand_obs, obs, sensor, use_distance):
-    """log of eq. 5 per particle: the sum over the landmarks seen of confidence x
-    log similarity (eq. 4, and the distance similarity when `use_distance`).
+def observation_likelihood(pose, field_xy, cand_index, cand_obs, obs, sensor, use_distance):
+    """Eq. 5: p = product over the landmarks seen of their similarity, per particle:
+    the bearing similarity (eq. 4: exp(-50 (w / pi)^2) for the measured-minus-expected
+    bearing w wrapped to [-pi, pi], both of eq. 4's branches) and, with `use_distance`,
+    the relative-error distance similarity exp(-0.5 (ln(d_meas / d_exp) / sigma)^2)
+    (symmetric in ratio and scale-free, as similar-triangle distance errors are),
+    each raised to its observation's confidence (1: the paper's model, 0: ignored).
 
     `cand_index` / `cand_obs` list candidate (landmark, observation) pairs sorted
     by observation: one per observation of a unique landmark, one per look-alike
-    for a non-unique one, whose log similarity is the best over its look-alikes
-    (a confidence is >= 0, so the best before or after weighting is the same).
-    Returns the (N,) log likelihoods and the number of factors multiplied.
-    """
-    rows = observation_rows(field_xy, cand_index, cand_obs, obs, sensor, use_distance)
-    return rows_log_likelihood(pose, rows), rows.n_factors
-
-
-def observation_likelihood(pose, field_xy, cand_index, cand_obs, obs, sensor, use_distance):
-    """Eq. 5: p = product over the landmarks seen of their similarity, per particle,
-    each similarity raised to its observation's confidence (1: the paper's model,
-    0: ignored). Returns the (N,) likelihoods and the number of factors multiplied."""
+    for a non-unique one, which scores its best look-alike (a confidence is >= 0,
+    so the best before or after weighting is the same).
+    Returns the (N,) likelihoods and the number of factors multiplied."""
     rows = observation_rows(field_xy, cand_index, cand_obs, obs, sensor, use_distance)
     return rows_likelihood(pose, rows), rows.n_factors
 

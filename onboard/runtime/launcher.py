@@ -114,6 +114,7 @@ def build(launch: Launch, backend=None):
     opened, and the one-line warnings to print: (runtime, warnings). `backend`, when
     given, is used instead of opening `hal` (a tool's wrapped backend). Whatever
     fails, everything opened is closed again and no log is left behind."""
+    fix_mmap_threshold()  # for every process that runs the loop: `python -m onboard`, the soak, tests
     robot = launch.robot
     rt = _runtime_config(robot.runtime, launch)
     field = load_field(rt.field)
@@ -337,7 +338,6 @@ def fix_mmap_threshold(size=MMAP_THRESHOLD):
 def run(args):
     if args.cycles is not None and args.cycles < 1 or args.seconds is not None and args.seconds <= 0:
         raise LeggedMclError("--cycles must be >= 1 and --seconds > 0")
-    fix_mmap_threshold()
     runtime, warnings = build(launch_from_args(args))
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)

@@ -80,10 +80,12 @@ def filter_row(cfg, seed, sizes, counting):
 
     cfg = dataclasses.replace(cfg, particles=400)
     field, cycles = bench_input(sizes["filter_seconds"])
-    loc = Localizer(field, cfg, simulated_calibration(field), seed=seed)
+    cal = simulated_calibration(field)
+    loc = Localizer(field, cfg, cal, seed=seed)
     run_cycles(loc, cycles, len(cycles))  # the first pass: global localization
     wall = 1e3 * float(np.median(run_cycles(loc, cycles, len(cycles), time.perf_counter)))
-    value = count_instructions(cfg, seed, seconds=sizes["filter_seconds"], quiet=True)[0] if counting else None
+    value = count_instructions(cfg, seed, seconds=sizes["filter_seconds"], quiet=True, calibration=cal)[0] \
+        if counting else None
     return Row(f"filter cycle, 400 particles, condition {cfg.condition}", value, FILTER_BUDGET, "M", wall,
                f"{sizes['filter_seconds']:g} s input ({len(cycles)} cycles) cycled")
 
@@ -183,18 +185,20 @@ def bench_scaling(args, cfg):
           f"{SCALING_SECONDS:g} s of the figure-8 cycled, every frame seeing exactly k landmarks")
     head = "| particles | " + " | ".join(f"{k} seen" for k in SCALING_LANDMARKS) + " |"
     print(head + "\n" + "|---:" * (len(SCALING_LANDMARKS) + 1) + "|")
-    counts = {}
+    counts, cal = {}, None
     for n in SCALING_PARTICLES:
         c = dataclasses.replace(cfg, particles=n)
         cells = []
         for k in SCALING_LANDMARKS:
             field, cycles = bench_input(SCALING_SECONDS, landmarks_seen=k)
-            loc = Localizer(field, c, simulated_calibration(field), seed=args.seed)
+            cal = cal or simulated_calibration(field)  # fitted once: the same for every count
+            loc = Localizer(field, c, cal, seed=args.seed)
             run_cycles(loc, cycles, len(cycles))
             wall = 1e3 * float(np.mean(run_cycles(loc, cycles, 3 * len(cycles), time.perf_counter)))
             cell = f"{wall:.3f} ms"
             if counting:
-                counts[n, k] = count_instructions(c, args.seed, seconds=SCALING_SECONDS, quiet=True, landmarks_seen=k)[0]
+                counts[n, k] = count_instructions(c, args.seed, seconds=SCALING_SECONDS, quiet=True, landmarks_seen=k,
+                                                  calibration=cal)[0]
                 cell = f"{counts[n, k] / 1e6:.2f} M, " + cell
             cells.append(cell)
         print(f"| {n} | " + " | ".join(cells) + " |", flush=True)

@@ -18,6 +18,7 @@ import tempfile
 import numpy as np
 
 from hal.sim.scenarios import simulate
+from onboard.angles import wrap_angle
 from onboard.errors import LeggedMclError
 from onboard.landmarks.field import load_field
 from tools.experiments.sim_calibration import simulated_calibration
@@ -53,19 +54,20 @@ def _observations(field, truth, k, rng):
     d = np.hypot(dx, dy)
     order = np.argsort(d)
     picks = [int(order[i % len(order)]) for i in range(k)]
-    b = np.angle(np.exp(1j * (np.arctan2(dy, dx) - truth["theta"])))
-    return [{"landmark": field.landmarks[i].id, "bearing": float(np.angle(np.exp(1j * (b[i] + rng.normal(0, 0.05))))),
+    b = np.arctan2(dy, dx) - truth["theta"]
+    return [{"landmark": field.landmarks[i].id, "bearing": float(wrap_angle(b[i] + rng.normal(0, 0.05))),
              "distance": float(d[i] * (1.0 + rng.normal(0, 0.05))), "confidence": 1.0} for i in picks]
 
 
-def write_bench_input(path, seconds=INPUT_SECONDS, landmarks_seen=None):
-    """The fixed input and its distance calibration, as msgpack: what `--cycles N --input` runs.
-    Returns the number of cycles in it."""
+def write_bench_input(path, seconds=INPUT_SECONDS, landmarks_seen=None, calibration=None):
+    """The fixed input and its distance calibration (`calibration`, or fitted on a separate
+    simulated run), as msgpack: what `--cycles N --input` runs. Returns its number of cycles."""
     import msgpack
 
     field, cycles = bench_input(seconds, landmarks_seen)
+    cal = calibration if calibration is not None else simulated_calibration(field)
     with open(path, "wb") as f:
-        f.write(msgpack.packb({"calibration": simulated_calibration(field).to_toml(), "cycles": cycles}))
+        f.write(msgpack.packb({"calibration": cal.to_toml(), "cycles": cycles}))
     return len(cycles)
 
 
@@ -106,12 +108,12 @@ FILTER_BUDGET = 1.2e6  # instructions per filter cycle at 400 particles (the per
 
 
 def count_instructions(cfg, seed=0, condition=None, config=None, seconds=INPUT_SECONDS, quiet=False,
-                       landmarks_seen=None):
+                       landmarks_seen=None, calibration=None):
     """(instructions per filter cycle, input cycles): callgrind totals of `bench --cycles 2n` minus
     `--cycles n` over the fixed input written once to a file, n its length (so both runs see it whole)."""
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "input.msgpack")
-        n = write_bench_input(path, seconds, landmarks_seen)
+        n = write_bench_input(path, seconds, landmarks_seen, calibration)
 
         def cmd(cycles):
             c = [sys.executable, "-m", "tools.cli", "bench", "--cycles", str(cycles), "--input", path,

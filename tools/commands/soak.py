@@ -55,11 +55,10 @@ class Soak:
         from hal.devices.zmq_camera_backend import ZmqCameraBackend
         from hal.registry import open_backend
         from onboard.landmarks.field import load_field
-        from onboard.runtime.launcher import build, fix_mmap_threshold, parse_launch
+        from onboard.runtime.launcher import build, parse_launch
         from tools.commands.faults import CAMERA_FAULTS, ExternalFaults, FaultLog, FaultyBackend, SerialFaults
         from tools.experiments.sim_calibration import simulated_calibration
 
-        fix_mmap_threshold()  # as `python -m onboard` does
         self.minutes, self.rates, self.serial, self.fast = minutes, rates, serial, fast
         self.progress = progress  # a file to print a progress line to every PROGRESS_SECONDS, or None
         self.rng = np.random.default_rng(seed)
