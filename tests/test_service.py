@@ -217,7 +217,7 @@ def test_a_full_disk_stops_recording_with_a_message_and_localization_goes_on(tmp
     def read():
         while not done.is_set():
             if sub.poll(50):
-                topic, payload, _ = sub.recv_multipart()
+                topic, payload = sub.recv_multipart()[:2]
                 got[topic].append(msgpack.unpackb(payload))
 
     reader = threading.Thread(target=read, daemon=True)

@@ -206,17 +206,19 @@ def test_export_to_mcap_reads_back(run_log, tmp_path, encoding):
     from tools.commands.export_cmd import export
 
     out = tmp_path / f"run-{encoding}.mcap"
-    counts, reader = export(run_log, out, encoding)
+    counts, reader, _ = export(run_log, out, encoding)
     assert reader.warning is None
     records = list(read_log(run_log))[1:]
     with out.open("rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
-        assert {c.message_encoding for c in summary.channels.values()} == {encoding}
+        own = [c for c in summary.channels.values() if not c.topic.startswith(("/foxglove/", "/tf"))]
+        assert {c.message_encoding for c in own} == {encoding}  # Foxglove's channels are json in both
         got = {}
         for schema, channel, message in reader.iter_messages():
-            body = json.loads(message.data) if encoding == "json" else msgpack.unpackb(message.data, raw=False)
+            body = json.loads(message.data) if channel.message_encoding == "json" else \
+                msgpack.unpackb(message.data, raw=False)
             got.setdefault(channel.topic, []).append((message.log_time, body))
         meta = list(reader.iter_metadata())
     assert meta[0].name == "legged-mcl header" and "robot" in meta[0].metadata

@@ -53,6 +53,7 @@ class RuntimeConfig:
     telemetry_max_subscribers: int = 8  # connections telemetry admits at once (each one costs a file descriptor)
     telemetry_secret_key: str = ""  # with telemetry_clients: CURVE on telemetry (the robot's .key_secret)
     telemetry_clients: str = ""  # a directory of the client public keys telemetry admits
+    telemetry_framing: str = "two-part"  # [topic, payload] (time in it), or "three-part": [topic, payload, time]
     recordings: str = "recordings"  # where control-channel recordings go (record_start names a file in it)
     sensor_silence: float = 2.0  # s without a camera frame or scan before the loop reports the sensor silent
     max_odometry_step: float = 1.0  # m: the most one walk-engine odometry record may move (beyond: damage, not a step)
@@ -80,6 +81,8 @@ class RuntimeConfig:
             raise ValueError("telemetry CURVE needs both telemetry_secret_key and telemetry_clients")
         if self.telemetry_max_subscribers < 1:
             raise ValueError("telemetry_max_subscribers must be >= 1")
+        if self.telemetry_framing not in ("two-part", "three-part"):
+            raise ValueError(f"telemetry_framing must be two-part or three-part, got '{self.telemetry_framing}'")
         if self.recordings_budget_mb < 0 or not self.recordings:
             raise ValueError("recordings must name a directory and recordings_budget_mb be >= 0")
         check_positive(self, "watchdog")

@@ -296,7 +296,8 @@ def _open_telemetry(rt):
     curve = None
     if rt.telemetry_secret_key:
         curve = (*load_server_keys(rt.telemetry_secret_key), load_client_keys(rt.telemetry_clients))
-    return Telemetry(rt.telemetry, max_subscribers=rt.telemetry_max_subscribers, curve=curve)
+    return Telemetry(rt.telemetry, max_subscribers=rt.telemetry_max_subscribers, curve=curve,
+                     framing=rt.telemetry_framing)
 
 
 def _open_recorder(path, rec_header, rt, force):

@@ -36,7 +36,8 @@ from onboard.behaviour.behaviour import HeadScanner, make_task
 from onboard.logs import records as R
 from onboard.runtime.driver import LastResort, estimate_record
 from onboard.runtime.fixed_rate import FixedRate
-from onboard.runtime.telemetry import observations_payload, particles_payload, pose_payload, thumbnail_payload
+from onboard.runtime.telemetry import (observations_payload, particles_payload, pose_payload, scan_payload,
+                                       thumbnail_payload)
 from onboard.vision.detector import frame_from_record
 
 STAGES = ("hal", "vision", "filter", "behaviour", "telemetry", "recording")
@@ -44,6 +45,7 @@ TIMING_WINDOW = 1024  # cycles of per-stage timings kept for percentiles
 GC_SLACK = 0.004  # s: collect the young generation after a cycle only with this much time left
 GC_FULL_EVERY = 900  # cycles between full collections (each also needs GC_FULL_SLACK)
 GC_FULL_SLACK = 0.015  # s
+SCAN_BEAMS_SENT = 90  # a laser scan's beams in `scan` telemetry (evenly strided: a view, not the data)
 THUMBNAIL_STEP = 4  # the `thumbnail` telemetry keeps every 4th pixel each way (52 x 40)
 
 
@@ -285,6 +287,8 @@ class Runtime:
             tel.publish("truth", dict(zip(("x", "y", "theta"), self.truth)), t)
         if step is not None and self.driver.field is not None:
             tel.publish("observations", observations_payload(step.observations, self.driver.field.index), t)
+        if step is not None and step.record.get("type") == R.SCAN:
+            tel.publish("scan", scan_payload(step.record, SCAN_BEAMS_SENT), t)
         if now >= self._next_particles:
             self._next_particles = now + 1.0 / cfg.particles_rate
             tel.publish("particles", particles_payload(self.loc.pf.pose, self.loc.pf.p, cfg.particles_count), t)

@@ -1,8 +1,13 @@
 """Telemetry over a ZMQ XPUB socket (schema: docs/telemetry.md).
 
-Each message is three frames: [topic, msgpack payload, timestamp], the
-timestamp ASCII seconds ("12.345678"): the framing PlotJuggler's ZMQ
-subscriber reads, so payloads are maps of numbers and lists of numbers.
+Each message is [topic, msgpack payload] (`two-part`, the default), the time
+inside the payload as `t` (s), or with `three-part` framing [topic, payload,
+timestamp], the timestamp ASCII seconds ("12.345678"). Both are framings
+PlotJuggler's ZMQ subscriber reads (3.10.0 on; three-part only where its
+receive-buffer bug is fixed, docs/telemetry.md), so payloads are maps of numbers
+and lists of numbers. A subscription to every topic ("") takes every topic but
+the OPT_IN ones (the thumbnail: one number per pixel would flood a plotter),
+which a subscriber asks for by name.
 Sending never waits: a small send high-water mark, non-blocking sends, and a
 message that cannot be queued is dropped and counted. No subscriber, a slow
 one or a vanished one therefore cannot delay the loop. Linger 0: closing
@@ -44,7 +49,10 @@ def monitor_event(sock):
 
 
 SCHEMA_VERSION = 1
-TOPICS = ("pose", "particles", "observations", "stats", "static", "truth", "thumbnail", "error")
+TOPICS = ("pose", "particles", "observations", "scan", "stats", "static", "truth", "thumbnail", "error")
+OPT_IN = ("thumbnail",)  # not sent to a subscription to every topic: asked for by name
+_EVERY_TOPIC = tuple(t.encode() for t in TOPICS if t not in OPT_IN)  # what "" subscribes a peer to
+FRAMINGS = ("two-part", "three-part")
 MAX_MESSAGE_IN = 512  # bytes a peer may send in one message: the longest topic is 12, a CURVE handshake's ~300
 SUBSCRIPTIONS_PER_CYCLE = 64  # more in one cycle is a flood: an honest subscriber sends a handful, once
 AUTH_PER_CYCLE = 16  # connection requests answered per serve()
@@ -68,7 +76,11 @@ class Telemetry:
     banned again). Honest subscribers reconnect by themselves within ZMQ's
     reconnect interval."""
 
-    def __init__(self, endpoint, hwm=16, max_subscribers=8, curve=None, ban_seconds=BAN_SECONDS, clock=time.monotonic):
+    def __init__(self, endpoint, hwm=16, max_subscribers=8, curve=None, ban_seconds=BAN_SECONDS, clock=time.monotonic,
+                 framing="two-part"):
+        if framing not in FRAMINGS:
+            raise ConfigError(f"telemetry framing must be one of {', '.join(FRAMINGS)}, got {framing!r}")
+        self._three_part = framing == "three-part"
         self._ctx = zmq.Context()  # its own: a context has one ZAP handler, and this one is telemetry's
         self.max_subscribers, self._curve, self._hwm = max_subscribers, curve, hwm
         self.ban_seconds, self._clock = ban_seconds, clock
@@ -132,10 +144,12 @@ class Telemetry:
 
     def publish(self, topic, payload, t):
         """Send one message; never blocks. Returns False when it was dropped."""
-        payload = dict(payload, schema=SCHEMA_VERSION)
+        payload = dict(payload, schema=SCHEMA_VERSION, t=float(t))
+        frames = [topic.encode(), self._packer.pack(payload)]
+        if self._three_part:
+            frames.append(f"{t:.6f}".encode())
         try:
-            self.socket.send_multipart([topic.encode(), self._packer.pack(payload), f"{t:.6f}".encode()],
-                                       flags=zmq.NOBLOCK, copy=True)
+            self.socket.send_multipart(frames, flags=zmq.NOBLOCK, copy=True)
         except zmq.ZMQError:  # zmq.Again (the queue is full) among them
             self.dropped += 1
             return False
@@ -201,7 +215,9 @@ class Telemetry:
             if not message or message[0] not in (0, 1) or topic not in _PREFIXES:
                 self.refused_subscriptions += 1
                 continue
-            self.socket.setsockopt(zmq.SUBSCRIBE if message[0] == 1 else zmq.UNSUBSCRIBE, topic)
+            option = zmq.SUBSCRIBE if message[0] == 1 else zmq.UNSUBSCRIBE
+            for each in _EVERY_TOPIC if topic == b"" else (topic,):  # "": every topic but the opt-in ones
+                self.socket.setsockopt(option, each)
         # more than an honest cycle's worth, and still coming: a flood, from whoever sent most of it
         self._reopen([a for a, n in senders.items() if n > SUBSCRIPTIONS_PER_CYCLE // 4])
 
@@ -261,6 +277,22 @@ def observations_payload(observations, field_index):
     return out
 
 
+def scan_payload(rec, count):
+    """A laser scan thinned to at most `count` beams at one stride (so still a scan:
+    `angle_min`, `angle_increment` rad, scanner frame), `ranges` (m, 0 where nothing
+    returned), `reflector` (0/1), and `beams` the scan's own size."""
+    ranges = np.asarray(rec["ranges"], float)
+    n = len(ranges)
+    stride = max(1, -(-n // count))
+    kept = ranges[::stride]
+    reflector = rec.get("reflector")
+    flags = np.asarray(reflector, float)[::stride] if isinstance(reflector, list) and len(reflector) == n \
+        else np.zeros(len(kept))
+    return {"angle_min": float(rec["angle_min"]), "angle_increment": float(rec["angle_increment"]) * stride,
+            "ranges": np.round(np.where(np.isfinite(kept), kept, 0.0), 3).tolist(),
+            "reflector": flags.astype(int).tolist(), "beams": n}
+
+
 def thumbnail_payload(classes, names):
     """A (downsampled) segmented frame: `classes` a flat list of class indices row
     by row, `width`, `height`, `names` the class names by index."""
@@ -273,15 +305,20 @@ MAX_MESSAGE = 4 * 1024 * 1024  # bytes per telemetry message: the largest (stati
 
 
 def decode(frames):
-    """(topic, payload, t) of one message; raises ValueError when it does not follow the schema."""
-    if len(frames) != 3:
-        raise ValueError(f"expected 3 frames, got {len(frames)}")
+    """(topic, payload, t) of one message in either framing; raises ValueError when it
+    does not follow the schema."""
+    if len(frames) not in (2, 3):
+        raise ValueError(f"expected 2 or 3 frames, got {len(frames)}")
     topic = frames[0].decode("ascii", "replace")
     try:
         payload = unpack(frames[1], MAX_MESSAGE)
-        t = float(frames[2].decode("ascii"))
+        t = float(frames[2].decode("ascii")) if len(frames) == 3 else None
     except Exception as e:  # any undecodable message is one bad message, counted by the caller
         raise ValueError(f"undecodable {topic} message: {type(e).__name__}") from None
     if not isinstance(payload, dict):
         raise ValueError(f"{topic} payload is not a map")
+    if t is None:
+        t = as_number(payload.get("t"))
+        if t != t:
+            raise ValueError(f"{topic} payload has no time `t`")
     return topic, payload, t

@@ -30,6 +30,7 @@ class Timeline:
     frames: list = field(default_factory=list)  # frame dicts, in time order
     stats: list = field(default_factory=list)  # (t, stats map) from the log's `stats` records
     warning: str | None = None  # what of the log was damaged (skipped, or cut), if anything
+    settings: object = None  # the RunSettings the log was replayed with
 
 
 def ellipse(cov, k=2.0):
@@ -60,6 +61,54 @@ def world_of_map(grid, path):
             "cells": base64.b64encode(cells.tobytes()).decode("ascii"), "markers": grid.markers.tolist()}
 
 
+def world_of_settings(settings):
+    """The world a run's settings name: its field, or its occupancy map."""
+    if settings.kind == "laser":
+        from onboard.laser.occupancy_map import load_map
+
+        return world_of_map(load_map(settings.map), settings.map)
+    return world_of_field(settings.field)
+
+
+def world_of_static(static, map_path=None):
+    """(the world a robot's `static` telemetry describes, or None; the map path it named
+    that was not opened, or None). Its inline field; or a map: the robot names its map,
+    but only a map shipped with legged-mcl or the one given (`map_path`) is opened, never
+    a path from the network (it could name /dev/zero, a FIFO, or a file the user would
+    not show)."""
+    from onboard.errors import LeggedMclError
+    from onboard.landmarks.field import field_from_dict
+
+    try:
+        if isinstance(static.get("field"), dict):
+            return world_of_field(field_from_dict(static["field"])), None
+        named = static.get("map")
+        if map_path or _shipped_map(named):
+            from onboard.laser.occupancy_map import load_map
+
+            path = map_path or named
+            return world_of_map(load_map(path), path), None
+        if named is not None:
+            return None, str(named)[:200]
+    except LeggedMclError:
+        pass
+    return None, None
+
+
+def _shipped_map(named):
+    """Whether a map name from the network is one shipped with legged-mcl (by name, or
+    a path into the package's maps; the name is looked at, never opened)."""
+    from pathlib import Path
+
+    from onboard.resources import shipped_names, shipped_path
+
+    if not isinstance(named, str) or "\x00" in named or len(named) > 4096:
+        return False
+    if named in shipped_names("maps"):
+        return True
+    return Path(named).resolve().parent == Path(str(shipped_path("maps", "x.yaml"))).resolve().parent
+
+
 def frame_of(t, estimate, pf, truth, observations, filter_ms):
     """One frame's drawable state (plain numbers and lists)."""
     n = pf.n
@@ -88,12 +137,7 @@ def log_timeline(path, map_path=None, seed=None):
     header = records.header
     settings = with_overrides(settings_from_header(header, where=f"{path}: header"), seed=seed, map=map_path)
     driver = build_driver(settings)
-    if settings.kind == "laser":
-        from onboard.laser.occupancy_map import load_map
-
-        timeline = Timeline(world_of_map(load_map(settings.map), settings.map))
-    else:
-        timeline = Timeline(world_of_field(settings.field))
+    timeline = Timeline(world_of_settings(settings), settings=settings)
     pending_ms, before = 0.0, time.perf_counter()
     for rec, step in replay(driver, records):
         pending_ms += 1e3 * (time.perf_counter() - before)  # the filter's time on the records since the last frame

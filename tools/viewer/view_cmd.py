@@ -121,27 +121,11 @@ class LiveSource:
                         self.seq += 1
 
     def _world(self, static):
-        """The world a `static` message describes: its inline field, or a map. The robot
-        names its map, but the viewer opens only a map shipped with legged-mcl or the
-        one given with --map: a path from the network is never opened (it could
-        name /dev/zero, a FIFO, or a file the viewer's user would not show)."""
-        from onboard.landmarks.field import field_from_dict
-        from tools.viewer.timeline import world_of_field, world_of_map
+        from tools.viewer.timeline import world_of_static
 
-        try:
-            if isinstance(static.get("field"), dict):
-                return world_of_field(field_from_dict(static["field"]))
-            named = static.get("map")
-            if self.map_path or _shipped_map(named):
-                from onboard.laser.occupancy_map import load_map
-
-                path = self.map_path or named
-                return world_of_map(load_map(path), path)
-            if named is not None:
-                self.refused_map = str(named)[:200]
-        except LeggedMclError:
-            return None
-        return None
+        world, refused = world_of_static(static, self.map_path)
+        self.refused_map = refused or self.refused_map
+        return world
 
     def meta(self):
         with self.lock:
@@ -158,18 +142,6 @@ class LiveSource:
         self._stop.set()
         self.thread.join(timeout=1.0)
         self.socket.close(0)
-
-
-def _shipped_map(named):
-    """Whether a map name from the network is one shipped with legged-mcl (by name, or
-    a path into the package's maps; the name is looked at, never opened)."""
-    from onboard.resources import shipped_names, shipped_path
-
-    if not isinstance(named, str) or "\x00" in named or len(named) > 4096:
-        return False
-    if named in shipped_names("maps"):
-        return True
-    return Path(named).resolve().parent == Path(str(shipped_path("maps", "x.yaml"))).resolve().parent
 
 
 IDLE_SECONDS = 10.0  # a connection that sends nothing this long is closed

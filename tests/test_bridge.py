@@ -1,0 +1,137 @@
+"""Issue 22: `legged-mcl bridge foxglove`: a client speaking the Foxglove WebSocket
+protocol (`websockets`, subprotocol foxglove.sdk.v1) receives the advertised
+channels and their messages from a running robot on loopback, each message valid
+against its channel's schema."""
+
+import json
+import struct
+import threading
+import time
+
+import pytest
+
+pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install -e '.[tools]')")
+websockets_sync = pytest.importorskip("websockets.sync.client", reason="websockets not installed (pip install -e '.[dev]')")
+
+from onboard.runtime.launcher import build, parse_launch  # noqa: E402
+from tools.commands.bridge_cmd import FoxgloveBridge  # noqa: E402
+
+SUBPROTOCOL = "foxglove.sdk.v1"  # the SDK server's name for the Foxglove WebSocket protocol (formerly foxglove.websocket.v1)
+EXPECTED = {"/foxglove/estimate": "foxglove.PoseInFrame", "/foxglove/truth": "foxglove.PoseInFrame",
+            "/foxglove/particles": "foxglove.PosesInFrame", "/foxglove/observations": "foxglove.SceneUpdate",
+            "/foxglove/scene": "foxglove.SceneUpdate", "/tf": "foxglove.FrameTransforms",
+            "/estimate": "legged_mcl.estimate", "/stats": "legged_mcl.stats"}
+
+
+def _robot(argv):
+    runtime, _ = build(parse_launch(["--hal", *argv, "--telemetry", "tcp://127.0.0.1:*"]))
+    return runtime
+
+
+def _serve(runtime, bridge, stop):
+    """The robot's loop and the bridge, each on its own thread, until `stop`."""
+    def robot():
+        while not stop.is_set():
+            runtime.run(cycles=runtime.cycles + 15)
+
+    def relay():
+        while not stop.is_set():
+            bridge.poll(20)
+
+    threads = [threading.Thread(target=robot, daemon=True), threading.Thread(target=relay, daemon=True)]
+    for th in threads:
+        th.start()
+    return threads
+
+
+def _client(port, want, seconds=20.0):
+    """Connect, subscribe to every advertised channel, and collect messages until every
+    topic of `want` has sent some: ({topic: channel}, {topic: [decoded messages]})."""
+    from websockets.sync.client import connect
+
+    channels, by_sub, got = {}, {}, {}
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=5) as ws:
+        assert ws.subprotocol == SUBPROTOCOL
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not (set(want) <= {t for t, m in got.items() if m}):
+            try:
+                msg = ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            if isinstance(msg, str):
+                op = json.loads(msg)
+                if op["op"] == "advertise":
+                    subs = []
+                    for ch in op["channels"]:
+                        channels[ch["topic"]] = ch
+                        sid = len(by_sub) + 1
+                        by_sub[sid] = ch["topic"]
+                        subs.append({"id": sid, "channelId": ch["id"]})
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            elif msg[0] == 0x01:  # MessageData: opcode, u32 subscription id, u64 log time, payload
+                sid, ns = struct.unpack_from("<IQ", msg, 1)
+                got.setdefault(by_sub[sid], []).append((ns, json.loads(msg[13:])))
+    return channels, got
+
+
+def test_a_foxglove_client_receives_a_running_robots_channels_and_messages():
+    from jsonschema import Draft202012Validator
+
+    runtime = _robot(["sim://?seed=2&scenario=figure-8", "--fast"])
+    bridge = FoxgloveBridge(runtime.telemetry.endpoint, port=0)
+    stop = threading.Event()
+    threads = _serve(runtime, bridge, stop)
+    try:
+        channels, got = _client(bridge.port, EXPECTED)
+    finally:
+        stop.set()
+        for th in threads:
+            th.join(timeout=5)
+        bridge.close()
+        runtime.backend.close()
+        runtime.telemetry.close()
+    for topic, schema_name in EXPECTED.items():
+        ch = channels[topic]
+        assert (ch["schemaName"], ch["encoding"], ch["schemaEncoding"]) == (schema_name, "json", "jsonschema"), topic
+        validator = Draft202012Validator(json.loads(ch["schema"]))
+        assert got[topic], topic
+        for _, message in got[topic]:
+            assert not list(validator.iter_errors(message)), topic
+    pose = got["/foxglove/estimate"][-1][1]
+    assert pose["frame_id"] == "field" and set(pose["pose"]["position"]) == {"x", "y", "z"}
+    landmarks = {t["text"] for t in got["/foxglove/scene"][0][1]["entities"][0]["texts"]}
+    assert len(landmarks) == 6
+    assert bridge.bad == 0 and bridge.received > 0
+
+
+def test_a_laser_robots_scans_reach_foxglove():
+    runtime = _robot(["sim://?map=corridor&seed=1", "--fast"])
+    bridge = FoxgloveBridge(runtime.telemetry.endpoint, port=0)
+    stop = threading.Event()
+    threads = _serve(runtime, bridge, stop)
+    want = {"/foxglove/scan": "foxglove.LaserScan", "/foxglove/scene": "foxglove.SceneUpdate"}
+    try:
+        channels, got = _client(bridge.port, want)
+    finally:
+        stop.set()
+        for th in threads:
+            th.join(timeout=5)
+        bridge.close()
+        runtime.backend.close()
+        runtime.telemetry.close()
+    scan = got["/foxglove/scan"][-1][1]
+    assert channels["/foxglove/scan"]["schemaName"] == "foxglove.LaserScan" and scan["frame_id"] == "laser"
+    assert len(scan["ranges"]) > 10 and scan["end_angle"] > scan["start_angle"]
+    world = got["/foxglove/scene"][0][1]["entities"][0]
+    assert world["cubes"] and world["texts"]  # walls and labelled markers
+
+
+def test_garbage_on_the_telemetry_is_counted_not_fatal():
+    bridge = FoxgloveBridge("tcp://127.0.0.1:1", port=0)
+    try:
+        assert not bridge.handle([b"pose", b"\xc1"])  # not msgpack
+        assert not bridge.handle([b"pose", b"\x81\xa1x\x01"])  # a map without a time or y
+        assert not bridge.handle([b"pose"])
+        assert bridge.bad == 3 and bridge.received == 0
+    finally:
+        bridge.close()

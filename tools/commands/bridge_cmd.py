@@ -1,0 +1,144 @@
+"""`legged-mcl bridge foxglove tcp://ROBOT:5556 [--port 8765]`: a robot's telemetry,
+live in Foxglove. Off-board: it subscribes to the robot's telemetry (every topic
+and the opt-in thumbnail; the robot sends nothing new) and serves it over the
+Foxglove WebSocket protocol (the foxglove-sdk's server) with the schemas `export
+--mcap` writes (tools.foxglove.live). In Foxglove: *Open connection* -> *Foxglove
+WebSocket* -> ws://HOST:PORT, then open docs/foxglove-layout.json.
+
+A message the bridge cannot decode or convert is counted (`bad`), never fatal; the
+summary line once a second says what arrived and how many clients are connected.
+"""
+
+import json
+import sys
+import time
+
+from onboard.errors import LeggedMclError
+
+PROTOCOLS = ("foxglove",)
+
+
+def add_arguments(p):
+    p.add_argument("protocol", choices=PROTOCOLS, help="the viewer's protocol (foxglove: its WebSocket protocol)")
+    p.add_argument("endpoint", metavar="URL", help="the robot's telemetry, e.g. tcp://robot:5556")
+    p.add_argument("--port", type=int, default=8765, help="WebSocket port (0: any free one); default 8765")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1: this machine only)")
+    p.add_argument("--map", metavar="YAML", help="a laser robot's map, when it is not one shipped with legged-mcl")
+    p.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
+    p.add_argument("--every", type=float, default=5.0, help="seconds between summary lines (default 5)")
+
+
+class FoxgloveBridge:
+    """Telemetry in, Foxglove WebSocket out. `port` 0 takes a free one (`self.port`)."""
+
+    def __init__(self, endpoint, host="127.0.0.1", port=8765, map_path=None):
+        import foxglove
+        import zmq
+
+        from onboard.runtime.telemetry import MAX_MESSAGE
+        from tools.foxglove.live import LiveScene
+
+        self._foxglove = foxglove
+        self.scene = LiveScene(map_path)
+        self.channels, self.counts = {}, {}
+        self.received = self.bad = 0
+        self.sub = zmq.Context.instance().socket(zmq.SUB)
+        self.sub.setsockopt(zmq.LINGER, 0)
+        self.sub.setsockopt(zmq.RCVHWM, 256)
+        self.sub.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE)
+        try:
+            self.sub.connect(endpoint)
+        except zmq.ZMQError as e:
+            self.sub.close(0)
+            raise LeggedMclError(f"{endpoint}: cannot connect: {e}") from None
+        self.sub.setsockopt(zmq.SUBSCRIBE, b"")
+        self.sub.setsockopt(zmq.SUBSCRIBE, b"thumbnail")  # opt-in: not part of ""
+        self.context = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(name="legged-mcl", host=host, port=port, context=self.context)
+        except Exception as e:  # the SDK's own error type for a port in use or a bad address
+            self.sub.close(0)
+            raise LeggedMclError(f"{host}:{port}: cannot serve: {e}") from None
+        self.host, self.port = host, self.server.port
+
+    def _channel(self, topic, schema_name):
+        if topic not in self.channels:
+            from tools.foxglove.live import OWN_SCHEMAS
+            from tools.foxglove.schemas import SCHEMAS
+
+            name, schema = (schema_name, SCHEMAS[schema_name]) if schema_name else \
+                ("legged_mcl." + topic.strip("/"), OWN_SCHEMAS[topic])
+            self.channels[topic] = self._foxglove.Channel(
+                topic, schema=self._foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode()),
+                message_encoding="json", context=self.context)
+        return self.channels[topic]
+
+    def handle(self, frames):
+        """One telemetry message (its ZMQ frames) to Foxglove; False when it was bad."""
+        from onboard.runtime.telemetry import decode
+
+        try:
+            topic, payload, t = decode(frames)
+            out = self.scene.messages(topic, payload, t)
+        except ValueError:
+            self.bad += 1
+            return False
+        self.received += 1
+        ns = max(int(round(t * 1e9)), 0)
+        for fox_topic, schema_name, message in out:
+            self._channel(fox_topic, schema_name).log(json.dumps(message, separators=(",", ":")).encode(),
+                                                      log_time=ns)
+            self.counts[fox_topic] = self.counts.get(fox_topic, 0) + 1
+        return True
+
+    def poll(self, timeout_ms=100):
+        """Handle what arrived within `timeout_ms` (at most 256 messages)."""
+        if not self.sub.poll(timeout_ms):
+            return
+        import zmq
+
+        for _ in range(256):
+            try:
+                frames = self.sub.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            self.handle(frames)
+
+    def summary(self):
+        topics = " ".join(f"{k}={v}" for k, v in sorted(self.counts.items()))
+        warn = f"; the robot's map {self.scene.refused_map!r} is not opened from the network: give --map" \
+            if self.scene.world is None and self.scene.refused_map else ""
+        return f"ws://{self.host}:{self.port}: received {self.received}, bad {self.bad}; sent {topics or 'nothing'}{warn}"
+
+    def close(self):
+        self.server.stop()
+        self.sub.close(0)
+
+
+def run(args):
+    import importlib.util
+
+    if importlib.util.find_spec("foxglove") is None:
+        raise LeggedMclError("bridge foxglove needs the foxglove-sdk package: pip install -e '.[tools]'")
+    if not 0 <= args.port <= 65535:
+        raise LeggedMclError(f"--port must be in 0..65535, got {args.port}")
+    if args.every <= 0 or (args.seconds is not None and args.seconds <= 0):
+        raise LeggedMclError("--every and --seconds must be > 0")
+    bridge = FoxgloveBridge(args.endpoint, args.host, args.port, args.map)
+    print(f"serving {args.endpoint} to Foxglove at ws://{args.host}:{bridge.port} (Ctrl-C to stop)", flush=True)
+    start = next_line = time.monotonic()
+    try:
+        while args.seconds is None or time.monotonic() - start < args.seconds:
+            bridge.poll(100)
+            if time.monotonic() >= next_line:
+                next_line += args.every
+                print(bridge.summary(), flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bridge.close()
+    print(bridge.summary())
+    if not bridge.received:
+        print(f"no telemetry received from {args.endpoint}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,126 @@
+"""A robot's telemetry (docs/telemetry.md) as Foxglove messages: the same topics and
+schemas `export --mcap` writes for a log, so one layout (docs/foxglove-layout.json)
+serves both. Pure: `LiveScene.messages(topic, payload, t)` gives (topic, schema
+name, message) triples; `legged-mcl bridge foxglove` does the I/O.
+
+What telemetry does not carry is left out: the camera's image and its transform (the
+robot sends a segmented thumbnail instead: `/foxglove/thumbnail`), and the raw
+records (`/odometry`, `/landmarks`, ...).
+"""
+
+import math
+
+from tools.foxglove import messages as fx
+
+# our own topics, as the export writes them from a log (the layout plots these)
+OWN_SCHEMAS = {
+    "/estimate": {"type": "object", "properties": {
+        "x": {"type": "number"}, "y": {"type": "number"}, "theta": {"type": "number"},
+        "confidence": {"type": "number"}, "error": {"type": ["number", "null"]}, "n": {"type": "integer"}}},
+    "/stats": {"type": "object", "properties": {"stats": {"type": "object",
+                                                          "additionalProperties": {"type": ["number", "null"]}}}},
+}
+SAFETY_STATES = {0: "ok", 1: "fallen", 2: "lifted"}  # stats' safety_state (onboard/runtime/safety.py)
+
+
+def number(v):
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
+
+
+class LiveScene:
+    """What the messages so far have told: the world, the landmarks' ids by index, the
+    truth, the safety state. Bad payloads give no message (ValueError, counted by the
+    caller), never a crash."""
+
+    def __init__(self, map_path=None):
+        self.map_path = map_path
+        self.world = None
+        self.world_scene = None
+        self.landmark_ids = []
+        self.truth = None
+        self.safety = 0
+        self.refused_map = None
+        self.laser_pose = None
+
+    def messages(self, topic, payload, t):
+        handler = getattr(self, "_" + topic, None)
+        if handler is None:
+            return []
+        try:
+            return list(handler(payload, t))
+        except (KeyError, TypeError, ValueError, IndexError) as e:
+            raise ValueError(f"{topic}: {type(e).__name__}: {e}") from None
+
+    def _pose(self, p, t):
+        x, y, theta = float(p["x"]), float(p["y"]), float(p["theta"])
+        error = math.hypot(x - self.truth[0], y - self.truth[1]) if self.truth is not None else None
+        yield "/estimate", None, {"x": x, "y": y, "theta": theta, "confidence": number(p.get("confidence")) or 0.0,
+                                  "error": error, "n": int(p.get("cycle", 0))}
+        yield "/foxglove/estimate", "foxglove.PoseInFrame", fx.pose_in_frame(t, x, y, theta)
+        yield "/tf", "foxglove.FrameTransforms", fx.frame_transforms([fx.planar_transform(t, "field", "robot", x, y, theta)])
+
+    def _truth(self, p, t):
+        self.truth = (float(p["x"]), float(p["y"]), float(p["theta"]))
+        yield "/foxglove/truth", "foxglove.PoseInFrame", fx.pose_in_frame(t, *self.truth)
+        yield "/tf", "foxglove.FrameTransforms", fx.frame_transforms([fx.planar_transform(t, "field", "truth",
+                                                                                          *self.truth)])
+
+    def _particles(self, p, t):
+        yield "/foxglove/particles", "foxglove.PosesInFrame", fx.poses_in_frame(
+            t, [float(v) for v in p["x"]], [float(v) for v in p["y"]], [float(v) for v in p["theta"]])
+
+    def _observations(self, p, t):
+        obs = []
+        for i, b, d in zip(p["landmark"], p["bearing"], p["distance"]):
+            lid = self.landmark_ids[i] if isinstance(i, int) and 0 <= i < len(self.landmark_ids) else i
+            obs.append({"landmark": lid, "bearing": number(b), "distance": number(d)})
+        yield "/foxglove/observations", "foxglove.SceneUpdate", fx.observation_scene(t, obs)
+
+    def _scan(self, p, t):
+        yield "/foxglove/scan", "foxglove.LaserScan", fx.laser_scan(t, {
+            "angle_min": float(p["angle_min"]), "angle_increment": float(p["angle_increment"]),
+            "ranges": [float(r) for r in p["ranges"]], "reflector": p.get("reflector")})
+
+    def _stats(self, p, t):
+        stats = {k: number(v) for k, v in p.items() if k not in ("schema", "t")}
+        yield "/stats", None, {"stats": stats}
+        state = p.get("safety_state")
+        if state in SAFETY_STATES and state != self.safety:
+            self.safety = state
+            yield "/foxglove/log", "foxglove.Log", fx.log_entry(t, "warning" if state else "info",
+                                                               f"safety: {SAFETY_STATES[state]}", "safety")
+
+    def _error(self, p, t):
+        yield "/foxglove/log", "foxglove.Log", fx.log_entry(t, "error", f"{p.get('stage')}: {p.get('error')}", "runtime")
+
+    def _static(self, p, t):
+        from tools.viewer.timeline import world_of_static
+
+        if self.world is None:
+            self.world, refused = world_of_static(p, self.map_path)
+            self.refused_map = refused or self.refused_map
+            if self.world is not None:
+                self.world_scene = fx.world_scene(t, self.world)
+                self.landmark_ids = [lm["id"] for lm in self.world.get("landmarks", [])]
+        pose = (((p.get("robot") or {}).get("scan") or {}).get("model") or {}).get("laser_pose") if p.get("map") else None
+        if isinstance(pose, list) and len(pose) == 3:
+            yield "/tf", "foxglove.FrameTransforms", fx.frame_transforms(
+                [fx.planar_transform(t, "robot", "laser", *map(float, pose))])
+        if self.world_scene is not None:  # again with every `static`: for viewers that joined late
+            yield "/foxglove/scene", "foxglove.SceneUpdate", self.world_scene
+
+    def _thumbnail(self, p, t):
+        import base64
+
+        import numpy as np
+
+        from tools.frames import segmented_rgb
+
+        w, h, names = int(p["width"]), int(p["height"]), [str(n) for n in p["names"]]
+        classes = np.asarray(p["classes"], np.int64)
+        if classes.shape != (w * h,) or classes.min(initial=0) < 0 or classes.max(initial=0) >= len(names):
+            raise ValueError("classes do not fit width x height x names")
+        rgb = np.ascontiguousarray(segmented_rgb(classes, names), np.uint8).tobytes()
+        yield "/foxglove/thumbnail", "foxglove.RawImage", {
+            "timestamp": fx.stamp(t), "frame_id": "camera", "width": w, "height": h, "encoding": "rgb8", "step": 3 * w,
+            "data": base64.b64encode(rgb).decode("ascii")}
