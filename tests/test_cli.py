@@ -248,6 +248,31 @@ def test_listen_prints_a_live_summary(tmp_path):
     assert res.returncode == 0, res.stderr
     last = res.stdout.strip().splitlines()[-1]
     assert "pose " in last and "cycle " in last and "pose=" in last and "stats=" in last and "bad" not in last
+    assert not last.startswith("STALE")
+
+
+def test_listen_marks_a_robot_that_went_silent_stale():
+    import socket
+    import time
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    robot = subprocess.Popen([sys.executable, "-m", "onboard", "--hal", "sim://?seed=1", "--seconds", "30",
+                              "--telemetry", f"tcp://127.0.0.1:{port}", "--quiet"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    listen = subprocess.Popen([sys.executable, "-m", "tools.cli", "listen", f"tcp://127.0.0.1:{port}", "--seconds",
+                               "7", "--every", "0.5", "--stale", "1.5"], stdout=subprocess.PIPE, text=True)
+    try:
+        time.sleep(3.5)  # the robot's start (imports) and a couple of seconds of telemetry
+    finally:
+        robot.terminate()
+        robot.wait(timeout=10)
+    out, _ = listen.communicate(timeout=30)
+    lines = out.strip().splitlines()
+    live = [i for i, line in enumerate(lines) if "pose " in line and not line.startswith("STALE")]
+    assert live, out  # it heard the robot ...
+    assert lines[-1].startswith("STALE: no pose for ") and "pose " in lines[-1]  # ... and says when it stopped
 
 
 def test_bench_loop_and_legs(capsys):

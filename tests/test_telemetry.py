@@ -229,3 +229,30 @@ def test_a_laser_robot_publishes_its_scans():
     assert s["angle_min"] == pytest.approx(spec.angle_min) and s["angle_increment"] == pytest.approx(
         spec.angle_increment * stride)
     assert all(_plottable(v) for v in s.values())
+
+
+def test_the_plotjuggler_layout_plots_series_the_robot_sends(field):
+    """docs/plotjuggler-layout.xml: every curve is `<topic>/<key>` of a number the robot
+    publishes (on a robot with vision, for vision_ms)."""
+    import xml.etree.ElementTree as ET
+    from pathlib import Path
+
+    root = ET.parse(Path(__file__).resolve().parents[1] / "docs" / "plotjuggler-layout.xml").getroot()
+    curves = [c.get("name") for c in root.iter("curve")]
+    assert {"pose/x", "pose/error", "pose/confidence", "stats/total_ms_median"} <= set(curves)
+    tel, sub = _publisher_and_subscriber()
+    clock = FakeClock()
+    rt = RuntimeConfig(telemetry="", stats_rate=2.0)
+    runtime = Runtime(open_backend("sim://?seed=2&camera=frames", field=field),
+                      driver_of(Localizer(field, FilterConfig(), seed=1)), rt, BehaviourConfig(), Outputs(telemetry=tel),
+                      clock=clock, sleep=clock.sleep)
+    runtime.run(cycles=40)
+    last = {}
+    while sub.poll(200):
+        topic, payload, _ = decode(sub.recv_multipart())
+        last[topic] = payload
+    sub.close(0)
+    tel.close()
+    for curve in curves:
+        topic, key = curve.split("/", 1)
+        assert _plottable(last[topic][key]), curve

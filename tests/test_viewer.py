@@ -2,6 +2,7 @@
 read back with the mcap reader, and the plot command."""
 
 import json
+import subprocess
 import threading
 import time
 import urllib.request
@@ -136,10 +137,10 @@ def test_the_page_draws_the_log_seeks_and_plays(run_log, tmp_path):
     server, url = serve(source, port=0)
     timeline = source.timeline
     try:
-        driver.get(url)
+        driver.get(url + "?paused")  # ?paused: it would play on open
         state = _wait(driver, lambda s: s.get("ready"))
         first = timeline.frames[0]
-        assert state["frame"] == 0
+        assert state["frame"] == 0 and not state["playing"]
         assert state["estimate"]["x"] == pytest.approx(first["x"]) and state["estimate"]["y"] == pytest.approx(first["y"])
         assert state["particles"]["x"] == pytest.approx(first["particles"]["x"])
         r, g, b, _ = _pixel(driver, *state["estimate"]["px"])  # the estimate's marker is drawn where it says
@@ -248,3 +249,91 @@ def test_export_of_a_bad_log_writes_nothing(tmp_path, capsys):
     (tmp_path / "bad.log").write_bytes(b"\x05")
     assert main(["export", str(tmp_path / "bad.log"), "--mcap", str(tmp_path / "out.mcap")]) == 2
     assert "not a map" in capsys.readouterr().err and not (tmp_path / "out.mcap").exists()
+
+
+def _drawn(png, box, colour, tol=40):
+    """Pixels of `png` inside `box` (left, top, right, bottom) within `tol` of `colour` (RGB)."""
+    import numpy as np
+    from PIL import Image
+
+    img = np.asarray(Image.open(png).convert("RGB"), int)[box[1]:box[3], box[0]:box[2]]
+    return int((np.abs(img - np.array(colour)).max(axis=2) <= tol).sum())
+
+
+WORLD_BOX = (10, 70, 770, 590)  # the world canvas in a 1300x800 window (header and controls above it)
+
+
+def test_the_page_plays_on_open_with_labels_keys_and_a_drawn_first_screenshot(run_log, field, tmp_path):
+    source = open_source(str(run_log))
+    server, url = serve(source, port=0)
+    try:
+        # a screenshot tool: Chromium's own --screenshot, taken as the page loads (no waiting for fetches)
+        shot = tmp_path / "first.png"
+        res = subprocess.run([CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                              "--no-first-run", "--disable-background-networking", "--disable-component-update",
+                              "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1300,800",
+                              f"--screenshot={shot}", url], capture_output=True, timeout=60) \
+            if Path(CHROMIUM).exists() else pytest.skip(f"no browser: {CHROMIUM}")
+        assert res.returncode == 0 and shot.exists(), res.stderr[-500:]
+        assert _drawn(shot, WORLD_BOX, (0xdf, 0xee, 0xdd), tol=6) > 50_000  # the carpet
+        assert _drawn(shot, WORLD_BOX, (0xd8, 0x41, 0x2f)) > 20  # the estimate
+        assert _drawn(shot, WORLD_BOX, (0x3a, 0x6f, 0xd8)) > 100  # particles
+        driver = _browser()
+        try:
+            driver.get(url)
+            state = _wait(driver, lambda s: s.get("playing") and s.get("frame", 0) > 5)  # plays on open
+            assert sorted(state["labels"]) == sorted(str(lm.id) for lm in field.landmarks)
+            keys = state["keys"]
+            assert set(keys) == {"chart-error", "chart-confidence", "chart-timing", "chart-overruns"}
+            assert all(keys.values()) and {"filter", "total"} <= set(keys["chart-timing"])
+            shot = tmp_path / "playing.png"
+            driver.save_screenshot(str(shot))
+            assert _drawn(shot, WORLD_BOX, (0xe3, 0xa2, 0x1a)) > 10  # observation rays
+        finally:
+            driver.quit()
+    finally:
+        server.shutdown()
+
+
+def test_a_laser_log_shows_its_scans_and_labelled_markers(corridor_log, tmp_path):
+    driver = _browser()
+    source = open_source(str(corridor_log))
+    server, url = serve(source, port=0)
+    try:
+        driver.get(url + "?paused")
+        state = _wait(driver, lambda s: s.get("ready"))
+        assert state["scanPoints"] > 20 and state["labels"] == ["marker 0", "marker 1", "marker 2"]
+        shot = tmp_path / "laser.png"
+        driver.save_screenshot(str(shot))
+        assert _drawn(shot, WORLD_BOX, (0x55, 0x55, 0x55), tol=10) > 100  # scan endpoints
+    finally:
+        driver.quit()
+        server.shutdown()
+
+
+def test_a_live_laser_robot_shows_scans_then_goes_stale():
+    import socket
+
+    driver = _browser()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    runtime, _ = build(parse_launch(["--hal", "sim://?map=corridor&seed=1", "--telemetry", f"tcp://127.0.0.1:{port}"]))
+    loop = threading.Thread(target=runtime.run, kwargs={"cycles": 600}, daemon=True)
+    loop.start()
+    source = open_source(f"tcp://127.0.0.1:{port}", map_path=None)
+    server, url = serve(source, port=0)
+    try:
+        driver.get(url)
+        state = _wait(driver, lambda s: s.get("ready") and s.get("scanPoints", 0) > 20, timeout=20)
+        assert state["stale"] is False and state["labels"] == ["marker 0", "marker 1", "marker 2"]
+        runtime.stop()
+        loop.join(5)
+        state = _wait(driver, lambda s: s.get("stale"), timeout=10)
+        assert state["poseAge"] > 2.0
+        assert driver.find_element("id", "status").text.startswith("STALE: no pose for")
+    finally:
+        runtime.stop()
+        loop.join(5)
+        driver.quit()
+        server.shutdown()

@@ -282,7 +282,10 @@ class Runtime:
     def _publish(self, now, step, stats):
         tel, cfg, t = self.telemetry, self.cfg, self.sensor_t
         tel.serve()  # the peers: connections admitted, subscriptions taken (bounded work)
-        tel.publish("pose", pose_payload(self.estimate, self.cycles), t)
+        pose = pose_payload(self.estimate, self.cycles)
+        if self.truth is not None:  # how far off (m): for plotters, which cannot subtract topics
+            pose["error"] = math.hypot(pose["x"] - self.truth[0], pose["y"] - self.truth[1])
+        tel.publish("pose", pose, t)
         if self.truth is not None:  # a simulator's (or a replayed log's) ground truth
             tel.publish("truth", dict(zip(("x", "y", "theta"), self.truth)), t)
         if step is not None and self.driver.field is not None:

@@ -1,6 +1,8 @@
 """Subscribe to a robot's telemetry (docs/telemetry.md) and print a live
 summary once a second: the pose, the loop's timing and counters, and how many
-messages of each topic arrived."""
+messages of each topic arrived. A line starts with STALE when no pose has
+arrived for `--stale` seconds (a robot that stopped, a dead link): its numbers
+are the last ones known, not the robot's now."""
 
 import math
 import sys
@@ -19,10 +21,14 @@ def add_arguments(p):
     p.add_argument("endpoint", metavar="URL", help="the robot's PUB endpoint, e.g. tcp://robot:5556")
     p.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--every", type=float, default=1.0, help="seconds between summary lines")
+    p.add_argument("--stale", type=float, default=2.0, help="seconds without a pose before the data is marked stale")
 
 
-def summary(counts, last, bad):
+def summary(counts, last, bad, pose_age=None, stale=2.0):
+    """One line; `pose_age` seconds since the last pose (None: none yet)."""
     parts = []
+    if pose_age is None or pose_age > stale:
+        parts.append("STALE: no pose yet" if pose_age is None else f"STALE: no pose for {pose_age:.1f} s")
     pose = last.get("pose")
     if pose:
         parts.append(f"pose {pose.get('x', math.nan):+.3f} {pose.get('y', math.nan):+.3f} m "
@@ -40,8 +46,8 @@ def summary(counts, last, bad):
 
 
 def run(args):
-    if args.every <= 0 or (args.seconds is not None and args.seconds <= 0):
-        raise LeggedMclError("--every and --seconds must be > 0")
+    if args.every <= 0 or args.stale <= 0 or (args.seconds is not None and args.seconds <= 0):
+        raise LeggedMclError("--every, --stale and --seconds must be > 0")
     ctx = zmq.Context.instance()
     sock = ctx.socket(zmq.SUB)
     sock.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE)
@@ -54,6 +60,11 @@ def run(args):
     sock.setsockopt(zmq.SUBSCRIBE, b"")
     counts, last, bad = {}, {}, 0
     start = next_line = time.monotonic()
+    pose_at = None
+
+    def line():
+        return summary(counts, last, bad, None if pose_at is None else time.monotonic() - pose_at, args.stale)
+
     try:
         while args.seconds is None or time.monotonic() - start < args.seconds:
             if sock.poll(100):
@@ -61,16 +72,18 @@ def run(args):
                     topic, payload, _ = decode(sock.recv_multipart())
                     counts[topic] = counts.get(topic, 0) + 1
                     last[topic] = payload
+                    if topic == "pose":
+                        pose_at = time.monotonic()
                 except ValueError:
                     bad += 1
             if time.monotonic() >= next_line:
                 next_line += args.every
-                print(summary(counts, last, bad), flush=True)
+                print(line(), flush=True)
     except KeyboardInterrupt:
         pass
     finally:
         sock.close(0)
-    print(summary(counts, last, bad))
+    print(line())
     if not counts:
         print(f"no telemetry received from {args.endpoint}", file=sys.stderr)
         return 1

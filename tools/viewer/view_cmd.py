@@ -15,6 +15,7 @@ is plain HTML and JavaScript with no build step. JSON endpoints:
 import json
 import sys
 import threading
+import time
 from functools import partial
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -57,6 +58,10 @@ class LogSource:
         frames = self.timeline.frames
         return frames[min(max(i, 0), len(frames) - 1)]
 
+    def initial(self):
+        """What the page draws as it loads: the world and the first frame."""
+        return {"meta": self.meta(), "frame": self.frame(0)}
+
     def series(self):
         frames = self.timeline.frames
         stats_keys = sorted({k for _, s in self.timeline.stats for k, v in s.items()
@@ -94,6 +99,7 @@ class LiveSource:
             raise LeggedMclError(f"{endpoint}: cannot connect: {e}") from None
         self.socket.setsockopt(zmq.SUBSCRIBE, b"")
         self.latest, self.seq, self.world = {}, 0, None
+        self.received_at = {}  # topic -> time.monotonic() of its latest message (how stale it is)
         self.received = self.bad = 0
         self.refused_map = None  # a map path the robot named that the viewer would not open
         self.lock = threading.Lock()
@@ -117,6 +123,7 @@ class LiveSource:
                     self.world = world or self.world
                 else:
                     self.latest[topic] = dict(payload, t=t)
+                    self.received_at[topic] = time.monotonic()
                     if topic == "pose":
                         self.seq += 1
 
@@ -135,8 +142,14 @@ class LiveSource:
                     if self.world is None and self.refused_map else None}
 
     def live(self):
+        """The latest message of each topic, and `age`: seconds since each arrived."""
+        now = time.monotonic()
         with self.lock:
-            return {"seq": self.seq, "world_known": self.world is not None, **self.latest}
+            return {"seq": self.seq, "world_known": self.world is not None, **self.latest,
+                    "age": {topic: round(now - at, 3) for topic, at in self.received_at.items()}}
+
+    def initial(self):
+        return {"meta": self.meta()}
 
     def close(self):
         self._stop.set()
@@ -185,6 +198,8 @@ class Handler(SimpleHTTPRequestHandler):
         if self._refused():
             return
         url = urlsplit(self.path)
+        if url.path in ("/", "/index.html"):
+            return self._send(page(self.source), "text/html; charset=utf-8")
         if not url.path.startswith("/api/"):
             return super().do_GET()
         q = parse_qs(url.query)
@@ -202,13 +217,23 @@ class Handler(SimpleHTTPRequestHandler):
                 return self.send_error(404, "no such endpoint for this source")
         except ValueError:
             return self.send_error(400, "bad query")
-        data = _dumps(body)
+        self._send(_dumps(body), "application/json")
+
+    def _send(self, data, content_type):
         self.send_response(200)
-        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Type", content_type)
         self.send_header("Cache-Control", "no-store")
         self.send_header("Content-Length", str(len(data)))
         self.end_headers()
         self.wfile.write(data)
+
+
+def page(source):
+    """index.html with the source's initial state in it (window.INITIAL), so the page draws
+    as it loads. `<` is escaped in the JSON: a log's names cannot close the script."""
+    html = (STATIC / "index.html").read_text()
+    state = _dumps(source.initial()).decode().replace("<", "\\u003c")
+    return html.replace("<!--initial-->", f"<script>window.INITIAL = {state};</script>", 1).encode()
 
 
 def _dumps(body):

@@ -5,7 +5,9 @@
 "use strict";
 
 const COLORS = { particle: "#3a6fd8", estimate: "#d8412f", truth: "#1d9a3a", ray: "#e3a21a",
-                 beacon: "#b03cc8", goal: "#d0b000", marker: "#d05020", carpet: "#dfeedd", line: "#9aa" };
+                 beacon: "#b03cc8", goal: "#d0b000", marker: "#d05020", carpet: "#dfeedd", line: "#9aa",
+                 scan: "#555" };
+const STALE_SECONDS = 2.0;  // a live robot whose last pose is older than this is marked stale
 const state = { meta: null, series: null, frame: null, index: 0, playing: false, speed: 1,
                 playT0: 0, wallT0: 0, inflight: false, liveSeq: -1, liveTrace: [], drawn: 0, dropped: 0 };
 window.viewerState = { ready: false };
@@ -65,20 +67,43 @@ function drawWorld(w) {
       ctx.beginPath();
       ctx.arc(view.px(lm.x), view.py(lm.y), lm.kind === "goal" ? 7 : 5, 0, 2 * Math.PI);
       ctx.fill();
+      label(String(lm.id), view.px(lm.x), view.py(lm.y));
     }
   } else {
     const b = w.bounds;
     ctx.imageSmoothingEnabled = false;
     ctx.drawImage(mapImage, view.px(b[0]), view.py(b[3]), (b[1] - b[0]) * view.s, (b[3] - b[2]) * view.s);
     ctx.fillStyle = COLORS.marker;
-    for (const [mx, my] of w.markers) {
+    w.markers.forEach(([mx, my], i) => {
+      ctx.fillStyle = COLORS.marker;
       ctx.beginPath();
       ctx.moveTo(view.px(mx), view.py(my) - 7);
       ctx.lineTo(view.px(mx) - 6, view.py(my) + 5);
       ctx.lineTo(view.px(mx) + 6, view.py(my) + 5);
       ctx.fill();
-    }
+      label(`marker ${i}`, view.px(mx), view.py(my));
+    });
   }
+  window.viewerState.labels = labels.splice(0);
+}
+
+const labels = [];  // the labels drawWorld drew (for tests)
+function label(text, u, v) {  // a landmark's name beside it, on a light halo so it reads on any background
+  ctx.font = "11px system-ui, sans-serif";
+  const w = ctx.measureText(text).width;
+  const x = u + 8 + w > world.width - 2 ? u - 8 - w : u + 8, y = v - 8 < 12 ? v + 18 : v - 8;  // inside the canvas
+  ctx.lineWidth = 3; ctx.strokeStyle = "rgba(255,255,255,0.85)"; ctx.strokeText(text, x, y);
+  ctx.fillStyle = "#222"; ctx.fillText(text, x, y);
+  ctx.lineWidth = 1;
+  labels.push(text);
+}
+
+function clipToWorld() {  // rays and scans stop at the field's (or map's) edge
+  const b = view.b;
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(view.px(b[0]), view.py(b[3]), (b[1] - b[0]) * view.s, (b[3] - b[2]) * view.s);
+  ctx.clip();
 }
 
 function drawPose(x, y, theta, color, filled) {
@@ -108,11 +133,14 @@ function drawFrame(f) {
     px.push([u, v]);
     ctx.fillRect(u - 1.5, v - 1.5, 3, 3);
   }
+  clipToWorld();
+  let scanPoints = 0;
   if (f.scan) {  // a laser scan's endpoints, from the estimate
-    ctx.fillStyle = "#777";
+    ctx.fillStyle = COLORS.scan;
     for (let i = 0; i < f.scan.range.length; i++) {
       const a = f.theta + f.scan.bearing[i], r = f.scan.range[i];
-      ctx.fillRect(view.px(f.x + r * Math.cos(a)) - 1, view.py(f.y + r * Math.sin(a)) - 1, 2, 2);
+      ctx.fillRect(view.px(f.x + r * Math.cos(a)) - 1.5, view.py(f.y + r * Math.sin(a)) - 1.5, 3, 3);
+      scanPoints += 1;
     }
   }
   ctx.strokeStyle = COLORS.ray;
@@ -126,6 +154,7 @@ function drawFrame(f) {
     ctx.stroke();
   }
   ctx.setLineDash([]);
+  ctx.restore();
   if (f.ellipse) {
     const [a, b, ang] = f.ellipse;
     ctx.strokeStyle = COLORS.estimate;
@@ -140,7 +169,8 @@ function drawFrame(f) {
     ready: true, mode: state.meta.source, frame: state.index, t: f.t,
     estimate: { x: f.x, y: f.y, theta: f.theta, px: [view.px(f.x), view.py(f.y)] },
     particles: { x: f.particles.x, y: f.particles.y, px }, truth: f.truth,
-    observations: (f.observations || []).length, drawn: state.drawn, dropped: state.dropped,
+    observations: (f.observations || []).length, drawn: state.drawn, dropped: state.dropped, scanPoints,
+    playing: state.playing,
   });
 }
 
@@ -150,11 +180,11 @@ function chart(id, title, series, cursorT) {
   g.fillStyle = "#fff"; g.fillRect(0, 0, c.width, c.height);
   g.fillStyle = "#333"; g.fillText(title, 6, 12);
   const all = series.flatMap((s) => s.t.map((t, i) => [t, s.v[i]])).filter((p) => p[1] !== null && p[1] !== undefined);
-  if (!all.length) { g.fillStyle = "#999"; g.fillText("no data", 6, 30); return; }
+  if (!all.length) { g.fillStyle = "#999"; g.fillText("no data", 6, 44); drawKey(g, c, id, series); return; }
   const t0 = Math.min(...all.map((p) => p[0])), t1 = Math.max(...all.map((p) => p[0]), t0 + 1e-6);
   const v1 = Math.max(...all.map((p) => p[1])) || 1;
-  const X = (t) => 30 + (t - t0) / (t1 - t0) * (c.width - 36), Y = (v) => c.height - 14 - v / v1 * (c.height - 32);
-  g.fillStyle = "#666"; g.fillText(v1.toPrecision(3), 2, 26);
+  const X = (t) => 30 + (t - t0) / (t1 - t0) * (c.width - 36), Y = (v) => c.height - 14 - v / v1 * (c.height - 46);
+  g.fillStyle = "#666"; g.fillText(v1.toPrecision(3), 2, 40);
   for (const s of series) {
     g.strokeStyle = s.color; g.beginPath();
     let pen = false;
@@ -166,22 +196,37 @@ function chart(id, title, series, cursorT) {
     });
     g.stroke();
   }
-  if (cursorT !== undefined) { g.strokeStyle = "#000"; g.beginPath(); g.moveTo(X(cursorT), 16); g.lineTo(X(cursorT), c.height - 12); g.stroke(); }
+  drawKey(g, c, id, series);
+  if (cursorT !== undefined) { g.strokeStyle = "#000"; g.beginPath(); g.moveTo(X(cursorT), 30); g.lineTo(X(cursorT), c.height - 12); g.stroke(); }
   g.fillStyle = "#666"; g.fillText(`${t0.toFixed(1)} s`, 30, c.height - 2); g.fillText(`${t1.toFixed(1)} s`, c.width - 50, c.height - 2);
 }
 
-const STAGE_COLORS = ["#d8412f", "#3a6fd8", "#1d9a3a", "#e3a21a", "#8a3ab9", "#555", "#0aa"];
+function drawKey(g, c, id, series) {  // every series' colour and name, in a row under the title
+  let x = 6;
+  const keys = [];
+  g.font = "10px system-ui, sans-serif";
+  for (const s of series) {
+    g.fillStyle = s.color; g.fillRect(x, 18, 9, 9);
+    g.fillStyle = "#333"; g.fillText(s.label, x + 12, 26);
+    x += 12 + g.measureText(s.label).width + 10;
+    keys.push(s.label);
+  }
+  g.font = "10px sans-serif";
+  (window.viewerState.keys = window.viewerState.keys || {})[id] = keys;
+}
+
+const STAGE_COLORS = ["#d8412f", "#3a6fd8", "#1d9a3a", "#e3a21a", "#8a3ab9", "#555", "#0aa", "#b5651d", "#e377c2"];
 
 function drawCharts(s, cursorT) {
-  chart("chart-error", "position error (m)", [{ t: s.t, v: s.error, color: COLORS.estimate }], cursorT);
-  chart("chart-confidence", "confidence", [{ t: s.t, v: s.confidence, color: COLORS.particle }], cursorT);
+  chart("chart-error", "position error (m)", [{ t: s.t, v: s.error, color: COLORS.estimate, label: "estimate - truth" }], cursorT);
+  chart("chart-confidence", "confidence", [{ t: s.t, v: s.confidence, color: COLORS.particle, label: "best cluster" }], cursorT);
   const stages = Object.keys(s.stats).filter((k) => k.endsWith("_ms_median"));
   const timing = stages.length
-    ? stages.map((k, i) => ({ t: s.stats.t, v: s.stats[k], color: STAGE_COLORS[i % STAGE_COLORS.length] }))
-    : [{ t: s.t, v: s.filter_ms, color: "#555" }];
-  chart("chart-timing", stages.length ? `cycle time per stage, median ms (${stages.map((k) => k.replace("_ms_median", "")).join(", ")})`
-                                      : "filter time per frame (ms, this replay)", timing, cursorT);
-  chart("chart-overruns", "overruns (cumulative)", [{ t: s.stats.t, v: s.stats.overruns || [], color: "#b00" }], cursorT);
+    ? stages.map((k, i) => ({ t: s.stats.t, v: s.stats[k], color: STAGE_COLORS[i % STAGE_COLORS.length],
+                              label: k.replace("_ms_median", "") }))
+    : [{ t: s.t, v: s.filter_ms, color: "#555", label: "filter (this replay)" }];
+  chart("chart-timing", stages.length ? "cycle time, median ms" : "filter time per frame, ms", timing, cursorT);
+  chart("chart-overruns", "overruns", [{ t: s.stats.t, v: s.stats.overruns || [], color: "#b00", label: "cumulative" }], cursorT);
 }
 
 // -- a log: play, pause, speed, seek ---------------------------------------------------
@@ -222,8 +267,9 @@ function play() {
 }
 function pause() { state.playing = false; $("play").textContent = "Play"; }
 
-async function startLog(meta) {
+async function startLog(meta, first) {
   $("controls").hidden = false;
+  if (first) { state.index = 0; state.frame = first; drawFrame(first); }  // drawn before any fetch
   state.series = await getJSON("api/series");
   const slider = $("slider");
   slider.max = meta.frames - 1;
@@ -237,7 +283,9 @@ async function startLog(meta) {
     if (state.playing) { state.playT0 = state.series.t[state.index]; state.wallT0 = performance.now(); }
     state.speed = Number(e.target.value);
   });
-  await showFrame(0);
+  if (!first) await showFrame(0);
+  drawCharts(state.series, state.frame ? state.frame.t : undefined);
+  if (!new URLSearchParams(location.search).has("paused")) play();  // plays on open (?paused: starts paused)
   requestAnimationFrame(tick);
 }
 
@@ -253,7 +301,14 @@ async function liveTick() {
         state.liveSeq = live.seq;
         drawLive(live);
       }
-      $("status").textContent = `${live.seq} poses received; ${state.dropped} skipped by the page`;
+      const age = live.age && live.age.pose !== undefined ? live.age.pose : null;
+      const stale = age === null || age > STALE_SECONDS;
+      const status = $("status");
+      status.textContent = (stale ? (age === null ? "STALE: no pose received yet; " : `STALE: no pose for ${age.toFixed(1)} s; `) : "live; ")
+        + `${live.seq} poses received; ${state.dropped} skipped by the page`;
+      status.className = stale ? "stale" : "";
+      window.viewerState.stale = stale;
+      window.viewerState.poseAge = age;
     } catch (e) {
       $("status").textContent = String(e);
     } finally { state.inflight = false; }
@@ -270,7 +325,13 @@ function drawLive(live) {
     const o = live.observations;
     for (let i = 0; i < (o.count || 0); i++) obs.push({ bearing: o.bearing[i], distance: Number.isFinite(o.distance[i]) ? o.distance[i] : null });
   }
-  drawFrame({ t: p.t, x: p.x, y: p.y, theta: p.theta, ellipse: ellipseOf(cov), particles: parts, truth: tr, observations: obs });
+  let scan = null;
+  if (live.scan) {  // evenly strided beams; 0: no return
+    const sc = live.scan;
+    scan = { bearing: [], range: [] };
+    sc.ranges.forEach((r, i) => { if (r > 0) { scan.bearing.push(sc.angle_min + i * sc.angle_increment); scan.range.push(r); } });
+  }
+  drawFrame({ t: p.t, x: p.x, y: p.y, theta: p.theta, ellipse: ellipseOf(cov), particles: parts, truth: tr, observations: obs, scan });
   const trace = state.liveTrace;
   trace.push({ t: p.t, error: tr ? Math.hypot(p.x - tr[0], p.y - tr[1]) : null, confidence: p.confidence, stats: live.stats });
   if (trace.length > 3000) trace.shift();
@@ -291,11 +352,14 @@ function ellipseOf(c) {  // 2-sigma ellipse of a 2x2 covariance: [a, b, angle]
 }
 
 async function main() {
-  const meta = await getJSON("api/meta");
+  // the server puts the world and a log's first frame into the page itself (window.INITIAL), so
+  // the page draws as it loads, before any fetch: a screenshot tool sees a drawn page
+  const initial = window.INITIAL || {};
+  const meta = initial.meta || await getJSON("api/meta");
   state.meta = meta;
   $("source").textContent = `${meta.source}: ${meta.name}` + (meta.warning ? ` (${meta.warning})` : "");
-  if (meta.world) setupView(meta.world);
-  if (meta.source === "log") await startLog(meta);
+  if (meta.world) { setupView(meta.world); drawWorld(meta.world); }
+  if (meta.source === "log") await startLog(meta, initial.frame);
   else requestAnimationFrame(liveTick);
 }
 
