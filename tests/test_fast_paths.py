@@ -64,8 +64,10 @@ def test_the_log_space_sensor_model_equals_the_product_of_similarities(frame, us
     got, n_got = observation_likelihood(pose, field_xy, cand_index, cand_obs, obs, sensor, use_distance)
     want, n_want = ref.observation_likelihood(pose, field_xy, cand_index, cand_obs, obs, sensor, use_distance)
     assert n_got == n_want
-    # (atol: a factor the product form underflows to 0 before its confidence lifts it, the log form keeps)
-    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-100)
+    # atol: a similarity below float64's smallest normal (2.2e-308) is 0 in the product form before its
+    # confidence's power lifts it; the log form keeps it: at the lowest confidence drawn here (0.3) that is
+    # up to (2.2e-308) ** 0.3 = 5e-93 where the reference says 0
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=np.finfo(float).tiny ** 0.3)
 
 
 @settings(max_examples=100, deadline=None)
