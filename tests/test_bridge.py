@@ -3,6 +3,7 @@ protocol (`websockets`, subprotocol foxglove.sdk.v1) receives the advertised
 channels and their messages from a running robot on loopback, each message valid
 against its channel's schema."""
 
+import base64
 import json
 import struct
 import threading
@@ -77,12 +78,12 @@ def _client(port, want, seconds=20.0):
 def test_a_foxglove_client_receives_a_running_robots_channels_and_messages():
     from jsonschema import Draft202012Validator
 
-    runtime = _robot(["sim://?seed=2&scenario=figure-8", "--fast"])
+    runtime = _robot(["sim://?seed=2&scenario=figure-8&camera=frames", "--fast"])  # frames: vision's thumbnail
     bridge = FoxgloveBridge(runtime.telemetry.endpoint, port=0)
     stop = threading.Event()
     threads = _serve(runtime, bridge, stop)
     try:
-        channels, got = _client(bridge.port, EXPECTED)
+        channels, got = _client(bridge.port, EXPECTED | {"/foxglove/thumbnail": "foxglove.RawImage"})
     finally:
         stop.set()
         for th in threads:
@@ -101,6 +102,10 @@ def test_a_foxglove_client_receives_a_running_robots_channels_and_messages():
     assert pose["frame_id"] == "field" and set(pose["pose"]["position"]) == {"x", "y", "z"}
     landmarks = {t["text"] for t in got["/foxglove/scene"][0][1]["entities"][0]["texts"]}
     assert len(landmarks) == 6
+    thumb = got["/foxglove/thumbnail"][-1][1]
+    assert channels["/foxglove/thumbnail"]["schemaName"] == "foxglove.RawImage"
+    assert (thumb["width"], thumb["height"], thumb["encoding"]) == (52, 40, "rgb8")
+    assert len(base64.b64decode(thumb["data"])) == 52 * 40 * 3
     assert bridge.bad == 0 and bridge.received > 0
 
 
@@ -135,3 +140,35 @@ def test_garbage_on_the_telemetry_is_counted_not_fatal():
         assert bridge.bad == 3 and bridge.received == 0
     finally:
         bridge.close()
+
+
+def test_the_live_conversion_never_crashes_on_garbage():
+    """Whatever a (hostile) robot sends on a known topic gives Foxglove messages or a
+    ValueError (counted as bad), never another exception."""
+    from hypothesis import given, settings, strategies as st
+
+    from tools.foxglove.live import LiveScene
+    from onboard.runtime.telemetry import TOPICS
+
+    scalars = st.one_of(st.none(), st.booleans(), st.integers(-2**70, 2**70), st.floats(allow_nan=True),
+                        st.text(max_size=8), st.binary(max_size=8))
+    values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=6),
+                                                           st.dictionaries(st.text(max_size=6), inner, max_size=6)),
+                          max_leaves=20)
+    keys = st.sampled_from(["x", "y", "theta", "confidence", "landmark", "bearing", "distance", "ranges",
+                            "angle_min", "angle_increment", "reflector", "width", "height", "classes", "names",
+                            "field", "map", "robot", "safety_state", "stage", "error", "cycle"])
+    payloads = st.dictionaries(keys, values, max_size=10)
+
+    @settings(max_examples=200, deadline=None)
+    @given(st.sampled_from(TOPICS), payloads, st.floats(-1e12, 1e12))
+    def convert(topic, payload, t):
+        scene = LiveScene()
+        try:
+            out = scene.messages(topic, payload, t)
+        except ValueError:
+            return
+        for _, _, data in out:  # what the bridge sends is JSON, finite numbers only
+            json.loads(data, parse_constant=lambda c: pytest.fail(f"{topic}: {c} in {data[:80]}"))
+
+    convert()

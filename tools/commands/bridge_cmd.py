@@ -85,9 +85,8 @@ class FoxgloveBridge:
             return False
         self.received += 1
         ns = max(int(round(t * 1e9)), 0)
-        for fox_topic, schema_name, message in out:
-            self._channel(fox_topic, schema_name).log(json.dumps(message, separators=(",", ":")).encode(),
-                                                      log_time=ns)
+        for fox_topic, schema_name, data in out:
+            self._channel(fox_topic, schema_name).log(data, log_time=ns)
             self.counts[fox_topic] = self.counts.get(fox_topic, 0) + 1
         return True
 

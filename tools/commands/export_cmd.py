@@ -211,7 +211,7 @@ class McapOut:
         own_msgpack = kind == OWN and self.encoding == "msgpack"
         channel = self._channel(topic, schema_name, "msgpack" if own_msgpack else "json")
         data = self._pack(message) if own_msgpack else \
-            json.dumps(for_json(message) if kind == OWN else message, separators=(",", ":")).encode()
+            json.dumps(for_json(message) if kind == OWN else message, separators=(",", ":"), allow_nan=False).encode()
         ns = max(int(round(float(t) * 1e9)), 0)
         if ns < self._last:
             self.held += 1

@@ -1,13 +1,14 @@
 """A robot's telemetry (docs/telemetry.md) as Foxglove messages: the same topics and
 schemas `export --mcap` writes for a log, so one layout (docs/foxglove-layout.json)
 serves both. Pure: `LiveScene.messages(topic, payload, t)` gives (topic, schema
-name, message) triples; `legged-mcl bridge foxglove` does the I/O.
+name, JSON bytes) triples; `legged-mcl bridge foxglove` does the I/O.
 
 What telemetry does not carry is left out: the camera's image and its transform (the
 robot sends a segmented thumbnail instead: `/foxglove/thumbnail`), and the raw
 records (`/odometry`, `/landmarks`, ...).
 """
 
+import json
 import math
 
 from tools.foxglove import messages as fx
@@ -43,12 +44,16 @@ class LiveScene:
         self.laser_pose = None
 
     def messages(self, topic, payload, t):
+        """[(topic, schema name or None for our own, JSON bytes)] for one telemetry message;
+        ValueError when it cannot be converted (a missing or mistyped field, a number that
+        is not finite: JSON has none)."""
         handler = getattr(self, "_" + topic, None)
         if handler is None:
             return []
         try:
-            return list(handler(payload, t))
-        except (KeyError, TypeError, ValueError, IndexError) as e:
+            return [(fox_topic, schema, json.dumps(message, separators=(",", ":"), allow_nan=False).encode())
+                    for fox_topic, schema, message in handler(payload, t)]
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as e:
             raise ValueError(f"{topic}: {type(e).__name__}: {e}") from None
 
     def _pose(self, p, t):
