@@ -24,13 +24,13 @@ EXPECTED = {"/foxglove/estimate": "foxglove.PoseInFrame", "/foxglove/truth": "fo
             "/estimate": "legged_mcl.estimate", "/stats": "legged_mcl.stats"}
 
 
-def _robot(argv):
-    runtime, _ = build(parse_launch(["--hal", *argv, "--telemetry", "tcp://127.0.0.1:*"]))
-    return runtime
+def _bridged(hal, want):
+    """A robot on `hal` (its loop on a thread), the bridge (relaying on another) and a
+    client of it, until the client has what it wants: (bridge, channels, messages)."""
+    runtime, _ = build(parse_launch(["--hal", hal, "--telemetry", "tcp://127.0.0.1:*", "--fast"]))
+    bridge = FoxgloveBridge(runtime.telemetry.endpoint, port=0)
+    stop = threading.Event()
 
-
-def _serve(runtime, bridge, stop):
-    """The robot's loop and the bridge, each on its own thread, until `stop`."""
     def robot():
         while not stop.is_set():
             runtime.run(cycles=runtime.cycles + 15)
@@ -42,7 +42,16 @@ def _serve(runtime, bridge, stop):
     threads = [threading.Thread(target=robot, daemon=True), threading.Thread(target=relay, daemon=True)]
     for th in threads:
         th.start()
-    return threads
+    try:
+        channels, got = _client(bridge.port, want)
+    finally:
+        stop.set()
+        for th in threads:
+            th.join(timeout=5)
+        bridge.close()
+        runtime.backend.close()
+        runtime.telemetry.close()
+    return bridge, channels, got
 
 
 def _client(port, want, seconds=20.0):
@@ -78,19 +87,8 @@ def _client(port, want, seconds=20.0):
 def test_a_foxglove_client_receives_a_running_robots_channels_and_messages():
     from jsonschema import Draft202012Validator
 
-    runtime = _robot(["sim://?seed=2&scenario=figure-8&camera=frames", "--fast"])  # frames: vision's thumbnail
-    bridge = FoxgloveBridge(runtime.telemetry.endpoint, port=0)
-    stop = threading.Event()
-    threads = _serve(runtime, bridge, stop)
-    try:
-        channels, got = _client(bridge.port, EXPECTED | {"/foxglove/thumbnail": "foxglove.RawImage"})
-    finally:
-        stop.set()
-        for th in threads:
-            th.join(timeout=5)
-        bridge.close()
-        runtime.backend.close()
-        runtime.telemetry.close()
+    bridge, channels, got = _bridged("sim://?seed=2&scenario=figure-8&camera=frames",  # frames: the thumbnail
+                                     EXPECTED | {"/foxglove/thumbnail": "foxglove.RawImage"})
     for topic, schema_name in EXPECTED.items():
         ch = channels[topic]
         assert (ch["schemaName"], ch["encoding"], ch["schemaEncoding"]) == (schema_name, "json", "jsonschema"), topic
@@ -110,20 +108,8 @@ def test_a_foxglove_client_receives_a_running_robots_channels_and_messages():
 
 
 def test_a_laser_robots_scans_reach_foxglove():
-    runtime = _robot(["sim://?map=corridor&seed=1", "--fast"])
-    bridge = FoxgloveBridge(runtime.telemetry.endpoint, port=0)
-    stop = threading.Event()
-    threads = _serve(runtime, bridge, stop)
-    want = {"/foxglove/scan": "foxglove.LaserScan", "/foxglove/scene": "foxglove.SceneUpdate"}
-    try:
-        channels, got = _client(bridge.port, want)
-    finally:
-        stop.set()
-        for th in threads:
-            th.join(timeout=5)
-        bridge.close()
-        runtime.backend.close()
-        runtime.telemetry.close()
+    _, channels, got = _bridged("sim://?map=corridor&seed=1",
+                                {"/foxglove/scan": "foxglove.LaserScan", "/foxglove/scene": "foxglove.SceneUpdate"})
     scan = got["/foxglove/scan"][-1][1]
     assert channels["/foxglove/scan"]["schemaName"] == "foxglove.LaserScan" and scan["frame_id"] == "laser"
     assert len(scan["ranges"]) > 10 and scan["end_angle"] > scan["start_angle"]
@@ -147,28 +133,44 @@ def test_the_live_conversion_never_crashes_on_garbage():
     ValueError (counted as bad), never another exception."""
     from hypothesis import given, settings, strategies as st
 
-    from tools.foxglove.live import LiveScene
-    from onboard.runtime.telemetry import TOPICS
+    from tools.foxglove.live import TOPICS, LiveScene
 
     scalars = st.one_of(st.none(), st.booleans(), st.integers(-2**70, 2**70), st.floats(allow_nan=True),
                         st.text(max_size=8), st.binary(max_size=8))
-    values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=6),
-                                                           st.dictionaries(st.text(max_size=6), inner, max_size=6)),
-                          max_leaves=20)
+    def nested(inner):
+        return st.one_of(st.lists(inner, max_size=6), st.dictionaries(st.text(max_size=6), inner, max_size=6))
+
+    values = st.recursive(scalars, nested, max_leaves=20)
     keys = st.sampled_from(["x", "y", "theta", "confidence", "landmark", "bearing", "distance", "ranges",
                             "angle_min", "angle_increment", "reflector", "width", "height", "classes", "names",
                             "field", "map", "robot", "safety_state", "stage", "error", "cycle"])
     payloads = st.dictionaries(keys, values, max_size=10)
 
+    from onboard.runtime import telemetry
+
     @settings(max_examples=200, deadline=None)
-    @given(st.sampled_from(TOPICS), payloads, st.floats(-1e12, 1e12))
+    @given(st.sampled_from(telemetry.TOPICS), payloads, st.floats(-1e12, 1e12))
     def convert(topic, payload, t):
         scene = LiveScene()
         try:
             out = scene.messages(topic, payload, t)
         except ValueError:
             return
-        for _, _, data in out:  # what the bridge sends is JSON, finite numbers only
+        for fox_topic, schema, data in out:  # what the bridge sends: a topic it serves, JSON, finite numbers only
+            assert TOPICS[fox_topic] == schema
             json.loads(data, parse_constant=lambda c: pytest.fail(f"{topic}: {c} in {data[:80]}"))
 
     convert()
+
+
+def test_the_command_says_when_nothing_arrived_and_refuses_bad_options(capsys):
+    from tools.cli import main
+
+    assert main(["bridge", "foxglove", "tcp://127.0.0.1:1", "--port", "0", "--seconds", "0.3"]) == 1
+    captured = capsys.readouterr()
+    assert "serving tcp://127.0.0.1:1 to Foxglove at ws://127.0.0.1:" in captured.out
+    assert "no telemetry received from tcp://127.0.0.1:1" in captured.err
+    assert main(["bridge", "foxglove", "tcp://127.0.0.1:1", "--port", "70000"]) == 2
+    assert "--port must be in 0..65535" in capsys.readouterr().err
+    assert main(["bridge", "foxglove", "not-an-endpoint", "--port", "0", "--seconds", "0.1"]) == 2
+    assert "cannot connect" in capsys.readouterr().err

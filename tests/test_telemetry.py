@@ -28,9 +28,9 @@ def _runtime(field, telemetry):
                    sleep=clock.sleep)
 
 
-def _publisher_and_subscriber():
+def _publisher_and_subscriber(framing="two-part"):
     """A local publisher and a subscriber to everything, past the slow-joiner handshake."""
-    tel = Telemetry("tcp://127.0.0.1:*", hwm=1000)
+    tel = Telemetry("tcp://127.0.0.1:*", hwm=1000, framing=framing)
     sub = zmq.Context.instance().socket(zmq.SUB)
     sub.setsockopt(zmq.LINGER, 0)
     sub.setsockopt(zmq.RCVHWM, 10000)
@@ -100,13 +100,7 @@ def test_plottable_topics_decode_in_both_framings_for_plotjuggler(field, framing
     time in the payload (`t`), or a third part with the time as ASCII float seconds; and
     payloads of numbers and lists of numbers (no raw bytes, no nesting) on every topic but
     `static`. Every message decodes, in order, with the loop's sensor time."""
-    tel = Telemetry("tcp://127.0.0.1:*", hwm=1000, framing=framing)
-    sub = zmq.Context.instance().socket(zmq.SUB)
-    sub.setsockopt(zmq.LINGER, 0)
-    sub.setsockopt(zmq.RCVHWM, 10000)
-    sub.connect(tel.endpoint)
-    sub.setsockopt(zmq.SUBSCRIBE, b"")
-    settle(tel)
+    tel, sub = _publisher_and_subscriber(framing)
     runtime = _runtime(field, tel)
     runtime.run(cycles=60)
     seen, poses = set(), []

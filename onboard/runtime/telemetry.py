@@ -304,6 +304,24 @@ def thumbnail_payload(classes, names):
 MAX_MESSAGE = 4 * 1024 * 1024  # bytes per telemetry message: the largest (static, thumbnail) are a few kB
 
 
+def subscriber(endpoint, topics=(b"",), hwm=64):
+    """A ZMQ SUB socket connected to a robot's telemetry and subscribed to `topics` (""
+    is every topic but the opt-in ones), with this schema's message size limit and
+    linger 0; a ConfigError naming the endpoint when it cannot connect."""
+    sock = zmq.Context.instance().socket(zmq.SUB)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.RCVHWM, hwm)
+    sock.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE)
+    try:
+        sock.connect(endpoint)
+    except zmq.ZMQError as e:
+        sock.close(0)
+        raise ConfigError(f"{endpoint}: cannot connect: {e}") from None
+    for topic in topics:
+        sock.setsockopt(zmq.SUBSCRIBE, topic)
+    return sock
+
+
 def decode(frames):
     """(topic, payload, t) of one message in either framing; raises ValueError when it
     does not follow the schema."""

@@ -33,27 +33,20 @@ class FoxgloveBridge:
 
     def __init__(self, endpoint, host="127.0.0.1", port=8765, map_path=None):
         import foxglove
-        import zmq
 
-        from onboard.runtime.telemetry import MAX_MESSAGE
-        from tools.foxglove.live import LiveScene
+        from onboard.runtime.telemetry import subscriber
+        from tools.foxglove.live import TOPICS, LiveScene
 
         self._foxglove = foxglove
         self.scene = LiveScene(map_path)
-        self.channels, self.counts = {}, {}
+        self.counts = {}
         self.received = self.bad = 0
-        self.sub = zmq.Context.instance().socket(zmq.SUB)
-        self.sub.setsockopt(zmq.LINGER, 0)
-        self.sub.setsockopt(zmq.RCVHWM, 256)
-        self.sub.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE)
-        try:
-            self.sub.connect(endpoint)
-        except zmq.ZMQError as e:
-            self.sub.close(0)
-            raise LeggedMclError(f"{endpoint}: cannot connect: {e}") from None
-        self.sub.setsockopt(zmq.SUBSCRIBE, b"")
-        self.sub.setsockopt(zmq.SUBSCRIBE, b"thumbnail")  # opt-in: not part of ""
+        self.sub = subscriber(endpoint, (b"", b"thumbnail"), hwm=256)  # the thumbnail is opt-in: not part of ""
         self.context = foxglove.Context()
+        # every channel before the server starts: a client then gets them all when it connects (a channel made
+        # later is advertised to a connected client before the SDK's server takes subscriptions to it: seen
+        # here as "Unknown channel ID" for a subscription sent right after the advertisement)
+        self.channels = {topic: self._make_channel(topic, schema) for topic, schema in TOPICS.items()}
         try:
             self.server = foxglove.start_server(name="legged-mcl", host=host, port=port, context=self.context)
         except Exception as e:  # the SDK's own error type for a port in use or a bad address
@@ -61,17 +54,15 @@ class FoxgloveBridge:
             raise LeggedMclError(f"{host}:{port}: cannot serve: {e}") from None
         self.host, self.port = host, self.server.port
 
-    def _channel(self, topic, schema_name):
-        if topic not in self.channels:
-            from tools.foxglove.live import OWN_SCHEMAS
-            from tools.foxglove.schemas import SCHEMAS
+    def _make_channel(self, topic, schema_name):
+        from tools.foxglove.live import OWN_SCHEMAS
+        from tools.foxglove.schemas import SCHEMAS
 
-            name, schema = (schema_name, SCHEMAS[schema_name]) if schema_name else \
-                ("legged_mcl." + topic.strip("/"), OWN_SCHEMAS[topic])
-            self.channels[topic] = self._foxglove.Channel(
-                topic, schema=self._foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode()),
-                message_encoding="json", context=self.context)
-        return self.channels[topic]
+        name, schema = (schema_name, SCHEMAS[schema_name]) if schema_name else \
+            ("legged_mcl." + topic.strip("/"), OWN_SCHEMAS[topic])
+        return self._foxglove.Channel(
+            topic, schema=self._foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode()),
+            message_encoding="json", context=self.context)
 
     def handle(self, frames):
         """One telemetry message (its ZMQ frames) to Foxglove; False when it was bad."""
@@ -85,8 +76,8 @@ class FoxgloveBridge:
             return False
         self.received += 1
         ns = max(int(round(t * 1e9)), 0)
-        for fox_topic, schema_name, data in out:
-            self._channel(fox_topic, schema_name).log(data, log_time=ns)
+        for fox_topic, _, data in out:
+            self.channels[fox_topic].log(data, log_time=ns)
             self.counts[fox_topic] = self.counts.get(fox_topic, 0) + 1
         return True
 

@@ -8,9 +8,8 @@ import math
 import sys
 import time
 
-import zmq
 
-from onboard.runtime.telemetry import MAX_MESSAGE, decode
+from onboard.runtime.telemetry import decode, subscriber
 
 from onboard.errors import LeggedMclError
 
@@ -48,16 +47,7 @@ def summary(counts, last, bad, pose_age=None, stale=2.0):
 def run(args):
     if args.every <= 0 or args.stale <= 0 or (args.seconds is not None and args.seconds <= 0):
         raise LeggedMclError("--every, --stale and --seconds must be > 0")
-    ctx = zmq.Context.instance()
-    sock = ctx.socket(zmq.SUB)
-    sock.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE)
-    sock.setsockopt(zmq.LINGER, 0)
-    try:
-        sock.connect(args.endpoint)
-    except zmq.ZMQError as e:
-        sock.close(0)
-        raise LeggedMclError(f"{args.endpoint}: cannot connect: {e}") from None
-    sock.setsockopt(zmq.SUBSCRIBE, b"")
+    sock = subscriber(args.endpoint, hwm=1000)
     counts, last, bad = {}, {}, 0
     start = next_line = time.monotonic()
     pose_at = None

@@ -21,6 +21,13 @@ OWN_SCHEMAS = {
     "/stats": {"type": "object", "properties": {"stats": {"type": "object",
                                                           "additionalProperties": {"type": ["number", "null"]}}}},
 }
+TOPICS = {  # every topic the conversion gives, with its schema (None: ours, OWN_SCHEMAS)
+    "/estimate": None, "/stats": None, "/foxglove/estimate": "foxglove.PoseInFrame",
+    "/foxglove/truth": "foxglove.PoseInFrame", "/foxglove/particles": "foxglove.PosesInFrame",
+    "/foxglove/observations": "foxglove.SceneUpdate", "/foxglove/scene": "foxglove.SceneUpdate",
+    "/foxglove/scan": "foxglove.LaserScan", "/tf": "foxglove.FrameTransforms", "/foxglove/log": "foxglove.Log",
+    "/foxglove/thumbnail": "foxglove.RawImage",
+}
 SAFETY_STATES = {0: "ok", 1: "fallen", 2: "lifted"}  # stats' safety_state (onboard/runtime/safety.py)
 
 

@@ -82,22 +82,11 @@ class LiveSource:
     kind = "live"
 
     def __init__(self, endpoint, map_path=None):
-        import zmq
-
-        from onboard.runtime.telemetry import MAX_MESSAGE, decode
+        from onboard.runtime.telemetry import decode, subscriber
 
         self._decode = decode
         self.name, self.map_path = endpoint, map_path
-        self.socket = zmq.Context.instance().socket(zmq.SUB)
-        self.socket.setsockopt(zmq.LINGER, 0)
-        self.socket.setsockopt(zmq.RCVHWM, 64)
-        self.socket.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE)
-        try:
-            self.socket.connect(endpoint)
-        except zmq.ZMQError as e:
-            self.socket.close(0)
-            raise LeggedMclError(f"{endpoint}: cannot connect: {e}") from None
-        self.socket.setsockopt(zmq.SUBSCRIBE, b"")
+        self.socket = subscriber(endpoint)
         self.latest, self.seq, self.world = {}, 0, None
         self.received_at = {}  # topic -> time.monotonic() of its latest message (how stale it is)
         self.received = self.bad = 0
