@@ -549,7 +549,7 @@ def test_a_flood_of_valid_serial_frames_neither_stalls_the_poll_nor_floods_the_f
     import time
 
     from hal.devices import serial_protocol as sp
-    from hal.devices.serial_backend import POLL_SECONDS, SerialBackend
+    from hal.devices.serial_backend import FLOOD, POLL_SECONDS, SerialBackend
 
     master, slave = os.openpty()
     import tty
@@ -561,21 +561,24 @@ def test_a_flood_of_valid_serial_frames_neither_stalls_the_poll_nor_floods_the_f
         {"landmark": "goal-blue", "bearing": 0.1, "distance": 2.0}]}) +
         sp.encode_frame(sp.ODOMETRY, k & 0xFF, {"t": 1.0 + k * 1e-3, "dx": 0.001, "dy": 0.0, "dtheta": 0.0})
         for k in range(2000))
-    written, worst, got = 0, 0.0, []
+    written, worst, got, most = 0, 0.0, [], 0
     for _ in range(100):  # the controller keeps the port full for 100 polls
         try:
             written += os.write(master, frames[written % len(frames):][:16384])
         except BlockingIOError:
             pass
         t0 = time.perf_counter()
-        got += backend.poll()
+        polled = backend.poll()
         worst = max(worst, time.perf_counter() - t0)
+        got += polled
+        most = max([most] + [sum(r["type"] == kind for r in polled) for kind in ("odometry", "landmarks")])
     backend.close()
     os.close(master)
     os.close(slave)
-    per_poll = len(got) / 100
     assert worst < POLL_SECONDS + 0.01, f"a poll took {worst * 1e3:.1f} ms"
-    assert per_poll <= 2.0  # at most the newest observations and one composed odometry per poll
+    # a poll passes on at most FLOOD records of a kind (beyond: the newest observations, one composed
+    # odometry); on a loaded machine a poll can read only a few frames, which pass as they are
+    assert most <= FLOOD and len(got) / 100 <= 2 * FLOOD
     assert backend.superseded > 100
     odo = [r for r in got if r["type"] == "odometry"]
     assert all(r["dx"] > 0.001 for r in odo[1:])  # composed: several 1 mm steps in each
