@@ -2,6 +2,10 @@
 
 import sys
 
-from onboard.runtime.launcher import main
+from onboard import without_openssl
+
+without_openssl()  # before numpy is imported (onboard.without_openssl)
+
+from onboard.runtime.launcher import main  # noqa: E402 (after the line above, which must come first)
 
 sys.exit(main())

@@ -241,6 +241,24 @@ def test_a_looped_replay_plays_the_log_again_with_the_clock_running_on(field, tm
     assert times == sorted(times)
 
 
+def test_a_recording_of_a_replay_has_one_trailer_of_its_own(tmp_path):
+    """A replayed recording's trailers (one per pass of ?loop=2) and gaps are the source
+    file's words about itself: the replay's recording has only its own trailer, at the end."""
+    log, again = tmp_path / "run.log", tmp_path / "again.log"
+    live, _ = build(parse_launch(["--hal", "sim://?seed=2", "--telemetry", "none", "--record", str(log), "--fast"]))
+    live.run(cycles=20)
+    live.backend.close()
+    live.recorder.close(t=live.sensor_t)
+    replay, _ = build(parse_launch(["--hal", f"replay://{log}?loop=2", "--telemetry", "none", "--record", str(again),
+                                    "--fast"]))
+    replay.run()
+    replay.backend.close()
+    replay.recorder.close(t=replay.sensor_t)
+    types = [r["type"] for r in read_log(again)]
+    assert types.count("recording") == 1 and types[-1] == "recording" and "gap" not in types
+    assert types.count("odometry") == 2 * sum(r["type"] == "odometry" for r in read_log(log))
+
+
 @pytest.mark.parametrize("url, message", [
     ("bogus://x", "unknown backend scheme 'bogus'"),
     ("sim://?seed=abc", "parameter 'seed' must be int"),
@@ -295,3 +313,48 @@ def test_replay_at_recorded_speed_follows_the_clock(field, tmp_path):
     clock.t += 10.0
     rest = replay.poll()
     assert replay.poll() == [] and replay.finished and rest[-1]["type"] == "recording"
+
+
+def test_the_loop_gives_freed_heap_back_once_a_second_in_its_slack(field):
+    """launcher.heap_trimmer (glibc's malloc_trim) runs every TRIM_EVERY cycles, after the
+    garbage collector, when the cycle left TRIM_SLACK; the loop's outputs are the same."""
+    from onboard.runtime.launcher import build, heap_trimmer, parse_launch
+    from onboard.runtime.loop import TRIM_EVERY
+
+    trim = heap_trimmer()
+    assert trim is not None  # glibc here
+    trim()
+    runtime, _ = build(parse_launch(["--hal", "sim://?seed=3", "--telemetry", "none"]))
+    assert runtime.trim_heap is not None
+    calls = []
+    runtime.trim_heap = lambda: calls.append(runtime.cycles)
+    clock = FakeClock()
+    runtime.clock, runtime.sleep, runtime._t0 = clock, clock.sleep, clock()
+    runtime.run(cycles=3 * TRIM_EVERY)
+    runtime.backend.close()
+    assert calls == [TRIM_EVERY, 2 * TRIM_EVERY, 3 * TRIM_EVERY]
+
+
+def test_the_robots_process_never_loads_openssl():
+    """`python -m onboard` keeps hashlib's OpenSSL binding out (onboard.without_openssl):
+    3.3 MB of libcrypto resident otherwise, pulled in by numpy.random's `secrets`. A laser
+    robot's map cache (sha256) still works, on Python's built-in hashes."""
+    import subprocess
+    import sys
+    import time
+
+    robot = subprocess.Popen([sys.executable, "-m", "onboard", "--hal", "sim://?map=corridor&seed=1",
+                              "--seconds", "20", "--telemetry", "none", "--quiet"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        maps, end = "", time.monotonic() + 30
+        while time.monotonic() < end and "_zmq" not in maps:  # until the loop's libraries are in
+            time.sleep(0.2)
+            maps = open(f"/proc/{robot.pid}/maps").read()
+        time.sleep(1.0)
+        maps = open(f"/proc/{robot.pid}/maps").read()
+        assert robot.poll() is None, robot.stderr.read()
+    finally:
+        robot.terminate()
+        robot.wait(timeout=10)
+    assert "_multiarray_umath" in maps and "libcrypto" not in maps and "_hashlib" not in maps

@@ -104,3 +104,18 @@ def test_a_soak_with_camera_frames_runs_vision_and_reports_its_memory(capsys):
     r = Soak(0.05, parse_spec("bad-bearing:60"), fast=True, frames=True).run()
     assert r["crashes"] == 0 and r["records_lost"] == 0 and r["frames"] >= 80
     assert 0 < r["memory_start_mb"] <= r["memory_cycle_max_mb"] <= r["peak_memory_mb"]
+
+
+def test_a_soak_of_a_recording_runs_its_frames_through_the_faults(tmp_path, capsys):
+    """--hal replay://LOG: the soak's loop on a robot's recording (no simulator in the
+    process); the recording's own settings, vision on its frames."""
+    from tools.cli import main
+
+    log = tmp_path / "frames.log"
+    assert main(["sim", "--seconds", "2", "--camera", "frames", "--record", str(log)]) == 0
+    assert main(["soak", "--hal", f"replay://{log}", "--frames"]) == 2
+    assert "--hal names the backend itself" in capsys.readouterr().err
+    r = Soak(0.05, parse_spec("bad-bearing:60,garbage-record:60"), fast=True, hal=f"replay://{log}?loop=3").run()
+    assert r["crashes"] == 0 and r["records_lost"] == 0 and r["frames"] >= 80
+    assert sum(r["faults"].values()) >= 2
+    assert 0 < r["memory_start_mb"] <= r["memory_cycle_max_mb"] <= r["peak_memory_mb"]

@@ -32,6 +32,9 @@ COMMANDS = {  # name: (module, one-line help); a command's module is imported on
 }
 
 
+ROBOT_LIKE = {"soak"}  # commands whose process measures the loop as the robot runs it: no OpenSSL, as python -m onboard
+
+
 def build_parser(command=None):
     """The CLI's parser; only `command`'s module is imported and given its arguments
     (`legged-mcl --help` imports no simulator, scipy or matplotlib)."""
@@ -53,6 +56,10 @@ def build_parser(command=None):
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
+    if command in ROBOT_LIKE:
+        from onboard import without_openssl
+
+        without_openssl()
     args = build_parser(command if command in COMMANDS else None).parse_args(argv)
     try:
         return args.run(args) or 0

@@ -25,6 +25,7 @@ GAP = "gap"  # recording resumed after a write error (a full disk): dropped (rec
 
 SENSOR_RECORDS = (LANDMARKS, FRAME, SCAN)  # one camera frame or scan: each can give an estimate
 OUTPUT_RECORDS = (ESTIMATE, STATS, ERROR)  # the runtime writes these itself; it never re-records a log's
+RECORDER_RECORDS = (RECORDING, GAP)  # a recorder's words about its own file: a replay's recording has its own
 CONTROL_COMMANDS = ("set_pose", "relocalize", "set_condition")  # the control requests that change the filter
 
 

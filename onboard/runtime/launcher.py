@@ -123,6 +123,7 @@ def build(launch: Launch, backend=None):
         backend = open_sources(rt, field, opened, backend, scanner=robot.scanner)
         settings, rt = _settings(launch, robot, rt, backend, field)
         runtime, warnings = _runtime(launch, settings, rt, backend, opened)
+        runtime.trim_heap = heap_trimmer()
     except BaseException:
         for thing in reversed(opened):
             if thing is not None:
@@ -334,6 +335,23 @@ def fix_mmap_threshold(size=MMAP_THRESHOLD):
         ctypes.CDLL(None).mallopt(-3, size)
     except (OSError, AttributeError, TypeError):
         pass
+
+
+def heap_trimmer():
+    """glibc's malloc_trim(0) as a function of no arguments, or None where the C library
+    has none. It gives the system back the heap pages that freed memory left whole: what
+    a fault took and let go (a connection flood's per-connection buffers, a subscription
+    flood's queue) otherwise stays resident. Under a minute of the soak's faults the
+    loop's largest resident size was 48.5-48.9 MB without it, 46.9 MB trimmed once a
+    second, at 0.26 ms a trim (docs/performance.md)."""
+    try:
+        import ctypes
+
+        trim = ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError, TypeError):
+        return None
+    trim.argtypes = [ctypes.c_size_t]
+    return lambda: trim(0)
 
 
 def run(args):

@@ -10,7 +10,8 @@ One `cycle()`:
   recording  every HAL record into the recorder's queue (never blocks), the estimate after
              each sensor record, control changes, and a `stats` record at the stats rate
 `run()` paces cycles with `FixedRate` (absolute deadlines, overruns skipped),
-runs the garbage collector in the slack after a cycle instead of inside one,
+runs the garbage collector in the slack after a cycle instead of inside one
+(and, once a second, gives freed heap pages back to the system: `trim_heap`),
 and stops on `stop()`, SIGINT/SIGTERM (see `install_signal_handlers`) or when
 a finite backend (a replay) is finished. Nothing a sensor sends can stop it:
 a record the filter cannot use is counted (`bad_records`) and skipped; an
@@ -41,10 +42,13 @@ from onboard.runtime.telemetry import (observations_payload, particles_payload, 
 from onboard.vision.detector import frame_from_record
 
 STAGES = ("hal", "vision", "filter", "behaviour", "telemetry", "recording")
+NOT_RECORDED_AGAIN = R.OUTPUT_RECORDS + R.RECORDER_RECORDS  # a replayed log's outputs and trailer are not this run's
 TIMING_WINDOW = 1024  # cycles of per-stage timings kept for percentiles
 GC_SLACK = 0.004  # s: collect the young generation after a cycle only with this much time left
 GC_FULL_EVERY = 900  # cycles between full collections (each also needs GC_FULL_SLACK)
 GC_FULL_SLACK = 0.015  # s
+TRIM_EVERY = 30  # cycles between heap trims (1 s at 30 Hz; launcher.heap_trimmer), each in a slack of TRIM_SLACK
+TRIM_SLACK = 0.004  # s (a trim takes 0.3 ms, at most about 1 ms, on the soak's process)
 SCAN_BEAMS_SENT = 90  # a laser scan's beams in `scan` telemetry (evenly strided: a view, not the data)
 THUMBNAIL_STEP = 4  # the `thumbnail` telemetry keeps every 4th pixel each way (52 x 40)
 
@@ -90,6 +94,7 @@ class Runtime:
         self.timings = {s: deque(maxlen=TIMING_WINDOW) for s in STAGES + ("total", "gc")}
         self.rate = None  # the FixedRate of `run`
         self._stop = False
+        self.trim_heap = None  # a function giving freed heap pages back (launcher.heap_trimmer), or None
         self._t0 = clock()
         self._next_particles = self._next_stats = self._next_static = self._next_thumbnail = 0.0
 
@@ -168,8 +173,8 @@ class Runtime:
         self.cycles += 1
 
     def _record(self, fed, stats):
-        """What the HAL delivered (frames included; a replayed log's own outputs are
-        not ours), the estimate after each sensor record, this cycle's control changes
+        """What the HAL delivered (frames included; a replayed log's own outputs, trailer
+        and gaps are not ours), the estimate after each sensor record, this cycle's control changes
         and the loop's stats."""
         controls, self._control_records = self._control_records, []
         if self.recorder is None:
@@ -178,7 +183,7 @@ class Runtime:
             self._record_errors_reported = self.recorder.errors
             self._report_recording(self.recorder)
         for rec, step, valid in fed:
-            if not (isinstance(rec, dict) and rec.get("type") in R.OUTPUT_RECORDS):
+            if not (isinstance(rec, dict) and rec.get("type") in NOT_RECORDED_AGAIN):
                 self.recorder.put(rec, validated=valid)  # the driver checked it: the writer need not again
             if step is not None:
                 self.recorder.put(estimate_record(step), validated=True)
@@ -347,6 +352,8 @@ class Runtime:
             return
         t = time.perf_counter()
         gc.collect(2 if self.cycles % GC_FULL_EVERY == 0 and slack > GC_FULL_SLACK else 0)
+        if self.trim_heap is not None and self.cycles % TRIM_EVERY == 0 and slack > TRIM_SLACK:
+            self.trim_heap()  # what a fault allocated and freed goes back to the system, not only to malloc
         self.timings["gc"].append(time.perf_counter() - t)
 
     def close(self):

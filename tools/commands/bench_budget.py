@@ -10,8 +10,8 @@ it (the rest is the walk and behaviour's). Rows:
   simulator with rendered camera frames, through vision, telemetry and
   recording on, the recording played twice over so one whole pass is counted;
 - the peak resident memory of that loop on the replay (what a robot runs: no
-  simulator), and a bound on it under `soak --frames`'s fault load (the
-  replay's peak plus what the soak's process grew by under its faults).
+  simulator), and its largest under the soak's faults (`soak --hal replay://...`
+  in real time: the soak's process runs the same loop on the same recording).
 Counts are callgrind's, pinned (tools.instruction_counts), differenced over N
 and 2N cycles of an input N spans exactly. Wall clock is this host's median.
 `--quick` runs short inputs: it tests the table, not the figures.
@@ -19,6 +19,7 @@ and 2N cycles of an input N spans exactly. Wall clock is this host's median.
 
 import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
@@ -114,34 +115,34 @@ def loop_rows(sizes, counting, tmp):
 
     sim, replay, log, robot = loop_runs(400, sizes["loop_cycles"], tmp, frames=True)
     value = count_loop_instructions(log, robot, replay["cycles"], tmp, quiet=True) if counting else None
-    return [Row("whole on-board cycle with a camera frame, 30 Hz, telemetry and recording on", value, LOOP_BUDGET,
+    return log, [Row("whole on-board cycle with a camera frame, 30 Hz, telemetry and recording on", value, LOOP_BUDGET,
                 "M", replay.get("total_ms_median"), f"replay of {replay['cycles']} cycles, played twice"),
             Row("peak resident memory of that loop (the replay: what a robot runs)", replay["peak_memory_mb"],
                 MEMORY_BUDGET_MB, "MB", None, f"the simulator's process, with its renderer: {sim['peak_memory_mb']:.1f} MB")]
 
 
-def soak_row(sizes, tmp, loop_peak):
-    """The loop's peak plus what the soak's process grew by under its faults (its resident
-    memory after the first cycle to its largest after any cycle; not its peak, which its
-    own checks of the recording after the run set): the soak's process also holds the
-    simulator, its renderer and the fault injector, so its own size is not the loop's.
-    An upper bound: the loop's warm-up growth is in both terms."""
+def soak_row(sizes, tmp, log):
+    """The loop's largest resident memory under the soak's faults: `soak` on a replay of
+    the recorded frames (replay://LOG?loop=K, so no simulator or renderer in its
+    process), in real time (the attacks from outside run on the wall clock), its resident
+    size after every cycle. Its process also holds the soak itself: a bound on the loop's
+    own, a close one."""
     from tools.commands.bench_inputs import MEMORY_BUDGET_MB
 
     out = os.path.join(tmp, "soak.json")
-    cmd = [sys.executable, "-m", "tools.cli", "soak", "--minutes", str(sizes["soak_minutes"]), "--fast", "--frames",
-           "--json", out]
+    passes = math.ceil(sizes["soak_minutes"] * 60.0 * 30.0 / sizes["loop_cycles"]) + 1
+    cmd = [sys.executable, "-m", "tools.cli", "soak", "--minutes", str(sizes["soak_minutes"]), "--hal",
+           f"replay://{log}?loop={passes}", "--record", os.path.join(tmp, "soak.log"), "--force", "--json", out]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise LeggedMclError(f"soak failed: {res.stderr.strip().splitlines()[-1:]}")
     with open(out) as f:
         r = json.load(f)
-    growth = r["memory_cycle_max_mb"] - r["memory_start_mb"]
-    return Row("peak resident memory of that loop under the soak's faults (bound)", loop_peak + growth,
-               MEMORY_BUDGET_MB, "MB", None, f"the replay's {loop_peak:.1f} MB + the soak's growth under "
-               f"{sizes['soak_minutes']:g} min of faults ({sum(r['faults'].values())} injected, camera frames through "
-               f"vision): {r['memory_start_mb']:.1f} -> {r['memory_cycle_max_mb']:.1f} MB; by fault kind "
-               f"{r['memory_by_fault']}")
+    return Row("peak resident memory of that loop under the soak's faults", r["memory_cycle_max_mb"],
+               MEMORY_BUDGET_MB, "MB", None, f"soak of the replay, {sizes['soak_minutes']:g} min in real time, "
+               f"{sum(r['faults'].values())} faults injected, camera frames through vision: "
+               f"{r['memory_start_mb']:.1f} MB after the first cycle, {r['memory_cycle_max_mb']:.1f} MB at most "
+               f"after any; by fault kind {r['memory_by_fault']}")
 
 
 def bench_budget(args, cfg):
@@ -153,8 +154,9 @@ def bench_budget(args, cfg):
         print("valgrind not found: instruction counts left out (apt-get install valgrind)")
     rows = [filter_row(cfg, args.seed, sizes, counting), vision_row(counting)]
     with tempfile.TemporaryDirectory() as tmp:
-        rows += loop_rows(sizes, counting, tmp)
-        rows.append(soak_row(sizes, tmp, rows[-1].value))
+        log, loop = loop_rows(sizes, counting, tmp)
+        rows += loop
+        rows.append(soak_row(sizes, tmp, log))
     print(table(rows))
     for r in rows:
         print(f"  {r.figure}: {r.note}")

@@ -35,6 +35,9 @@ def add_arguments(p):
     p.add_argument("--fast", action="store_true", help="a virtual clock: as fast as the CPU allows")
     p.add_argument("--frames", action="store_true", help="the simulator renders camera frames for the loop's vision "
                                                           "(default: landmark observations)")
+    p.add_argument("--hal", metavar="URL", help="the backend to soak (default: the simulator); e.g. "
+                   "replay://LOG?loop=5, a robot's recording with frames: no simulator or renderer in the process, "
+                   "so its memory is the loop's")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", metavar="LOG", help="keep the recording here (default: a temporary file)")
     p.add_argument("--force", action="store_true", help="let --record replace an existing file")
@@ -48,7 +51,8 @@ PROGRESS_SECONDS = 10.0  # wall time between progress lines
 class Soak:
     """One soak run: build, run with faults, check the recording."""
 
-    def __init__(self, minutes, rates, serial=False, fast=False, seed=0, record=None, progress=None, frames=False):
+    def __init__(self, minutes, rates, serial=False, fast=False, seed=0, record=None, progress=None, frames=False,
+                 hal=None):
         import socket
 
         from hal.combined import CombinedBackend
@@ -74,12 +78,14 @@ class Soak:
 
             self.fake = FakeController(load_field(), seed=seed).start()
             hal = f"serial://{self.fake.device}?baud=1000000"
-        else:
+        elif hal is None:
             hal = f"sim://?seed={seed}&scenario=figure-8" + ("&camera=frames" if frames else "")
         argv = ["--hal", hal, "--task", "figure-8", "--record", record, "--force", "--telemetry", "tcp://127.0.0.1:*",
                 "--seed", str(seed)] + (["--fast"] if fast else [])
-        # the distance correction fitted on a separate simulated run, as the demo does; recorded in the log's header
-        launch = dataclasses.replace(parse_launch(argv), calibration=simulated_calibration(load_field()))
+        launch = parse_launch(argv)
+        if not hal.startswith("replay://"):  # a replay takes the recording's settings, its calibration among them
+            # the distance correction fitted on a separate simulated run, as the demo does; recorded in the log's header
+            launch = dataclasses.replace(launch, calibration=simulated_calibration(load_field()))
         rate = launch.robot.runtime.rate
         self.faulty = FaultyBackend(open_backend(hal, field=load_field()), rates, self.rng, self.log, rate)
         backend, camera_endpoint = self.faulty, None
@@ -316,8 +322,10 @@ def run(args):
         raise LeggedMclError(f"{args.record}: exists; give --force to record over it")
     if args.frames and args.serial:
         raise LeggedMclError("--frames: the fake controller has no camera; drop --serial")
+    if args.hal and (args.serial or args.frames):
+        raise LeggedMclError("--hal names the backend itself: drop --serial and --frames")
     soak = Soak(args.minutes, rates, args.serial, args.fast, args.seed, args.record, progress=sys.stderr,
-                frames=args.frames)
+                frames=args.frames, hal=args.hal)
     for w in soak.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(f"soak: {args.minutes:g} min of loop time, faults: {', '.join(sorted(rates))}", file=sys.stderr, flush=True)
