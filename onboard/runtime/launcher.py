@@ -342,7 +342,7 @@ def heap_trimmer():
     has none. It gives the system back the heap pages that freed memory left whole: what
     a fault took and let go (a connection flood's per-connection buffers, a subscription
     flood's queue) otherwise stays resident. Under a minute of the soak's faults the
-    loop's largest resident size was 48.5-48.9 MB without it, 46.9 MB trimmed once a
+    loop's high-water mark was 48.5-48.9 MB without it, 47.8 MB trimmed three times a
     second, at 0.26 ms a trim (docs/performance.md)."""
     try:
         import ctypes

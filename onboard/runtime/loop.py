@@ -11,7 +11,7 @@ One `cycle()`:
              each sensor record, control changes, and a `stats` record at the stats rate
 `run()` paces cycles with `FixedRate` (absolute deadlines, overruns skipped),
 runs the garbage collector in the slack after a cycle instead of inside one
-(and, once a second, gives freed heap pages back to the system: `trim_heap`),
+(and, three times a second, gives freed heap pages back to the system: `trim_heap`),
 and stops on `stop()`, SIGINT/SIGTERM (see `install_signal_handlers`) or when
 a finite backend (a replay) is finished. Nothing a sensor sends can stop it:
 a record the filter cannot use is counted (`bad_records`) and skipped; an
@@ -47,7 +47,7 @@ TIMING_WINDOW = 1024  # cycles of per-stage timings kept for percentiles
 GC_SLACK = 0.004  # s: collect the young generation after a cycle only with this much time left
 GC_FULL_EVERY = 900  # cycles between full collections (each also needs GC_FULL_SLACK)
 GC_FULL_SLACK = 0.015  # s
-TRIM_EVERY = 30  # cycles between heap trims (1 s at 30 Hz; launcher.heap_trimmer), each in a slack of TRIM_SLACK
+TRIM_EVERY = 10  # cycles between heap trims (3 a second at 30 Hz; launcher.heap_trimmer), each in a slack of TRIM_SLACK
 TRIM_SLACK = 0.004  # s (a trim takes 0.3 ms, at most about 1 ms, on the soak's process)
 SCAN_BEAMS_SENT = 90  # a laser scan's beams in `scan` telemetry (evenly strided: a view, not the data)
 THUMBNAIL_STEP = 4  # the `thumbnail` telemetry keeps every 4th pixel each way (52 x 40)

@@ -124,9 +124,9 @@ def loop_rows(sizes, counting, tmp):
 def soak_row(sizes, tmp, log):
     """The loop's largest resident memory under the soak's faults: `soak` on a replay of
     the recorded frames (replay://LOG?loop=K, so no simulator or renderer in its
-    process), in real time (the attacks from outside run on the wall clock), its resident
-    size after every cycle. Its process also holds the soak itself: a bound on the loop's
-    own, a close one."""
+    process), in real time (the attacks from outside run on the wall clock): the process's
+    high-water mark (VmHWM) when the run ends, before the soak reads the recording back.
+    Its process also holds the soak itself: a bound on the loop's own, a close one."""
     from tools.commands.bench_inputs import MEMORY_BUDGET_MB
 
     out = os.path.join(tmp, "soak.json")
@@ -138,11 +138,11 @@ def soak_row(sizes, tmp, log):
         raise LeggedMclError(f"soak failed: {res.stderr.strip().splitlines()[-1:]}")
     with open(out) as f:
         r = json.load(f)
-    return Row("peak resident memory of that loop under the soak's faults", r["memory_cycle_max_mb"],
+    return Row("peak resident memory of that loop under the soak's faults", r["peak_memory_mb"],
                MEMORY_BUDGET_MB, "MB", None, f"soak of the replay, {sizes['soak_minutes']:g} min in real time, "
-               f"{sum(r['faults'].values())} faults injected, camera frames through vision: "
-               f"{r['memory_start_mb']:.1f} MB after the first cycle, {r['memory_cycle_max_mb']:.1f} MB at most "
-               f"after any; by fault kind {r['memory_by_fault']}")
+               f"{sum(r['faults'].values())} faults injected, camera frames through vision: the process's "
+               f"high-water mark at the end of the run; {r['memory_start_mb']:.1f} MB after the first cycle, "
+               f"{r['memory_cycle_max_mb']:.1f} MB at most after any; by fault kind {r['memory_by_fault']}")
 
 
 def bench_budget(args, cfg):
