@@ -20,10 +20,11 @@ from onboard.runtime.telemetry import decode
 from onboard.errors import ConfigError
 
 
-def _runtime(field, telemetry):
+def _runtime(field, telemetry, hal="sim://?seed=2", **runtime):
+    """A runtime on a fake clock publishing to `telemetry` (`runtime`: [runtime] keys over the tests' rates)."""
     clock = FakeClock()
-    rt = RuntimeConfig(telemetry="", particles_rate=5.0, stats_rate=2.0, static_every=1.0)
-    return Runtime(open_backend("sim://?seed=2", field=field), driver_of(Localizer(field, FilterConfig(), seed=1)), rt,
+    rt = RuntimeConfig(telemetry="", **({"particles_rate": 5.0, "stats_rate": 2.0, "static_every": 1.0} | runtime))
+    return Runtime(open_backend(hal, field=field), driver_of(Localizer(field, FilterConfig(), seed=1)), rt,
                    BehaviourConfig(), Outputs(telemetry=telemetry, static={"field": field.to_dict()}), clock=clock,
                    sleep=clock.sleep)
 
@@ -168,12 +169,7 @@ def test_vision_publishes_a_thumbnail(field):
     everything.connect(tel.endpoint)
     everything.setsockopt(zmq.SUBSCRIBE, b"")
     settle(tel)
-    clock = FakeClock()
-    rt = RuntimeConfig(telemetry="", thumbnail_rate=2.0)
-    runtime = Runtime(open_backend("sim://?seed=2&camera=frames", field=field),
-                      driver_of(Localizer(field, FilterConfig(), seed=1)), rt, BehaviourConfig(), Outputs(telemetry=tel),
-                      clock=clock, sleep=clock.sleep)
-    runtime.run(cycles=60)
+    _runtime(field, tel, "sim://?seed=2&camera=frames", thumbnail_rate=2.0).run(cycles=60)
     got = []
     while sub.poll(300):
         got.append(decode(sub.recv_multipart()))
@@ -235,12 +231,7 @@ def test_the_plotjuggler_layout_plots_series_the_robot_sends(field):
     curves = [c.get("name") for c in root.iter("curve")]
     assert {"pose/x", "pose/error", "pose/confidence", "stats/total_ms_median"} <= set(curves)
     tel, sub = _publisher_and_subscriber()
-    clock = FakeClock()
-    rt = RuntimeConfig(telemetry="", stats_rate=2.0)
-    runtime = Runtime(open_backend("sim://?seed=2&camera=frames", field=field),
-                      driver_of(Localizer(field, FilterConfig(), seed=1)), rt, BehaviourConfig(), Outputs(telemetry=tel),
-                      clock=clock, sleep=clock.sleep)
-    runtime.run(cycles=40)
+    _runtime(field, tel, "sim://?seed=2&camera=frames").run(cycles=40)
     last = {}
     while sub.poll(200):
         topic, payload, _ = decode(sub.recv_multipart())
