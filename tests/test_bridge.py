@@ -9,6 +9,7 @@ import struct
 import threading
 import time
 
+import msgpack
 import pytest
 
 pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install -e '.[tools]')")
@@ -123,7 +124,11 @@ def test_garbage_on_the_telemetry_is_counted_not_fatal():
         assert not bridge.handle([b"pose", b"\xc1"])  # not msgpack
         assert not bridge.handle([b"pose", b"\x81\xa1x\x01"])  # a map without a time or y
         assert not bridge.handle([b"pose"])
-        assert bridge.bad == 3 and bridge.received == 0
+        pose = {"x": 1.0, "y": 2.0, "theta": 0.5, "confidence": 1.0}
+        assert not bridge.handle([b"pose", msgpack.packb(dict(pose, t=float("inf")))])  # a time JSON cannot hold
+        assert not bridge.handle([b"pose", msgpack.packb(pose), b"inf"])
+        assert bridge.handle([b"pose", msgpack.packb(dict(pose, t=3.0))])
+        assert bridge.bad == 5 and bridge.received == 1
     finally:
         bridge.close()
 

@@ -10,6 +10,7 @@ summary line once a second says what arrived and how many clients are connected.
 """
 
 import json
+import math
 import sys
 import time
 
@@ -70,6 +71,8 @@ class FoxgloveBridge:
 
         try:
             topic, payload, t = decode(frames)
+            if not math.isfinite(t):
+                raise ValueError(f"{topic}: time {t}")
             out = self.scene.messages(topic, payload, t)
         except ValueError:
             self.bad += 1
