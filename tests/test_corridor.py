@@ -261,3 +261,23 @@ def test_offline_replay_of_a_laser_log(tmp_path, capsys):
                                                           seed=5) if r["type"] == "scan")
     last = json.loads(lines[-1])
     assert abs(last["x"] - 8.0) < 0.3
+
+
+def test_the_global_start_looks_closer_at_its_best_candidates(grid):
+    """Coarse to fine: jittered copies of the best candidates, scored too, find the true pose
+    where the uniform candidates alone are too sparse to have one near it (the rest of the
+    draw goes to the corridor's half-turned look-alike, which the scan cannot tell apart)."""
+    truth = np.array([[6.3], [1.1], [0.4]])
+    angles, ranges, refl = _scan_from(grid, tuple(truth[:, 0]))
+
+    def near_truth(rounds, seed):
+        cfg = ScanFilterConfig(particles=200, global_candidates=400, global_refine_rounds=rounds)
+        loc = ScanLocalizer(grid, cfg, seed=seed)
+        poses = loc._candidates(select_beams(angles, ranges, refl, cfg.model), 200)
+        d = np.hypot(poses[0] - truth[0], poses[1] - truth[1])
+        dth = np.abs(np.angle(np.exp(1j * (poses[2] - truth[2]))))
+        return np.mean((d < 0.3) & (dth < 0.15))
+
+    coarse = [near_truth(0, seed) for seed in range(5)]
+    refined = [near_truth(2, seed) for seed in range(5)]
+    assert max(coarse) < 0.05 and min(refined) > 0.1 and np.mean(refined) > 0.3, (coarse, refined)

@@ -198,18 +198,17 @@ def test_set_pose_takes_a_spread():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["aces", "csail"])
 def test_global_localization_on_real_logs_over_ten_seeds(shared_logs, name):
-    """From a uniform start, over 10 seeds: >= 95 % of scans within 20 cm / 10 deg after the
-    first fix, a median <= 6 cm, no jump over 1 m after it; the first fix within 15 s on at
-    least 9 seeds and within 150 s on all (the ACES building is nearly the same turned by a
-    half turn: one seed settles on the turned pose until the scans tell them apart, 138 s in)."""
+    """From a uniform start, over 10 seeds: the first fix within 15 s, >= 95 % of scans within
+    20 cm / 10 deg after it, a median <= 6 cm, no jump over 1 m after it (issue 20). (The ACES
+    building is nearly the same turned by a half turn: without the global start's refinement one
+    seed settled on the turned pose until the scans told them apart, 138 s in.)"""
     from tools.experiments.laser_logs import localize
 
     header, records, yaml = shared_logs[name]
     runs = [localize(header, records, yaml, seed=seed) for seed in range(10)]
     for seed, run in enumerate(runs):
         assert run.jumps == 0 and run.within >= 0.95 and run.median_cm <= 6.0, (seed, run)
-        assert run.first_fix_s <= 150.0, (seed, run)
-    assert sum(r.first_fix_s <= 15.0 for r in runs) >= 9, runs
+        assert run.first_fix_s <= 15.0, (seed, run)
 
 
 def test_an_imported_log_without_a_map_asks_for_one(tmp_path, capsys):

@@ -69,6 +69,14 @@ class ScanFilterConfig:
     # global localization, coarse to fine: the first scan after a uniform start scores this many
     # uniform poses and draws the particles from them (0 or <= particles: off)
     global_candidates: int = GLOBAL_CANDIDATES
+    # ... then looks closer at the best: `global_refine_rounds` times, the `global_refine_top` best poses so
+    # far each jittered `global_refine_copies` times (0.5 m and 0.2 rad, halved each round) and scored
+    # too. A uniform grid of 200000 poses over a 59 x 59 m building is 0.3 m and 0.1 rad apart: the
+    # candidate nearest the truth can score below one near a look-alike, and the draw, as sharp as the
+    # likelihood, then takes the look-alike (ACES seed 5: 138 s to the first fix; refined, 0 s)
+    global_refine_top: int = 500
+    global_refine_copies: int = 20
+    global_refine_rounds: int = 2
     # recovery: augmented MCL's random poses go to a challenger filter that must win over several
     # scans (onboard.laser.challengers); off: straight into the tracked set, as in AMCL
     challengers: ChallengerConfig = field(default_factory=ChallengerConfig)
@@ -79,6 +87,8 @@ class ScanFilterConfig:
             raise ValueError("particles must be >= 1")
         if self.global_candidates < 0:
             raise ValueError("global_candidates must be >= 0")
+        if min(self.global_refine_top, self.global_refine_copies, self.global_refine_rounds) < 0:
+            raise ValueError("global_refine_top, global_refine_copies and global_refine_rounds must be >= 0")
         check_nonneg(self, "clearance")
         self.reseed.validate()
         self.challengers.validate()

@@ -36,6 +36,7 @@ from onboard.laser.scan_model import marker_fit, select_beams, tempered_log_like
 
 MAX_DT = 1.0  # s: a larger gap between odometry records (clock jump) counts as this
 GLOBAL_BLOCK_CELLS = 2_000_000  # pose x beam endpoints scored at a time by the global start
+REFINE_SIGMA_XY, REFINE_SIGMA_THETA = 0.5, 0.2  # m, rad: the first refinement's jitter (halved each round)
 
 
 def scan_arrays(rec):
@@ -97,15 +98,28 @@ class ScanLocalizer:
 
     def _candidates(self, beams, n):
         """n poses drawn (systematic resampling) by their tempered likelihood on this scan from
-        `global_candidates` poses uniform over the free space, scored in blocks (the beam
-        endpoints of all at once would not fit in memory)."""
+        `global_candidates` poses uniform over the free space and, coarse to fine, jittered
+        copies of the best of them (`global_refine_*`), scored in blocks (the beam endpoints
+        of all at once would not fit in memory)."""
         c = self.cfg
-        k = max(c.global_candidates, n)
-        block = max(1, GLOBAL_BLOCK_CELLS // max(len(beams), 1))
-        poses = self._free_poses(k)
-        logw = np.concatenate([tempered_log_likelihood(poses[:, i:i + block], beams, self.grid, c.model)[0]
-                               for i in range(0, k, block)])
+        poses = self._free_poses(max(c.global_candidates, n))
+        logw = self._score(poses, beams)
+        sigma_xy, sigma_theta = REFINE_SIGMA_XY, REFINE_SIGMA_THETA
+        top = min(c.global_refine_top, poses.shape[1])
+        for _ in range(c.global_refine_rounds if top and c.global_refine_copies else 0):
+            best = np.argpartition(-logw, top - 1)[:top]
+            closer = np.repeat(poses[:, best], c.global_refine_copies, axis=1)
+            closer[:2] += self.rng.normal(0.0, sigma_xy, (2, closer.shape[1]))
+            closer[2] = wrap_angle(closer[2] + self.rng.normal(0.0, sigma_theta, closer.shape[1]))
+            poses, logw = np.concatenate([poses, closer], axis=1), np.concatenate([logw, self._score(closer, beams)])
+            sigma_xy, sigma_theta = sigma_xy / 2, sigma_theta / 2
         return poses[:, low_variance_resample(np.exp(logw - logw.max()), self.rng, n)]
+
+    def _score(self, poses, beams):
+        """The tempered scan log-likelihood of each pose (3, k), in blocks of GLOBAL_BLOCK_CELLS endpoints."""
+        block = max(1, GLOBAL_BLOCK_CELLS // max(len(beams), 1))
+        return np.concatenate([tempered_log_likelihood(poses[:, i:i + block], beams, self.grid, self.cfg.model)[0]
+                               for i in range(0, poses.shape[1], block)])
 
     def spread(self, sigma_xy, sigma_theta):
         """Widen the particle set (m, rad)."""
