@@ -561,17 +561,21 @@ def test_a_flood_of_valid_serial_frames_neither_stalls_the_poll_nor_floods_the_f
         {"landmark": "goal-blue", "bearing": 0.1, "distance": 2.0}]}) +
         sp.encode_frame(sp.ODOMETRY, k & 0xFF, {"t": 1.0 + k * 1e-3, "dx": 0.001, "dy": 0.0, "dtheta": 0.0})
         for k in range(2000))
-    written, worst, got, most = 0, 0.0, [], 0
+    written, worst, got, most, composed = 0, 0.0, [], 0, []
     for _ in range(100):  # the controller keeps the port full for 100 polls
         try:
             written += os.write(master, frames[written % len(frames):][:16384])
         except BlockingIOError:
             pass
-        t0 = time.perf_counter()
+        t0, superseded = time.perf_counter(), backend.superseded
         polled = backend.poll()
         worst = max(worst, time.perf_counter() - t0)
         got += polled
         most = max([most] + [sum(r["type"] == kind for r in polled) for kind in ("odometry", "landmarks")])
+        # FLOOD + 1 set aside: more than FLOOD + 1 of one kind came, and frames alternate between the two
+        # kinds, so odometry flooded too and went on composed, as one record
+        if backend.superseded - superseded >= FLOOD + 1:
+            composed += [r for r in polled if r["type"] == "odometry"]
     backend.close()
     os.close(master)
     os.close(slave)
@@ -580,8 +584,7 @@ def test_a_flood_of_valid_serial_frames_neither_stalls_the_poll_nor_floods_the_f
     # odometry); on a loaded machine a poll can read only a few frames, which pass as they are
     assert most <= FLOOD and len(got) / 100 <= 2 * FLOOD
     assert backend.superseded > 100
-    odo = [r for r in got if r["type"] == "odometry"]
-    assert all(r["dx"] > 0.001 for r in odo[1:])  # composed: several 1 mm steps in each
+    assert len(composed) > 20 and all(r["dx"] > 0.001 for r in composed)  # several 1 mm steps in each
 
 
 def test_merged_odometry_ends_where_the_steps_do():
