@@ -1,5 +1,7 @@
 """Angle helpers (radians). All functions accept scalars or numpy arrays."""
 
+import math
+
 import numpy as np
 
 TWO_PI = 2.0 * np.pi
@@ -8,6 +10,11 @@ TWO_PI = 2.0 * np.pi
 def wrap_angle(a):
     """Wrap angle(s) to [-pi, pi)."""
     return (np.asarray(a) + np.pi) % TWO_PI - np.pi
+
+
+def wrap_one(a: float) -> float:
+    """`wrap_angle` for one float, in plain Python math (no numpy call): [-pi, pi)."""
+    return (a + math.pi) % TWO_PI - math.pi
 
 
 def wrap_angle_fast(a):

@@ -238,3 +238,20 @@ def test_the_shipped_layout_is_the_sdks_and_names_exported_topics(exported):
     named = set(re.findall(r'"(/[a-z/]+)', text)) | {p.split(".")[0] for p in re.findall(r'"value": "(/[a-z/._]+)', text)}
     written = {m[0] for name in ("vision", "runtime", "laser") for m in read_mcap(exported[name, "json"])}
     assert named and named <= written, named - written
+
+
+def test_safety_state_changes_and_disturbances_reach_the_log_panel(tmp_path):
+    """/foxglove/log: one line per change of `stats`' safety_state (not per stats record),
+    and one per disturbance; a state that is not one is no line."""
+    from onboard.logs.log_format import LogWriter
+
+    log = tmp_path / "safety.log"
+    with LogWriter(log) as w:
+        w.write({"type": "header", "t": 0.0, "version": 1, "field": "paper"})
+        for k, state in enumerate([0, 1, 1, "lifted", 2, 0]):
+            w.write({"type": "stats", "t": float(k), "stats": {"safety_state": state}})
+        w.write({"type": "disturbance", "t": 6.0, "kind": "kidnap"})
+    export(log, tmp_path / "s.mcap", estimate=False)
+    lines = [(m[3], m[4]["level"], m[4]["message"]) for m in read_mcap(tmp_path / "s.mcap") if m[0] == "/foxglove/log"]
+    assert lines == [(1_000_000_000, 3, "safety: fallen"), (4_000_000_000, 3, "safety: lifted"),
+                     (5_000_000_000, 2, "safety: ok"), (6_000_000_000, 3, "disturbance: kidnap")]

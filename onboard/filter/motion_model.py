@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from onboard.angles import TWO_PI, wrap_angle, wrap_angle_in_place
+from onboard.angles import wrap_angle, wrap_angle_in_place, wrap_one
 
 
 def motion_sigmas(dx, dy, dtheta, dt, noise):
@@ -35,7 +35,7 @@ def compose_one(x, y, theta, dx, dy, dtheta):
     """`compose` for one pose (floats), in plain Python math: theta wrapped to [-pi, pi)."""
     mid = theta + 0.5 * dtheta
     c, s = math.cos(mid), math.sin(mid)
-    return x + (c * dx - s * dy), y + (s * dx + c * dy), (theta + dtheta + math.pi) % TWO_PI - math.pi
+    return x + (c * dx - s * dy), y + (s * dx + c * dy), wrap_one(theta + dtheta)
 
 
 def sample_motion(pose, dx, dy, dtheta, dt, noise, rng):

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from onboard.angles import TWO_PI
+from onboard.angles import wrap_one
 
 
 def shift_vectors(px, py, dx, dy, dtheta):
@@ -94,7 +94,7 @@ class LandmarkHistory:
         c, s = math.cos(self.theta), math.sin(self.theta)
         self.x += c * dx - s * dy  # eqs. 7-8's convention: translate in the old frame, then turn
         self.y += s * dx + c * dy
-        self.theta = (self.theta + dtheta + math.pi) % TWO_PI - math.pi
+        self.theta = wrap_one(self.theta + dtheta)
         self.walked += math.hypot(dx, dy)
         self.turned += abs(dtheta)
 

@@ -36,6 +36,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from onboard.runtime.odometry_calibration import IDENTITY_ODOMETRY
+from onboard.runtime.safety import STATES as SAFETY_STATES
 from onboard.errors import ConfigError, LogError
 from onboard.logs import records as R
 from onboard.logs.log_format import ANGLE_LIMIT, LENGTH_LIMIT, validate_record
@@ -233,7 +234,7 @@ class Driver:
         if self.camera is not None:  # vision's rejections, by reason
             out.update(self.camera.counters())
         if self.safety is not None:
-            out.update(safety_state=("ok", "fallen", "lifted").index(self.safety.state),
+            out.update(safety_state=SAFETY_STATES.index(self.safety.state),
                        paused_records=self.paused_records, **self.safety.counts)
         return out
 

@@ -341,9 +341,8 @@ def heap_trimmer():
     """glibc's malloc_trim(0) as a function of no arguments, or None where the C library
     has none. It gives the system back the heap pages that freed memory left whole: what
     a fault took and let go (a connection flood's per-connection buffers, a subscription
-    flood's queue) otherwise stays resident. Under a minute of the soak's faults the
-    loop's high-water mark was 48.5-48.9 MB without it, 47.8 MB trimmed three times a
-    second, at 0.26 ms a trim (docs/performance.md)."""
+    flood's queue) otherwise stays resident (docs/performance.md: the figures with and
+    without it under the soak's faults, and what a trim costs)."""
     try:
         import ctypes
 

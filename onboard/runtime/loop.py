@@ -48,7 +48,7 @@ GC_SLACK = 0.004  # s: collect the young generation after a cycle only with this
 GC_FULL_EVERY = 900  # cycles between full collections (each also needs GC_FULL_SLACK)
 GC_FULL_SLACK = 0.015  # s
 TRIM_EVERY = 10  # cycles between heap trims (3 a second at 30 Hz; launcher.heap_trimmer), each in a slack of TRIM_SLACK
-TRIM_SLACK = 0.004  # s (a trim takes 0.3 ms, at most about 1 ms, on the soak's process)
+TRIM_SLACK = 0.004  # s (a trim took 0.26 ms median, 1.1 ms at most, in the soak's process: docs/performance.md)
 SCAN_BEAMS_SENT = 90  # a laser scan's beams in `scan` telemetry (evenly strided: a view, not the data)
 THUMBNAIL_STEP = 4  # the `thumbnail` telemetry keeps every 4th pixel each way (52 x 40)
 

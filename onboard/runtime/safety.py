@@ -52,6 +52,9 @@ class SafetyConfig:
                 raise ValueError(f"{name} must be in [0, 1]")
 
 
+STATES = ("ok", "fallen", "lifted")  # stats' `safety_state` is the index in this
+
+
 class SafetyMonitor:
     def __init__(self, cfg=SafetyConfig()):
         self.cfg = cfg

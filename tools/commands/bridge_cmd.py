@@ -68,6 +68,7 @@ class FoxgloveBridge:
     def handle(self, frames):
         """One telemetry message (its ZMQ frames) to Foxglove; False when it was bad."""
         from onboard.runtime.telemetry import decode
+        from tools.foxglove.messages import nanoseconds
 
         try:
             topic, payload, t = decode(frames)
@@ -78,7 +79,7 @@ class FoxgloveBridge:
             self.bad += 1
             return False
         self.received += 1
-        ns = max(int(round(t * 1e9)), 0)
+        ns = nanoseconds(t)
         for fox_topic, _, data in out:
             self.channels[fox_topic].log(data, log_time=ns)
             self.counts[fox_topic] = self.counts.get(fox_topic, 0) + 1

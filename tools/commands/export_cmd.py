@@ -35,7 +35,6 @@ from tools.foxglove import messages as fx
 from tools.foxglove.schemas import SCHEMAS
 
 ENCODINGS = ("json", "msgpack")
-SAFETY_STATES = {0: "ok", 1: "fallen", 2: "lifted"}  # stats' safety_state (onboard/runtime/safety.py)
 
 
 def add_arguments(p):
@@ -112,7 +111,7 @@ def own_topic(rec):
 def record_messages(reader, settings, world):
     """(t, kind, topic, schema or None, message) for each record: the record itself, and
     the Foxglove messages it makes. The world first, at the first record's time."""
-    first, safety = True, None
+    first, safety = True, 0  # the loop starts ok
     for rec in reader:
         t = rec["t"]
         if first:
@@ -134,15 +133,18 @@ def record_messages(reader, settings, world):
                 [fx.camera_transform(t, settings.robot.camera, rec.get("pan", 0.0), rec.get("tilt", 0.0))])
         elif kind == SCAN:
             yield t, FOXGLOVE, "/foxglove/scan", "foxglove.LaserScan", fx.laser_scan(t, rec)
-        log = log_of(rec, safety)
+        line = log_of(rec)
+        log = fx.log_entry(t, *line) if line else None
         if kind == STATS and isinstance(rec.get("stats"), dict):
-            safety = rec["stats"].get("safety_state", safety)
+            log = fx.safety_log(t, safety, rec["stats"].get("safety_state"))
+            safety = rec["stats"]["safety_state"] if log is not None else safety
         if log is not None:
-            yield t, FOXGLOVE, "/foxglove/log", "foxglove.Log", fx.log_entry(t, *log)
+            yield t, FOXGLOVE, "/foxglove/log", "foxglove.Log", log
 
 
-def log_of(rec, safety_before):
-    """(level, message, name) of a record worth a line in Foxglove's log panel, or None."""
+def log_of(rec):
+    """(level, message, name) of a record worth a line in Foxglove's log panel, or None
+    (a safety-state change in `stats`: fx.safety_log)."""
     kind = rec["type"]
     if kind == ERROR:
         return "error", f"{rec.get('stage')}: {rec.get('error')}", "runtime"
@@ -154,10 +156,6 @@ def log_of(rec, safety_before):
         return "warning", f"invalid record: {rec.get('reason')}", "recorder"
     if kind == CONTROL:
         return "info", f"control: {rec.get('cmd')}", "control"
-    if kind == STATS and isinstance(rec.get("stats"), dict):
-        now = rec["stats"].get("safety_state")
-        if now in SAFETY_STATES and now != (safety_before if safety_before is not None else 0):
-            return ("warning" if now else "info"), f"safety: {SAFETY_STATES[now]}", "safety"
     return None
 
 
@@ -212,7 +210,7 @@ class McapOut:
         channel = self._channel(topic, schema_name, "msgpack" if own_msgpack else "json")
         data = self._pack(message) if own_msgpack else \
             json.dumps(for_json(message) if kind == OWN else message, separators=(",", ":"), allow_nan=False).encode()
-        ns = max(int(round(float(t) * 1e9)), 0)
+        ns = fx.nanoseconds(t)
         if ns < self._last:
             self.held += 1
             ns = self._last

@@ -28,7 +28,6 @@ TOPICS = {  # every topic the conversion gives, with its schema (None: ours, OWN
     "/foxglove/scan": "foxglove.LaserScan", "/tf": "foxglove.FrameTransforms", "/foxglove/log": "foxglove.Log",
     "/foxglove/thumbnail": "foxglove.RawImage",
 }
-SAFETY_STATES = {0: "ok", 1: "fallen", 2: "lifted"}  # stats' safety_state (onboard/runtime/safety.py)
 
 
 def number(v):
@@ -96,11 +95,10 @@ class LiveScene:
     def _stats(self, p, t):
         stats = {k: number(v) for k, v in p.items() if k not in ("schema", "t")}
         yield "/stats", None, {"stats": stats}
-        state = p.get("safety_state")
-        if state in SAFETY_STATES and state != self.safety:
-            self.safety = state
-            yield "/foxglove/log", "foxglove.Log", fx.log_entry(t, "warning" if state else "info",
-                                                               f"safety: {SAFETY_STATES[state]}", "safety")
+        log = fx.safety_log(t, self.safety, p.get("safety_state"))
+        if log is not None:
+            self.safety = p["safety_state"]
+            yield "/foxglove/log", "foxglove.Log", log
 
     def _error(self, p, t):
         yield "/foxglove/log", "foxglove.Log", fx.log_entry(t, "error", f"{p.get('stage')}: {p.get('error')}", "runtime")

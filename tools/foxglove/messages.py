@@ -27,9 +27,14 @@ COLOURS = {  # as the browser viewer draws them (r, g, b, a: 0..1)
 OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
+def nanoseconds(t):
+    """A time in s as integer ns, as MCAP and Foxglove's protocol stamp messages (before 0: 0)."""
+    return max(int(round(float(t) * 1e9)), 0)
+
+
 def stamp(t):
     """A time in s as Foxglove's {sec, nsec} (times before 0 as 0)."""
-    ns = max(int(round(float(t) * 1e9)), 0)
+    ns = nanoseconds(t)
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
@@ -137,6 +142,16 @@ def log_entry(t, level, message, name):
     """foxglove.Log: `level` one of LOG_LEVELS' names."""
     return {"timestamp": stamp(t), "level": LOG_LEVELS[level], "message": str(message), "name": str(name),
             "file": "", "line": 0}
+
+
+def safety_log(t, before, now):
+    """foxglove.Log of a change of the loop's `safety_state` (stats; the index in
+    onboard.runtime.safety.STATES) from `before` to `now`, or None when it did not change."""
+    from onboard.runtime.safety import STATES
+
+    if not (isinstance(now, int) and not isinstance(now, bool) and 0 <= now < len(STATES)) or now == before:
+        return None
+    return log_entry(t, "warning" if now else "info", f"safety: {STATES[now]}", "safety")
 
 
 # -- the scene: the world once, the observations per frame ----------------------------------
