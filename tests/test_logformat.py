@@ -135,3 +135,21 @@ def test_hostile_length_field_is_refused(tmp_path):
     path.write_bytes(msgpack.packb(HEADER) + b"\xc6\x80\x00\x00\x00" + b"x" * 10)
     with pytest.raises(LogError):
         list(read_log(path))
+
+
+def test_reading_holds_about_one_record_not_megabytes(tmp_path):
+    # The replay backend reads a robot's log in the loop's process: msgpack's default
+    # read-ahead (1 MB reads, its buffer grown to 4 MB) was 2-3 MB of the loop's memory.
+    import tracemalloc
+
+    blob = bytes(range(256)) * 400  # 100 kB: a camera frame's size
+    path = write(tmp_path / "frames.log", [HEADER] + [{"type": "future-sensor", "t": 0.03 * i, "data": blob}
+                                                     for i in range(1, 80)])
+    tracemalloc.start()
+    try:
+        n = sum(1 for _ in read_log(path))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert n == 80
+    assert peak < 8 * len(blob), f"{peak} bytes traced reading 100 kB records"

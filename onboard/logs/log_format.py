@@ -19,6 +19,7 @@ from onboard.safe_files import open_regular
 
 LOG_VERSION = 1
 MAX_RECORD_BYTES = 16 * 1024 * 1024  # no single record may claim more (hostile length fields)
+READ_SIZE = 64 * 1024  # bytes per read while unpacking: msgpack's default reads 1 MB and buffers up to 4 MB (the loop's memory)
 # Ranges every numeric field is checked against (docs/log-format.md): beyond them a
 # number is not a reading but damage, and one would overflow or poison what uses it.
 TIME_LIMIT = 1e10  # s: |t| (a monotonic clock, or Unix time, both far below)
@@ -245,7 +246,8 @@ def _entries(path):
         raise LogError(f"{path}: cannot open: {getattr(e, 'strerror', None) or e}") from None
     with f:
         size = os.fstat(f.fileno()).st_size
-        unpacker = msgpack.Unpacker(f, raw=False, max_buffer_size=MAX_RECORD_BYTES, strict_map_key=False)
+        unpacker = msgpack.Unpacker(f, raw=False, max_buffer_size=MAX_RECORD_BYTES, read_size=READ_SIZE,
+                                   strict_map_key=False)
         index, end = 0, 0
         while True:
             try:
