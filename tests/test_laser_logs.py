@@ -130,6 +130,9 @@ def test_tracking_a_real_log_from_its_first_corrected_pose(shared_logs, name):
     run = localize(header, records, yaml, seed=0, start="truth")
     assert run.first_fix_s == 0 and run.max_cm < 100 and run.jumps == 0
     assert run.within >= 0.95 and run.median_cm <= 8.0
+    # confidence that matches the evidence: about 95 % of the errors inside the cloud's 95 %
+    # ellipsoid (92.6-96.4 % measured; at 30 effective beams, over-confident, 79-82 %)
+    assert 0.88 <= run.covered <= 0.99, run
 
 
 def _corridor_log(path, seed=4):
@@ -199,7 +202,8 @@ def test_set_pose_takes_a_spread():
 @pytest.mark.parametrize("name", ["aces", "csail"])
 def test_global_localization_on_real_logs_over_ten_seeds(shared_logs, name):
     """From a uniform start, over 10 seeds: the first fix within 15 s, >= 95 % of scans within
-    20 cm / 10 deg after it, a median <= 6 cm, no jump over 1 m after it (issue 20). (The ACES
+    20 cm / 10 deg after it, a median <= 6 cm, no jump over 1 m after it, and a cloud as wide as
+    its errors: about 95 % of them inside its 95 % ellipsoid (issue 20). (The ACES
     building is nearly the same turned by a half turn: without the global start's refinement one
     seed settled on the turned pose until the scans told them apart, 138 s in.)"""
     from tools.experiments.laser_logs import localize
@@ -209,6 +213,7 @@ def test_global_localization_on_real_logs_over_ten_seeds(shared_logs, name):
     for seed, run in enumerate(runs):
         assert run.jumps == 0 and run.within >= 0.95 and run.median_cm <= 6.0, (seed, run)
         assert run.first_fix_s <= 15.0, (seed, run)
+        assert 0.88 <= run.covered <= 0.99, (seed, run)  # 92.6-96.8 % measured (docs/results/laser-logs.md)
 
 
 def test_an_imported_log_without_a_map_asks_for_one(tmp_path, capsys):

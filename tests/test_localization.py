@@ -123,3 +123,17 @@ def test_augmented_mcl_recovers_the_legged_filter_without_reseeding(field, calib
     without = np.mean(errors(field, off, calibration, "figure-8", 120.0, 21, **kw)[0])
     with_augmented = np.mean(errors(field, on, calibration, "figure-8", 120.0, 21, **kw)[0])
     assert with_augmented < 0.6 * without
+
+
+def test_coverage_is_95_percent_for_a_matching_covariance_and_falls_when_over_confident():
+    from tools.metrics import covered
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(3, 3))
+    cov = a @ a.T * 1e-3 + np.diag([1e-3, 1e-3, 1e-4])  # correlated, m^2 and rad^2
+    e = rng.multivariate_normal(np.zeros(3), cov, size=20000)
+    covs = np.broadcast_to(cov, (len(e), 3, 3))
+    assert covered(e, covs) == pytest.approx(0.95, abs=0.006)
+    assert covered(e, covs / 4) < 0.6  # a cloud half as wide as the errors
+    assert covered(e, covs * 4) > 0.999
+    assert np.isnan(covered(np.zeros((0, 3)), np.zeros((0, 3, 3))))

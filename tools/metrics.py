@@ -17,6 +17,22 @@ def pose_errors(steps):
     return pos, ang
 
 
+CHI2_3DOF_95 = 7.815  # the 95 % quantile of chi-square with 3 degrees of freedom (x, y, theta)
+COV_FLOOR = np.diag([1e-6, 1e-6, 1e-8])  # m^2, m^2, rad^2: 1 mm, 0.006 deg; a cloud resampled to one pose has none
+
+
+def covered(errors, covs, quantile=CHI2_3DOF_95):
+    """Share of errors (K, 3: x, y m, theta rad wrapped) inside their estimate's 95 %
+    ellipsoid, covs (K, 3, 3): the normalized estimation error squared e^T P^-1 e
+    (Bar-Shalom's NEES) at most the chi-square quantile. A filter whose confidence matches
+    the evidence covers 95 %; fewer means over-confident, all of them too cautious."""
+    e = np.asarray(errors, float)
+    if len(e) == 0:
+        return float("nan")
+    nees = np.einsum("ki,ki->k", e, np.linalg.solve(np.asarray(covs, float) + COV_FLOOR, e[:, :, None])[:, :, 0])
+    return float(np.mean(nees <= quantile))
+
+
 def summarize(values):
     """mean, median, 95th percentile (nan for no values)."""
     v = np.asarray(values, dtype=float)

@@ -34,7 +34,7 @@ import numpy as np
 
 
 COMBINATIONS = ("product", "mixture")
-EFFECTIVE_BEAMS = 30.0  # chosen by measurement on the shared real logs (docs/results/laser-logs.md)
+EFFECTIVE_BEAMS = 10.0  # chosen by measurement on the shared real logs: 95 % of errors inside the cloud's 95 % ellipsoid (docs/results/laser-logs.md)
 
 
 @dataclass(frozen=True)

@@ -441,7 +441,7 @@ def bench_laser_logs(args):
     print("real laser logs: a map from the even scans (map from-log), the odd scans localized in it; "
           "errors against the logs' corrected poses")
     print(f"{'log':>24} {'seed':>4} | {'first fix s':>11} {'within':>7} {'median cm':>9} {'max cm':>7} {'jumps':>5} "
-          f"{'ms/scan':>7}")
+          f"{'ms/scan':>7} {'in 95%':>6}")
     with tempfile.TemporaryDirectory() as tmp:
         for path in logs:
             log, yaml = prepare(path, tmp)
@@ -452,13 +452,16 @@ def bench_laser_logs(args):
                 r = localize(header, records, yaml, seed=seed, robot=robot)
                 runs.append(r)
                 print(f"{os.path.basename(path)[:24]:>24} {seed:>4} | {r.first_fix_s:>11.1f} {100 * r.within:>6.1f}% "
-                      f"{r.median_cm:>9.1f} {r.max_cm:>7.0f} {r.jumps:>5} {r.ms_per_scan:>7.1f}", flush=True)
+                      f"{r.median_cm:>9.1f} {r.max_cm:>7.0f} {r.jumps:>5} {r.ms_per_scan:>7.1f} {100 * r.covered:>5.1f}%",
+                      flush=True)
             t = localize(header, records, yaml, seed=0, start="truth", robot=robot)
             print(f"{'':>24} {'all':>4} | {max(r.first_fix_s for r in runs):>11.1f} "
                   f"{100 * min(r.within for r in runs):>6.1f}% {max(r.median_cm for r in runs):>9.1f} "
                   f"{max(r.max_cm for r in runs):>7.0f} {sum(r.jumps for r in runs):>5} "
-                  f"{np.mean([r.ms_per_scan for r in runs]):>7.1f}  (worst over {args.seeds} seeds; "
+                  f"{np.mean([r.ms_per_scan for r in runs]):>7.1f} {100 * min(r.covered for r in runs):>5.1f}%  "
+                  f"(worst over {args.seeds} seeds; "
                   f"{runs[0].scans} scans)")
             print(f"{'':>24} {'true':>4} | from the first corrected pose: within {100 * t.within:.1f}%, median "
-                  f"{t.median_cm:.1f} cm, max {t.max_cm:.0f} cm, jumps {t.jumps}")
+                  f"{t.median_cm:.1f} cm, max {t.max_cm:.0f} cm, jumps {t.jumps}, in its 95 % ellipsoid "
+                  f"{100 * t.covered:.1f}%")
     return 0

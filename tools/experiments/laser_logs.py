@@ -5,7 +5,9 @@ Per run: time to the first fix (the first scan whose estimate is within 20 cm
 and 10 deg of the log's corrected pose), the share of scans within 20 cm / 10
 deg after it, the median and maximum error after it, the number of jumps (the
 estimate moving over 1 m more than the truth did between two scans) and the
-time per scan. The corrected poses are a SLAM result: errors against them
+time per scan, and how often the error lies inside the estimate's own 95 %
+covariance ellipsoid (`tools.metrics.covered`: confidence that matches the
+evidence covers 95 %). The corrected poses are a SLAM result: errors against them
 measure agreement with it.
 """
 
@@ -16,8 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.angles import wrap_angle
 from onboard.errors import LeggedMclError
 from onboard.logs.log_format import LogReader
+from tools.metrics import covered
 
 FIX_XY, FIX_THETA = 0.20, math.radians(10.0)  # m, rad: "within 20 cm / 10 deg"
 JUMP = 1.0  # m
@@ -32,6 +36,7 @@ class LogRun:
     jumps: int
     ms_per_scan: float
     scans: int
+    covered: float  # share of scans after the first fix whose error is inside the estimate's 95 % ellipsoid
 
 
 def prepare(log_gz, workdir):
@@ -85,12 +90,12 @@ def localize(header, records, map_yaml, seed=0, particles=None, start=None, robo
             continue
         e = step.estimate
         t_first = step.t if t_first is None else t_first
-        rows.append((step.t, e.x, e.y, e.theta, *step.truth))
+        rows.append((step.t, e.x, e.y, e.theta, *step.truth, *np.ravel(e.cov)))
     elapsed = time.perf_counter() - t0
     a = np.array(rows)
     err = np.hypot(a[:, 1] - a[:, 4], a[:, 2] - a[:, 5])
-    dth = np.abs((a[:, 3] - a[:, 6] + np.pi) % (2 * np.pi) - np.pi)
-    ok = (err <= FIX_XY) & (dth <= FIX_THETA)
+    dth = wrap_angle(a[:, 3] - a[:, 6])
+    ok = (err <= FIX_XY) & (np.abs(dth) <= FIX_THETA)
     first = int(np.argmax(ok)) if ok.any() else None
     moved_est = np.hypot(np.diff(a[:, 1]), np.diff(a[:, 2]))
     moved_truth = np.hypot(np.diff(a[:, 4]), np.diff(a[:, 5]))
@@ -100,4 +105,6 @@ def localize(header, records, map_yaml, seed=0, particles=None, start=None, robo
                   within=float(ok[after].mean()) if first is not None else 0.0,
                   median_cm=100 * float(np.median(err[after])) if first is not None else math.inf,
                   max_cm=100 * float(err[after].max()) if first is not None else math.inf,
-                  jumps=jumps, ms_per_scan=1000 * elapsed / len(a), scans=len(a))
+                  jumps=jumps, ms_per_scan=1000 * elapsed / len(a), scans=len(a),
+                  covered=covered(np.column_stack([a[:, 1] - a[:, 4], a[:, 2] - a[:, 5], dth])[after],
+                                  a[after, 7:].reshape(-1, 3, 3)))
