@@ -54,9 +54,22 @@ def _nearest(cells, target):
     return tuple(int(v) for v in cells[int(np.argmin(d))])
 
 
+def patrol_bounds(grid, clearance):
+    """(xmin, xmax, ymin, ymax), m: where the patrol goes, the standable space's extent within
+    the obstacles' extent. A map whose free space runs on past its outermost walls (Levine's
+    PNG marks the whole outside free, 50 m of it) would otherwise send the robot where no
+    beam of its scanner comes back, through space the map says nothing about."""
+    xmin, xmax, ymin, ymax = grid.free_bounds(clearance)
+    walls = grid.obstacle_bounds()
+    if walls is None:
+        return xmin, xmax, ymin, ymax
+    inner = (max(xmin, walls[0]), min(xmax, walls[1]), max(ymin, walls[2]), min(ymax, walls[3]))
+    return inner if inner[0] < inner[1] and inner[2] < inner[3] else (xmin, xmax, ymin, ymax)
+
+
 def patrol_route(grid, clearance=0.2, cell=0.25, spacing=1.0):
     """A closed route of waypoints (x, y) m: from the free space's one end to the other along
-    its long axis and back, on the free space (see the module doc)."""
+    its long axis (`patrol_bounds`) and back, on the free space (see the module doc)."""
     free, k = coarse_free(grid, clearance, cell)
     cells = np.argwhere(free)
     if len(cells) == 0:
@@ -70,7 +83,7 @@ def patrol_route(grid, clearance=0.2, cell=0.25, spacing=1.0):
     def to_xy(rc):
         return (x0 + (rc[1] + 0.5) * size, y0 + (rc[0] + 0.5) * size)
 
-    a_xy, b_xy = patrol_waypoints(grid.free_bounds(clearance))
+    a_xy, b_xy = patrol_waypoints(patrol_bounds(grid, clearance))
     a = _nearest(cells, to_cell(*a_xy))
     parent = _bfs(free, a)
     reach = np.array(list(parent))

@@ -111,7 +111,16 @@ class OccupancyMap:
         free = self.free_cells(clearance)
         if len(free) == 0:
             raise ConfigError(f"the map has no cell more than {clearance} m from an obstacle")
-        (r0, c0), (r1, c1) = free.min(axis=0), free.max(axis=0) + 1
+        return self._extent(free)
+
+    def obstacle_bounds(self):
+        """(xmin, xmax, ymin, ymax), m: the extent of the obstacle cells; None without any."""
+        cells = np.argwhere(self.obstacle)
+        return self._extent(cells) if len(cells) else None
+
+    def _extent(self, cells):
+        """(xmin, xmax, ymin, ymax), m, of the (row, col) cells (K, 2), K > 0."""
+        (r0, c0), (r1, c1) = cells.min(axis=0), cells.max(axis=0) + 1
         x0, y0, res = self.origin[0], self.origin[1], self.resolution
         return (x0 + c0 * res, x0 + c1 * res, y0 + r0 * res, y0 + r1 * res)
 
