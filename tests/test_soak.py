@@ -69,12 +69,19 @@ def test_all_faults_at_once_and_the_estimate_recovers():
 def test_serial_link_faults_are_counted_and_survived():
     """Through the fake controller on a pty, in real time (20 s): bit flips and
     dropped bytes fail the CRC or the framing, a pulled cable is an outage."""
-    r = _soak("bit-flip:40,byte-drop:40,link-loss:6,serial-flood:10", minutes=20 / 60, serial=True)
+    soak = Soak(20 / 60, parse_spec("bit-flip:40,byte-drop:40,link-loss:6,serial-flood:10", serial=True),
+                fast=False, seed=1, serial=True)
+    r = soak.run()
     assert r["crashes"] == 0 and r["records_lost"] == 0
     assert r["faults"].get("bit-flip", 0) > 0 and r["faults"].get("byte-drop", 0) > 0
     assert r["serial_bad_crc"] + r["serial_bad_cobs"] > 0
-    if r["faults"].get("serial-flood"):
-        assert r["serial_superseded"] > 0
+    # A flood shows only where its frames were sent: not while the cable is pulled (a link-loss
+    # lasts 1-3 s) nor in the run's last second. (The schedule is in loop time on a real-time
+    # link: which faults fall where differs from run to run, and one such flood failed this.)
+    cuts = [t for t, k in soak.log.events if k == "link-loss"]
+    seen = [t for t, k in soak.log.events if k == "serial-flood" and t < 19.0 and not any(0 <= t - c <= 3.0 for c in cuts)]
+    if seen:
+        assert r["serial_superseded"] > 0, (seen, cuts)
     if r["faults"].get("link-loss"):
         assert r["serial_outages"] >= 1 and r["serial_reconnects"] >= 1
 
