@@ -11,7 +11,7 @@ import pytest
 
 from hal.sim.corridor_sim import CorridorSim, CorridorSimConfig, drive_command
 from hal.sim.scanner_sim import ScannerConfig
-from onboard.behaviour.grid_planner import patrol_route
+from onboard.behaviour.grid_planner import patrol_bounds, patrol_route
 from onboard.laser.config import ScanFilterConfig
 from onboard.laser.occupancy_map import load_map
 from onboard.laser.scan_localizer import ScanLocalizer
@@ -81,6 +81,10 @@ def test_the_patrol_route_never_crosses_an_obstacle(tmp_path, name):
     # where a scanner sees the map: not out in the 50 m of free space Levine's image runs on
     # past its walls (it sent the simulated robot beyond every beam's reach)
     assert float(grid.obstacle_distance[r, c].max()) < 8.0
+    # and it patrols the place, not a pocket: from the largest free part, over half the long axis
+    # (TurtleBot3 world: 59 %; 30 % when the route started in the pocket nearest one end)
+    b, span = patrol_bounds(grid, RADIUS), np.ptp(np.array(route), axis=0).max()
+    assert span >= 0.5 * max(b[1] - b[0], b[3] - b[2])
 
 
 @pytest.mark.parametrize("name", ["nav2-style", "turtlebot3_world", "levine"])

@@ -3,8 +3,9 @@
 The standable cells (known free, `clearance` m from any obstacle) are pooled
 into cells of `cell` m (a coarse cell is free when every cell in it is), and a
 breadth-first search over the coarse grid (8-connected, no corner cutting)
-finds the shortest chain of free cells between two points: a route of
-waypoints about 1 m apart that never crosses an obstacle. The search is a
+finds the shortest chain of free cells between two points of the largest
+connected free part: a route of waypoints about 1 m apart that never crosses
+an obstacle. The search is a
 Python loop over at most a few ten thousand coarse cells, once, when the task
 starts; nothing of it runs per cycle.
 """
@@ -48,6 +49,19 @@ def _bfs(free, start):
     return parent
 
 
+def _largest_component(free):
+    """(K, 2) (row, col) of the largest connected part of the free coarse grid (as `_bfs`
+    moves): a start in a pocket between obstacles would make a route of a few cells."""
+    seen, best = np.zeros_like(free), []
+    for rc in map(tuple, np.argwhere(free)):
+        if seen[rc]:
+            continue
+        part = list(_bfs(free, rc))
+        seen[tuple(np.array(part).T)] = True
+        best = part if len(part) > len(best) else best
+    return np.array(best)
+
+
 def _nearest(cells, target):
     """The cell of `cells` (K, 2) nearest `target` (row, col)."""
     d = (cells[:, 0] - target[0]) ** 2 + (cells[:, 1] - target[1]) ** 2
@@ -69,13 +83,16 @@ def patrol_bounds(grid, clearance):
 
 def patrol_route(grid, clearance=0.2, cell=0.25, spacing=1.0):
     """A closed route of waypoints (x, y) m: from the free space's one end to the other along
-    its long axis (`patrol_bounds`) and back, on the free space (see the module doc)."""
+    its long axis and back, on the free space within `patrol_bounds` (see the module doc)."""
     free, k = coarse_free(grid, clearance, cell)
-    cells = np.argwhere(free)
-    if len(cells) == 0:
-        raise ConfigError(f"no place in the map is {clearance} m from every obstacle: nowhere to patrol")
     size = k * grid.resolution
     x0, y0 = grid.origin
+    bounds = patrol_bounds(grid, clearance)
+    xs, ys = x0 + (np.arange(free.shape[1]) + 0.5) * size, y0 + (np.arange(free.shape[0]) + 0.5) * size
+    free &= ((ys >= bounds[2]) & (ys <= bounds[3]))[:, None] & ((xs >= bounds[0]) & (xs <= bounds[1]))[None, :]
+    if not free.any():
+        raise ConfigError(f"no place in the map is {clearance} m from every obstacle: nowhere to patrol")
+    cells = _largest_component(free)
 
     def to_cell(x, y):
         return ((y - y0) / size - 0.5, (x - x0) / size - 0.5)
@@ -83,7 +100,7 @@ def patrol_route(grid, clearance=0.2, cell=0.25, spacing=1.0):
     def to_xy(rc):
         return (x0 + (rc[1] + 0.5) * size, y0 + (rc[0] + 0.5) * size)
 
-    a_xy, b_xy = patrol_waypoints(patrol_bounds(grid, clearance))
+    a_xy, b_xy = patrol_waypoints(bounds)
     a = _nearest(cells, to_cell(*a_xy))
     parent = _bfs(free, a)
     reach = np.array(list(parent))
