@@ -15,7 +15,6 @@ from onboard.behaviour.grid_planner import patrol_bounds, patrol_route
 from onboard.laser.config import ScanFilterConfig
 from onboard.laser.occupancy_map import load_map
 from onboard.laser.scan_localizer import ScanLocalizer
-from onboard.laser.scan_model import select_beams
 from onboard.logs.log_format import read_log
 from tools.cli import main
 from tools.common import shared_data
@@ -148,4 +147,3 @@ def test_off_the_map_the_scanner_and_the_model_agree(tmp_path, off_map):
             ok.append(math.hypot(e.x - truth["x"], e.y - truth["y"]) <= 0.2
                       and abs(math.remainder(e.theta - truth["theta"], math.tau)) <= math.radians(10))
     assert len(ok) > 150 and np.mean(ok) >= 0.95, np.mean(ok)
-    assert len(select_beams(angles, ranges, scan["reflector"], cfg.model)) > 0

@@ -315,7 +315,7 @@ def test_replay_at_recorded_speed_follows_the_clock(field, tmp_path):
     assert replay.poll() == [] and replay.finished and rest[-1]["type"] == "recording"
 
 
-def test_the_loop_gives_freed_heap_back_once_a_second_in_its_slack(field):
+def test_the_loop_gives_freed_heap_back_every_trim_every_cycles_in_its_slack(field):
     """launcher.heap_trimmer (glibc's malloc_trim) runs every TRIM_EVERY cycles, after the
     garbage collector, when the cycle left TRIM_SLACK; the loop's outputs are the same."""
     from onboard.runtime.launcher import build, heap_trimmer, parse_launch

@@ -15,6 +15,7 @@ from onboard.landmarks.config import FilterConfig
 from onboard.laser.config import ScanFilterConfig, ScannerSpec
 from onboard.runtime.leg_odometry import LegGeometry
 from onboard.runtime.safety import SafetyConfig
+from onboard.runtime.telemetry import FRAMINGS
 from onboard.tomlconf import check_positive, from_table, read_toml
 from onboard.vision.camera import CameraModel
 from onboard.vision.config import VisionConfig
@@ -81,8 +82,8 @@ class RuntimeConfig:
             raise ValueError("telemetry CURVE needs both telemetry_secret_key and telemetry_clients")
         if self.telemetry_max_subscribers < 1:
             raise ValueError("telemetry_max_subscribers must be >= 1")
-        if self.telemetry_framing not in ("two-part", "three-part"):
-            raise ValueError(f"telemetry_framing must be two-part or three-part, got '{self.telemetry_framing}'")
+        if self.telemetry_framing not in FRAMINGS:
+            raise ValueError(f"telemetry_framing must be one of {', '.join(FRAMINGS)}, got '{self.telemetry_framing}'")
         if self.recordings_budget_mb < 0 or not self.recordings:
             raise ValueError("recordings must name a directory and recordings_budget_mb be >= 0")
         check_positive(self, "watchdog")

@@ -6,7 +6,7 @@ Foxglove WebSocket protocol (the foxglove-sdk's server) with the schemas `export
 WebSocket* -> ws://HOST:PORT, then open docs/foxglove-layout.json.
 
 A message the bridge cannot decode or convert is counted (`bad`), never fatal; the
-summary line once a second says what arrived and how many clients are connected.
+summary line every `--every` seconds says what arrived and how many clients are connected.
 """
 
 import json
@@ -57,10 +57,9 @@ class FoxgloveBridge:
 
     def _make_channel(self, topic, schema_name):
         from tools.foxglove.live import OWN_SCHEMAS
-        from tools.foxglove.schemas import SCHEMAS
+        from tools.foxglove.schemas import channel_schema
 
-        name, schema = (schema_name, SCHEMAS[schema_name]) if schema_name else \
-            ("legged_mcl." + topic.strip("/"), OWN_SCHEMAS[topic])
+        name, schema = channel_schema(topic, schema_name, OWN_SCHEMAS)
         return self._foxglove.Channel(
             topic, schema=self._foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode()),
             message_encoding="json", context=self.context)

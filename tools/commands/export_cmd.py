@@ -28,11 +28,11 @@ import os
 
 from onboard.errors import LeggedMclError
 from onboard.logs.log_format import LogReader
-from onboard.logs.records import CONTROL, DISTURBANCE, ERROR, ESTIMATE, FRAME, GAP, INVALID, SCAN, STATS, TRUTH
+from onboard.logs.records import ESTIMATE, FRAME, SCAN, STATS, TRUTH
 
 from tools.common import atomic_output, for_json, warn_damage
 from tools.foxglove import messages as fx
-from tools.foxglove.schemas import SCHEMAS
+from tools.foxglove.schemas import channel_schema
 
 ENCODINGS = ("json", "msgpack")
 
@@ -133,8 +133,7 @@ def record_messages(reader, settings, world):
                 [fx.camera_transform(t, settings.robot.camera, rec.get("pan", 0.0), rec.get("tilt", 0.0))])
         elif kind == SCAN:
             yield t, FOXGLOVE, "/foxglove/scan", "foxglove.LaserScan", fx.laser_scan(t, rec)
-        line = log_of(rec)
-        log = fx.log_entry(t, *line) if line else None
+        log = fx.record_log(t, rec)
         if kind == STATS and isinstance(rec.get("stats"), dict):
             log = fx.safety_log(t, safety, rec["stats"].get("safety_state"))
             safety = rec["stats"]["safety_state"] if log is not None else safety
@@ -142,21 +141,9 @@ def record_messages(reader, settings, world):
             yield t, FOXGLOVE, "/foxglove/log", "foxglove.Log", log
 
 
-def log_of(rec):
-    """(level, message, name) of a record worth a line in Foxglove's log panel, or None
-    (a safety-state change in `stats`: fx.safety_log)."""
-    kind = rec["type"]
-    if kind == ERROR:
-        return "error", f"{rec.get('stage')}: {rec.get('error')}", "runtime"
-    if kind == DISTURBANCE:
-        return "warning", f"disturbance: {rec.get('kind')}", "simulator"
-    if kind == GAP:
-        return "warning", f"recording gap: {rec.get('dropped')} records dropped ({rec.get('reason')})", "recorder"
-    if kind == INVALID:
-        return "warning", f"invalid record: {rec.get('reason')}", "recorder"
-    if kind == CONTROL:
-        return "info", f"control: {rec.get('cmd')}", "control"
-    return None
+def estimate_body(f):
+    """Our `/estimate` message of a replayed frame (tools.viewer.timeline)."""
+    return {k: f[k] for k in ("x", "y", "theta", "confidence", "n", "ellipse", "error", "truth")}
 
 
 def estimate_messages(frames):
@@ -164,8 +151,7 @@ def estimate_messages(frames):
     pose, particles, observation rays and the field -> robot transform."""
     for f in frames:
         t = f["t"]
-        yield t, OWN, "/estimate", None, {k: f[k] for k in ("x", "y", "theta", "confidence", "n", "ellipse")} | \
-            {"error": f["error"], "truth": f["truth"]}
+        yield t, OWN, "/estimate", None, estimate_body(f)
         yield t, FOXGLOVE, "/tf", "foxglove.FrameTransforms", fx.frame_transforms(
             [fx.planar_transform(t, "field", "robot", f["x"], f["y"], f["theta"])])
         yield t, FOXGLOVE, "/foxglove/estimate", "foxglove.PoseInFrame", fx.pose_in_frame(t, f["x"], f["y"], f["theta"])
@@ -197,10 +183,7 @@ class McapOut:
 
     def _channel(self, topic, schema_name, encoding):
         if topic not in self.channels:
-            if schema_name is None:
-                name, schema = "legged_mcl." + topic.strip("/").replace("/", "."), self.own_schemas[topic]
-            else:
-                name, schema = schema_name, SCHEMAS[schema_name]
+            name, schema = channel_schema(topic, schema_name, self.own_schemas)
             sid = self.writer.register_schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode())
             self.channels[topic] = self.writer.register_channel(topic=topic, message_encoding=encoding, schema_id=sid)
         return self.channels[topic]
@@ -226,9 +209,8 @@ def own_schemas(log, frames, encoding):
     """Each own topic's schema: the union over the log's records (and the replayed
     estimates) as they will be encoded."""
     schemas = {}
-    for t, kind, topic, _, message in estimate_messages(frames[:1]):
-        if kind == OWN:
-            schemas[topic] = shape(for_json(message))
+    for f in frames[:1]:
+        schemas["/estimate"] = shape(for_json(estimate_body(f)))
     for f in frames[1:]:  # the estimates' shape varies only in the truth and error (None or numbers)
         schemas["/estimate"] = merge(schemas["/estimate"], shape({"error": f["error"], "truth": f["truth"]}))
     for rec in LogReader(log):

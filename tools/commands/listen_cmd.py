@@ -8,12 +8,8 @@ import math
 import sys
 import time
 
-
-from onboard.runtime.telemetry import decode, subscriber
-
 from onboard.errors import LeggedMclError
-
-
+from onboard.runtime.telemetry import decode, subscriber
 
 
 def add_arguments(p):

@@ -44,7 +44,6 @@ class LiveScene:
         self.world = None
         self.world_scene = None
         self.landmark_ids = []
-        self.truth = None
         self.safety = 0
         self.refused_map = None
         self.laser_pose = None
@@ -64,17 +63,15 @@ class LiveScene:
 
     def _pose(self, p, t):
         x, y, theta = float(p["x"]), float(p["y"]), float(p["theta"])
-        error = math.hypot(x - self.truth[0], y - self.truth[1]) if self.truth is not None else None
         yield "/estimate", None, {"x": x, "y": y, "theta": theta, "confidence": number(p.get("confidence")) or 0.0,
-                                  "error": error, "n": int(p.get("cycle", 0))}
+                                  "error": number(p.get("error")), "n": int(p.get("cycle", 0))}  # error: with truth
         yield "/foxglove/estimate", "foxglove.PoseInFrame", fx.pose_in_frame(t, x, y, theta)
         yield "/tf", "foxglove.FrameTransforms", fx.frame_transforms([fx.planar_transform(t, "field", "robot", x, y, theta)])
 
     def _truth(self, p, t):
-        self.truth = (float(p["x"]), float(p["y"]), float(p["theta"]))
-        yield "/foxglove/truth", "foxglove.PoseInFrame", fx.pose_in_frame(t, *self.truth)
-        yield "/tf", "foxglove.FrameTransforms", fx.frame_transforms([fx.planar_transform(t, "field", "truth",
-                                                                                          *self.truth)])
+        truth = (float(p["x"]), float(p["y"]), float(p["theta"]))
+        yield "/foxglove/truth", "foxglove.PoseInFrame", fx.pose_in_frame(t, *truth)
+        yield "/tf", "foxglove.FrameTransforms", fx.frame_transforms([fx.planar_transform(t, "field", "truth", *truth)])
 
     def _particles(self, p, t):
         yield "/foxglove/particles", "foxglove.PosesInFrame", fx.poses_in_frame(
@@ -101,7 +98,7 @@ class LiveScene:
             yield "/foxglove/log", "foxglove.Log", log
 
     def _error(self, p, t):
-        yield "/foxglove/log", "foxglove.Log", fx.log_entry(t, "error", f"{p.get('stage')}: {p.get('error')}", "runtime")
+        yield "/foxglove/log", "foxglove.Log", fx.record_log(t, dict(p, type="error"))
 
     def _static(self, p, t):
         from tools.viewer.timeline import world_of_static
@@ -120,8 +117,6 @@ class LiveScene:
             yield "/foxglove/scene", "foxglove.SceneUpdate", self.world_scene
 
     def _thumbnail(self, p, t):
-        import base64
-
         import numpy as np
 
         from tools.frames import segmented_rgb
@@ -130,7 +125,4 @@ class LiveScene:
         classes = np.asarray(p["classes"], np.int64)
         if classes.shape != (w * h,) or classes.min(initial=0) < 0 or classes.max(initial=0) >= len(names):
             raise ValueError("classes do not fit width x height x names")
-        rgb = np.ascontiguousarray(segmented_rgb(classes, names), np.uint8).tobytes()
-        yield "/foxglove/thumbnail", "foxglove.RawImage", {
-            "timestamp": fx.stamp(t), "frame_id": "camera", "width": w, "height": h, "encoding": "rgb8", "step": 3 * w,
-            "data": base64.b64encode(rgb).decode("ascii")}
+        yield "/foxglove/thumbnail", "foxglove.RawImage", fx.rgb_image(t, segmented_rgb(classes, names).reshape(h, w, 3))

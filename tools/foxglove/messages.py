@@ -129,10 +129,14 @@ def raw_image(t, rec, frame_id="camera"):
     from tools.frames import ycbcr_to_rgb
 
     w, h = int(rec["width"]), int(rec["height"])
-    ycc = np.frombuffer(rec["data"], np.uint8).reshape(h, w, 3)
-    rgb = ycbcr_to_rgb(ycc)
-    return {"timestamp": stamp(t), "frame_id": frame_id, "width": w, "height": h, "encoding": "rgb8",
-            "step": 3 * w, "data": base64.b64encode(np.ascontiguousarray(rgb, np.uint8).tobytes()).decode("ascii")}
+    return rgb_image(t, ycbcr_to_rgb(np.frombuffer(rec["data"], np.uint8).reshape(h, w, 3)), frame_id)
+
+
+def rgb_image(t, rgb, frame_id="camera"):
+    """foxglove.RawImage (rgb8) of an (H, W, 3) array of 0..255."""
+    h, w = rgb.shape[:2]
+    return {"timestamp": stamp(t), "frame_id": frame_id, "width": int(w), "height": int(h), "encoding": "rgb8",
+            "step": 3 * int(w), "data": base64.b64encode(np.ascontiguousarray(rgb, np.uint8).tobytes()).decode("ascii")}
 
 
 LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
@@ -142,6 +146,19 @@ def log_entry(t, level, message, name):
     """foxglove.Log: `level` one of LOG_LEVELS' names."""
     return {"timestamp": stamp(t), "level": LOG_LEVELS[level], "message": str(message), "name": str(name),
             "file": "", "line": 0}
+
+
+def record_log(t, rec):
+    """foxglove.Log of a record worth a line in Foxglove's log panel (an error, a
+    disturbance, a recording gap, an invalid record, a control request), or None. (A
+    safety-state change is in `stats`: `safety_log`.)"""
+    kind, get = rec.get("type"), rec.get
+    line = {"error": ("error", f"{get('stage')}: {get('error')}", "runtime"),
+            "disturbance": ("warning", f"disturbance: {get('kind')}", "simulator"),
+            "gap": ("warning", f"recording gap: {get('dropped')} records dropped ({get('reason')})", "recorder"),
+            "invalid": ("warning", f"invalid record: {get('reason')}", "recorder"),
+            "control": ("info", f"control: {get('cmd')}", "control")}.get(kind)
+    return log_entry(t, *line) if line else None
 
 
 def safety_log(t, before, now):

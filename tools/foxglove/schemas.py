@@ -85,3 +85,11 @@ SCHEMAS = {
 }
 SCHEMAS["foxglove.FrameTransforms"] = obj("foxglove.FrameTransforms", "An array of FrameTransform messages",
                                           transforms=array(SCHEMAS["foxglove.FrameTransform"]))
+
+
+def channel_schema(topic, schema_name, own_schemas):
+    """(schema name, JSON Schema) of a channel: Foxglove's `schema_name`, or, for None,
+    our own record's under `legged_mcl.<topic with dots>` from `own_schemas[topic]`."""
+    if schema_name is not None:
+        return schema_name, SCHEMAS[schema_name]
+    return "legged_mcl." + topic.strip("/").replace("/", "."), own_schemas[topic]
