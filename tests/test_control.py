@@ -39,6 +39,9 @@ def robot(tmp_path, keys):
                                 "--telemetry", "none", "--fast"]))
     loop = threading.Thread(target=rt.run, daemon=True)
     loop.start()
+    deadline = time.monotonic() + 10
+    while rt.cycles == 0 and time.monotonic() < deadline:  # a request may otherwise be served in the first cycle
+        time.sleep(0.01)
     yield rt
     rt.stop()
     loop.join(5)
