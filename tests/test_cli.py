@@ -229,19 +229,41 @@ def test_run_errors_are_one_line(tmp_path, capsys):
     assert res.returncode == 2 and res.stderr.startswith("onboard: error: ") and "Traceback" not in res.stderr
 
 
-def test_listen_prints_a_live_summary(tmp_path):
-    """`legged-mcl listen` against a running robot process."""
+def _robot_publishing(seconds):
+    """A robot process publishing telemetry on a free port, started and heard once
+    (its imports take seconds on a loaded machine): (process, port)."""
     import socket
+    import time
+
+    import zmq
 
     with socket.socket() as s:  # a free port for the robot's PUB socket
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    robot = subprocess.Popen([sys.executable, "-m", "onboard", "--hal", "sim://?seed=1", "--seconds", "6",
+    robot = subprocess.Popen([sys.executable, "-m", "onboard", "--hal", "sim://?seed=1", "--seconds", str(seconds),
                               "--telemetry", f"tcp://127.0.0.1:{port}", "--quiet"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sub = zmq.Context.instance().socket(zmq.SUB)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.setsockopt(zmq.SUBSCRIBE, b"")
+    sub.connect(f"tcp://127.0.0.1:{port}")
+    deadline = time.monotonic() + 60
+    while not sub.poll(100) and time.monotonic() < deadline and robot.poll() is None:
+        pass
+    heard = sub.poll(0)
+    sub.close(0)
+    if not heard:
+        robot.kill()
+        pytest.fail("the robot process published nothing within 60 s")
+    return robot, port
+
+
+def test_listen_prints_a_live_summary(tmp_path):
+    """`legged-mcl listen` against a running robot process."""
+    robot, port = _robot_publishing(60)
     try:
         res = subprocess.run([sys.executable, "-m", "tools.cli", "listen", f"tcp://127.0.0.1:{port}",
-                              "--seconds", "3"], capture_output=True, text=True, timeout=30)
+                              "--seconds", "3"], capture_output=True, text=True, timeout=60)
     finally:
         robot.terminate()
         robot.wait(timeout=10)
@@ -252,27 +274,29 @@ def test_listen_prints_a_live_summary(tmp_path):
 
 
 def test_listen_marks_a_robot_that_went_silent_stale():
-    import socket
-    import time
+    import os
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    robot = subprocess.Popen([sys.executable, "-m", "onboard", "--hal", "sim://?seed=1", "--seconds", "30",
-                              "--telemetry", f"tcp://127.0.0.1:{port}", "--quiet"],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    robot, port = _robot_publishing(60)
     listen = subprocess.Popen([sys.executable, "-m", "tools.cli", "listen", f"tcp://127.0.0.1:{port}", "--seconds",
-                               "7", "--every", "0.5", "--stale", "1.5"], stdout=subprocess.PIPE, text=True)
+                               "60", "--every", "0.5", "--stale", "1.5"], stdout=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    lines = []
     try:
-        time.sleep(3.5)  # the robot's start (imports) and a couple of seconds of telemetry
+        for line in listen.stdout:  # it hears the robot, the robot stops, it says so
+            lines.append(line.rstrip("\n"))
+            if "pose " in line and not line.startswith("STALE") and robot.poll() is None:
+                robot.terminate()
+            if line.startswith("STALE: no pose for "):
+                break
     finally:
-        robot.terminate()
+        robot.kill()
         robot.wait(timeout=10)
-    out, _ = listen.communicate(timeout=30)
-    lines = out.strip().splitlines()
+        listen.kill()
+        listen.wait(timeout=10)
+    out = "\n".join(lines)
     live = [i for i, line in enumerate(lines) if "pose " in line and not line.startswith("STALE")]
     assert live, out  # it heard the robot ...
-    assert lines[-1].startswith("STALE: no pose for ") and "pose " in lines[-1]  # ... and says when it stopped
+    assert lines[-1].startswith("STALE: no pose for ") and "pose " in lines[-1], out  # ... and says when it stopped
 
 
 def test_bench_loop_and_legs(capsys):

@@ -177,7 +177,7 @@ def test_the_page_keeps_up_with_a_live_robot():
         port = s.getsockname()[1]
     runtime, _ = build(parse_launch(["--hal", "sim://?seed=4&scenario=figure-8", "--telemetry",
                                      f"tcp://127.0.0.1:{port}"]))
-    loop = threading.Thread(target=runtime.run, kwargs={"cycles": 240}, daemon=True)  # 8 s
+    loop = threading.Thread(target=runtime.run, kwargs={"cycles": 1800}, daemon=True)  # 60 s at most: stopped below
     loop.start()
     source = open_source(f"tcp://127.0.0.1:{port}")
     server, url = serve(source, port=0)
