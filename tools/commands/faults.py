@@ -72,6 +72,7 @@ def parse_spec(spec, serial=False):
 @dataclass
 class FaultLog:
     events: list = field(default_factory=list)  # (loop time s, kind)
+    spans: list = field(default_factory=list)  # (start, end loop time s, kind) of the faults that last
 
     def counts(self):
         out = {}
@@ -172,8 +173,11 @@ class SerialFaults:
                     continue  # already unplugged
                 self.fake.yank()
                 self.restore_at = now + float(self.rng.uniform(1.0, 3.0))
+                self.log.spans.append((now, self.restore_at, k))
             elif k == "serial-flood":
-                self.fake.flood(float(self.rng.uniform(1.0, 3.0)))
+                seconds = float(self.rng.uniform(1.0, 3.0))
+                self.fake.flood(seconds)
+                self.log.spans.append((now, now + seconds, k))
             else:
                 self.fake.inject(k)
             self.log.events.append((now, k))
