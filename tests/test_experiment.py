@@ -84,3 +84,36 @@ def test_paper_kidnap_recovery_ranking(paper_setups):
     none = ex.run_recovery(setup, "none", "kidnap", 4, 300.0)["position"]
     all_ = ex.run_recovery(setup, "all", "kidnap", 4, 300.0)["position"]
     assert sum(all_) / len(all_) <= sum(none) / len(none) / 3
+
+
+def test_the_pool_ends_on_terminate_whatever_sigterm_handler_the_parent_holds():
+    """Workers are forked: without the initializer's reset they inherit a Python SIGTERM
+    handler (a runtime's, say), and a worker that terminate() must kill (busy, or blocked on
+    the queue's lock, which terminate() takes and keeps) survives and hangs its join."""
+    import os
+    import signal
+    import threading
+    import time
+    from multiprocessing import active_children, get_all_start_methods, get_context
+
+    from tools.commands.experiment_cmd import _init
+
+    if "fork" not in get_all_start_methods():
+        pytest.skip("the hang needs fork")
+    previous = signal.signal(signal.SIGTERM, lambda *_: None)
+    try:
+        pool = get_context("fork").Pool(2, initializer=_init, initargs=({},))
+        assert pool.map(abs, [-1, -2]) == [1, 2]  # both workers started
+        pool.apply_async(time.sleep, (60,))  # one busy: only SIGTERM ends it
+        time.sleep(0.5)
+        ending = threading.Thread(target=pool.terminate, daemon=True)
+        ending.start()
+        ending.join(10)
+        hung = ending.is_alive()
+        while ending.is_alive():  # end the test: kill whatever the pool still has (it may have replaced workers)
+            for child in active_children():
+                os.kill(child.pid, signal.SIGKILL)
+            ending.join(0.5)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert not hung, "a worker outlived Pool.terminate()"

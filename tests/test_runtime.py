@@ -194,7 +194,7 @@ def test_sigterm_stops_the_loop_and_flushes_the_recording(field, tmp_path):
     runtime, _ = build(parse_launch(["--hal", "sim://?seed=1", "--telemetry", "none", "--record", str(log)]))
     clock = FakeClock()
     runtime.clock, runtime.sleep = clock, clock.sleep
-    runtime.install_signal_handlers()
+    previous = runtime.install_signal_handlers()
     try:
         calls = {"n": 0}
 
@@ -207,13 +207,22 @@ def test_sigterm_stops_the_loop_and_flushes_the_recording(field, tmp_path):
         runtime.backend.poll = poll_then_signal
         runtime.run()
     finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        runtime.restore_signal_handlers(previous)
     assert 50 <= runtime.cycles <= 51
     runtime.recorder.close(t=runtime.sensor_t)
     recs = list(read_log(log))
     assert recs[-1]["type"] == "recording"
     assert sum(r["type"] == "landmarks" for r in recs) == runtime.driver.frames
+
+
+def test_the_run_command_gives_back_the_signal_handlers_it_took():
+    """A finished `run` leaves no handler bound to its runtime: processes forked later
+    (the experiment's pool) inherit the handlers, and SIGTERM must still end them."""
+    from tools.cli import main
+
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    assert main(["run", "--hal", "sim://?seed=1", "--telemetry", "none", "--cycles", "3", "--fast", "--quiet"]) == 0
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
 
 
 def test_a_looped_replay_plays_the_log_again_with_the_clock_running_on(field, tmp_path):

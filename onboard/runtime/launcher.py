@@ -359,7 +359,7 @@ def run(args):
     runtime, warnings = build(launch_from_args(args))
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
-    runtime.install_signal_handlers()
+    previous_handlers = runtime.install_signal_handlers()
     cycles = args.cycles
     if args.seconds is not None:
         n = int(round(args.seconds * runtime.cfg.rate))
@@ -369,6 +369,7 @@ def run(args):
         runtime.run(cycles, report=report, report_every=max(1, int(round(runtime.cfg.rate))))
     finally:
         runtime.close()  # never raises for a disk's sake: the stats below are written whatever happened
+        runtime.restore_signal_handlers(previous_handlers)
     stats = runtime.stats()
     if runtime.backend.warning:
         print(f"warning: {runtime.backend.warning}", file=sys.stderr)

@@ -375,8 +375,15 @@ class Runtime:
         self._stop = True
 
     def install_signal_handlers(self):
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self.stop)
+        """SIGINT and SIGTERM stop this loop; returns the handlers they replace, for
+        `restore_signal_handlers` (a handler left bound to a finished runtime would be
+        inherited by every process forked later, which SIGTERM could then not end)."""
+        return {sig: signal.signal(sig, self.stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    @staticmethod
+    def restore_signal_handlers(previous):
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
     # -- reporting -------------------------------------------------------------------
     def stats(self):

@@ -13,6 +13,7 @@ see tools/experiments/marker_experiments.py."""
 import dataclasses
 import json
 import os
+import signal
 import sys
 import time
 from multiprocessing import get_all_start_methods, get_context
@@ -136,6 +137,9 @@ _SETUPS = None
 def _init(setups):
     global _SETUPS
     _SETUPS = setups
+    # A forked worker inherits its parent's Python handlers; one that catches SIGTERM would
+    # outlive the pool's terminate() and hang its join.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _work(task):
