@@ -72,7 +72,7 @@ def parse_spec(spec, serial=False):
 @dataclass
 class FaultLog:
     events: list = field(default_factory=list)  # (loop time s, kind)
-    spans: list = field(default_factory=list)  # (start, end loop time s, kind) of the faults that last
+    spans: list = field(default_factory=list)  # (start, end loop time s, kind): the serial link's cuts and floods
 
     def counts(self):
         out = {}
