@@ -15,6 +15,7 @@ from hal.sim.corridor_sim import CorridorSim, CorridorSimConfig, simulate_corrid
 from hal.registry import open_backend
 from hal.sim.scanner_sim import ScannerConfig
 from onboard.resources import shipped_path
+from onboard.angles import wrap_angle
 from onboard.laser.config import ScanFilterConfig
 from onboard.laser.occupancy_map import load_map
 from onboard.laser.scan_localizer import ScanLocalizer, scan_arrays
@@ -275,7 +276,7 @@ def test_the_global_start_looks_closer_at_its_best_candidates(grid):
         loc = ScanLocalizer(grid, cfg, seed=seed)
         poses = loc._candidates(select_beams(angles, ranges, refl, cfg.model), 200)
         d = np.hypot(poses[0] - truth[0], poses[1] - truth[1])
-        dth = np.abs(np.angle(np.exp(1j * (poses[2] - truth[2]))))
+        dth = np.abs(wrap_angle(poses[2] - truth[2]))
         return np.mean((d < 0.3) & (dth < 0.15))
 
     coarse = [near_truth(0, seed) for seed in range(5)]

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.angles import wrap_angle
+
 LEGS = ("lf", "rf", "lh", "rh")
 _SIDE = np.array([1.0, -1.0, 1.0, -1.0])  # +1 left, -1 right: the abductor's outward sign
 
@@ -78,8 +80,7 @@ def leg_angles(feet, geo: LegGeometry):
     j2 = np.arcsin(np.clip(p[:, 1] / -uz, -1.0, 1.0))
     wz = uz * np.cos(j2)
     j1 = np.arctan2(p[:, 2], p[:, 0]) - np.arctan2(wz, ux)
-    j1 = (j1 + np.pi) % (2 * np.pi) - np.pi
-    return np.stack([j1, _SIDE * j2, j3], axis=1)
+    return np.stack([wrap_angle(j1), _SIDE * j2, j3], axis=1)
 
 
 def rigid_motion_2d(before, after):

@@ -7,6 +7,7 @@ import time
 
 from hal.sim.scenarios import simulate
 from hal.sim.simulator import SimConfig
+from onboard.angles import wrap_one
 from onboard.errors import LeggedMclError
 from onboard.landmarks.field import load_field
 from onboard.runtime.driver import replay
@@ -64,7 +65,7 @@ def run(args):
             next_print += args.progress
             e, tr = step.estimate, step.truth
             err = math.hypot(e.x - tr[0], e.y - tr[1])
-            dth = math.degrees(abs((e.theta - tr[2] + math.pi) % (2 * math.pi) - math.pi))
+            dth = math.degrees(abs(wrap_one(e.theta - tr[2])))
             print(f"t={step.t:6.1f} s  estimate ({e.x:+.2f}, {e.y:+.2f}, {math.degrees(e.theta):+6.1f} deg)  "
                   f"truth ({tr[0]:+.2f}, {tr[1]:+.2f}, {math.degrees(tr[2]):+6.1f} deg)  "
                   f"error {100 * err:5.1f} cm {dth:5.1f} deg  confidence {e.confidence:.2f}{event}")
