@@ -4,6 +4,7 @@ should see the fault does."""
 
 import pytest
 
+from hal.devices.serial_backend import BACKOFF_MAX
 from tools.commands.faults import EXTERNAL_FAULTS, FAULTS, RECORD_FAULTS, parse_spec
 from tools.commands.soak import Soak
 
@@ -83,8 +84,13 @@ def test_serial_link_faults_are_counted_and_survived():
     clear = [(a, b) for a, b in floods if a < 19.0 and not any(a <= d and c <= b for c, d in cuts)]
     if clear:
         assert r["serial_superseded"] > 0, (floods, cuts)
-    if r["faults"].get("link-loss"):
-        assert r["serial_outages"] >= 1 and r["serial_reconnects"] >= 1
+    if any(a < 19.0 for a, _ in cuts):
+        assert r["serial_outages"] >= 1, cuts
+    # The backend retries an unplugged port at most BACKOFF_MAX s apart, so a cable plugged back in
+    # by then (with a second to spare) must be reconnected before the run ends; one plugged back
+    # later need not be (the CI failure: a cut whose end was too close to the run's end).
+    if any(b < 20.0 - BACKOFF_MAX - 1.0 for _, b in cuts):
+        assert r["serial_reconnects"] >= 1, cuts
 
 
 @pytest.mark.parametrize("spec, message", [
