@@ -299,6 +299,13 @@ def test_listen_marks_a_robot_that_went_silent_stale():
     assert lines[-1].startswith("STALE: no pose for ") and "pose " in lines[-1], out  # ... and says when it stopped
 
 
+def test_bench_blobs_times_both_merge_paths(capsys):
+    assert main(["bench", "--blobs"]) == 0
+    rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.split()[:1] in (["3"], ["32"])]
+    assert [r[0] for r in rows] == ["3", "32"] and all(r[-1] == "yes" for r in rows)
+    assert int(rows[0][1]) <= 64 < int(rows[1][1])  # one input on each side of SEQUENTIAL_RUNS
+
+
 def test_bench_loop_and_legs(capsys):
     assert main(["bench", "--loop", "--loop-cycles", "60"]) == 0
     assert main(["bench", "--legs"]) == 0

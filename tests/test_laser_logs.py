@@ -135,6 +135,36 @@ def test_tracking_a_real_log_from_its_first_corrected_pose(shared_logs, name):
     assert 0.88 <= run.covered <= 0.99, run
 
 
+@needs_shared
+def test_the_likelihood_near_the_corrected_pose_is_sharp_but_not_absolute(shared_logs):
+    """`bench --laser-logs --spread` on ACES: the tempered likelihood over +-1 m, +-0.5 rad
+    around the corrected pose spans about 10^28-10^35 (every beam counted whole: 10^165-10^207,
+    so one scan would hand a pose the whole set); a tenth of the box a fraction of that."""
+    from onboard.runtime.settings import settings_from_header
+    from tools.experiments.laser_logs import likelihood_spread
+
+    header, records, yaml = shared_logs["aces"]
+    robot = settings_from_header(header).robot
+    s = likelihood_spread(records, yaml, robot)
+    tempered, whole = s["tempered"], s["every beam"]
+    assert len(tempered) >= 40 and np.isfinite(tempered).all()
+    assert (tempered[:, 1] < tempered[:, 0]).all() and (whole[:, 1] < whole[:, 0]).all()  # the narrow box spans less
+    # no markers on these logs: tempering scales the spread by effective_beams / beams (<= 60)
+    ratio = whole / tempered
+    assert (ratio >= 1.0).all() and (ratio <= 60 / robot.scan.model.effective_beams + 1e-9).all()
+    assert 20 < np.median(tempered[:, 0]) < 45 and 3 < np.median(tempered[:, 1]) < 12
+
+
+@needs_shared
+def test_bench_prints_the_spread_as_configured(tmp_path, capsys):
+    robot = tmp_path / "r.toml"
+    robot.write_text("[scan.model]\neffective_beams = 30.0\n")
+    assert main(["bench", "--laser-logs", str(SHARED / "csail-corrected.log.gz"), "--spread", "--config", str(robot)]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("  csail")]
+    assert [r.split("|")[1].strip() for r in rows] == ["30 effective beams", "every beam"], rows
+    assert main(["bench", "--spread"]) == 2 and "--laser-logs option" in capsys.readouterr().err
+
+
 def _corridor_log(path, seed=4):
     from hal.sim.corridor_sim import simulate_corridor
     from onboard.laser.occupancy_map import load_map

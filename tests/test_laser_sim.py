@@ -11,6 +11,7 @@ import pytest
 
 from hal.sim.corridor_sim import CorridorSim, CorridorSimConfig, drive_command
 from hal.sim.scanner_sim import ScannerConfig
+from onboard.angles import wrap_one
 from onboard.behaviour.grid_planner import patrol_bounds, patrol_route
 from onboard.laser.config import ScanFilterConfig
 from onboard.laser.occupancy_map import load_map
@@ -145,5 +146,5 @@ def test_off_the_map_the_scanner_and_the_model_agree(tmp_path, off_map):
             loc.odometry(odom["t"], odom["dx"], odom["dy"], odom["dtheta"])
             e = loc.scan(scan)
             ok.append(math.hypot(e.x - truth["x"], e.y - truth["y"]) <= 0.2
-                      and abs(math.remainder(e.theta - truth["theta"], math.tau)) <= math.radians(10))
+                      and abs(wrap_one(e.theta - truth["theta"])) <= math.radians(10))
     assert len(ok) > 150 and np.mean(ok) >= 0.95, np.mean(ok)

@@ -70,7 +70,8 @@ def test_all_faults_at_once_and_the_estimate_recovers():
 def test_serial_link_faults_are_counted_and_survived():
     """Through the fake controller on a pty, in real time (20 s): bit flips and
     dropped bytes fail the CRC or the framing, a pulled cable is an outage."""
-    soak = Soak(20 / 60, parse_spec("bit-flip:40,byte-drop:40,link-loss:6,serial-flood:10", serial=True),
+    seconds = 20.0
+    soak = Soak(seconds / 60, parse_spec("bit-flip:40,byte-drop:40,link-loss:6,serial-flood:10", serial=True),
                 fast=False, seed=1, serial=True)
     r = soak.run()
     assert r["crashes"] == 0 and r["records_lost"] == 0
@@ -81,15 +82,15 @@ def test_serial_link_faults_are_counted_and_survived():
     # faults fall where differs from run to run; floods that overlapped a cut failed this.)
     cuts = [(a, b) for a, b, k in soak.log.spans if k == "link-loss"]
     floods = [(a, b) for a, b, k in soak.log.spans if k == "serial-flood"]
-    clear = [(a, b) for a, b in floods if a < 19.0 and not any(a <= d and c <= b for c, d in cuts)]
+    clear = [(a, b) for a, b in floods if a < seconds - 1.0 and not any(a <= d and c <= b for c, d in cuts)]
     if clear:
         assert r["serial_superseded"] > 0, (floods, cuts)
-    if any(a < 19.0 for a, _ in cuts):
+    if any(a < seconds - 1.0 for a, _ in cuts):
         assert r["serial_outages"] >= 1, cuts
     # The backend retries an unplugged port at most BACKOFF_MAX s apart, so a cable plugged back in
     # by then (with a second to spare) must be reconnected before the run ends; one plugged back
     # later need not be (the CI failure: a cut whose end was too close to the run's end).
-    if any(b < 20.0 - BACKOFF_MAX - 1.0 for _, b in cuts):
+    if any(b < seconds - BACKOFF_MAX - 1.0 for _, b in cuts):
         assert r["serial_reconnects"] >= 1, cuts
 
 

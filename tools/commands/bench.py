@@ -18,6 +18,7 @@ whole cycle on the replay played twice over (`replay://log?loop=2`).
 (tools.commands.bench_budget)."""
 
 import dataclasses
+import math
 import os
 import subprocess
 import sys
@@ -66,17 +67,23 @@ def add_arguments(p):
                                                          "with --cycles N exactly N frames, with --instructions counted")
     p.add_argument("--frames", nargs="+", metavar="FRAME", help="--vision on these frames (PNG/PPM YCbCr, raw .yuv) "
                                                                  "instead of rendered ones")
+    p.add_argument("--blobs", action="store_true", help="the blob merger's two paths (run by run, vectorized) timed "
+                   "on class images of 3-32 blobs: where onboard.vision.blobs.SEQUENTIAL_RUNS should sit")
     p.add_argument("--table", metavar="TABLE", help="--vision with this colour table (a file or a rUNSWift .cal)")
     p.add_argument("--laser-logs", nargs="*", metavar="LOG.gz", help="localization on real CARMEN logs (default: "
                    "the shared ACES and CSAIL logs): a map from the even scans, the odd ones localized from a uniform "
                    "start over --seeds seeds")
     p.add_argument("--seeds", type=int, default=10, help="--laser-logs: seeds per log (default 10)")
+    p.add_argument("--spread", action="store_true", help="--laser-logs: instead of localizing, how sharply each "
+                   "fifth odd scan's likelihood picks out its corrected pose (log10 of max/min over a grid around it)")
     p.add_argument("--kld", action="store_true", help="the legged filter with KLD-sampling off and on: particles, "
                                                      "error and time per frame on 120 s figure-8 runs")
     add_filter_options(p, seed_help="seed of the filter")
 
 
 def run(args):
+    if args.spread and args.laser_logs is None:
+        raise LeggedMclError("--spread is a --laser-logs option: bench --laser-logs [LOG.gz...] --spread")
     cfg = filter_config(args)
     if args.loop:
         return bench_loop(args, cfg)
@@ -84,6 +91,8 @@ def run(args):
         return bench_legs(args)
     if args.vision:
         return bench_vision(args)
+    if args.blobs:
+        return bench_blobs()
     if args.scan:
         return bench_scan(args)
     if args.kld:
@@ -211,6 +220,34 @@ def file_input(paths, table=None):
 
     field = load_field()
     return field, Vision(field, load_table(table or SIM_COLOUR_TABLE)), [(read_frame(p), 0.0, None) for p in paths]
+
+
+def bench_blobs(sizes=(3, 8, 16, 32), shape=(160, 208)):
+    """Median time of `blobs()` through each merge path (the run-by-run union-find and the
+    vectorized label propagation) on class images of `sizes` seeded 6x10-pixel blobs of
+    three classes: the run count where the vectorized path starts to win. Exits 1 if the two
+    paths ever find different blobs."""
+    import timeit
+
+    from onboard.vision.blobs import SEQUENTIAL_RUNS, blobs, runs
+
+    rng, differ = np.random.default_rng(0), False
+    print(f"blob merger on {shape[1]}x{shape[0]} class images (run by run up to SEQUENTIAL_RUNS = {SEQUENTIAL_RUNS})")
+    print(f"{'blobs':>5} {'runs':>5} | {'run by run us':>13} {'vectorized us':>13} | same blobs")
+    for n in sizes:
+        classes = np.zeros(shape, np.int64)
+        for k in range(n):
+            r, c = rng.integers(0, shape[0] - 8), rng.integers(0, shape[1] - 12)
+            classes[r:r + 6, c:c + 10] = 1 + k % 3
+        paths = {"seq": 10 ** 9, "vec": -1}  # sequential_runs: always run by run, never
+        us = {k: 1e6 * np.median(timeit.repeat(lambda v=v: blobs(classes, (1, 2, 3), sequential_runs=v),
+                                                number=200, repeat=5)) / 200 for k, v in paths.items()}
+        same = blobs(classes, (1, 2, 3), sequential_runs=paths["seq"]) == blobs(classes, (1, 2, 3),
+                                                                               sequential_runs=paths["vec"])
+        print(f"{n:>5} {runs(classes, (1, 2, 3))[0].size:>5} | {us['seq']:>13.1f} {us['vec']:>13.1f} | "
+              f"{'yes' if same else 'NO'}")
+        differ = differ or not same
+    return 1 if differ else 0
 
 
 def bench_vision(args):
@@ -427,41 +464,71 @@ def _scan_config_from(config, header):
     return dataclasses.replace(mine, scan=dataclasses.replace(scan, model=model))
 
 
+def _laser_log_spreads(logs, config):
+    """--laser-logs --spread: per log, the 10th-90th percentile over its scans of the likelihood's
+    spread (log10 max/min) around the corrected pose, over each box, tempered as configured and
+    with every beam counted whole."""
+    from onboard.runtime.settings import settings_from_header
+    from tools.experiments.laser_logs import SPREAD_BOXES, SPREAD_STEPS, likelihood_spread
+
+    boxes = [f"+-{100 * xy:g} cm, +-{math.degrees(th):.3g} deg" for xy, th in SPREAD_BOXES]
+    print(f"real laser logs: the likelihood of every fifth odd scan on a {SPREAD_STEPS}^3 grid of poses around its "
+          f"corrected pose, in a map from the even scans: log10(max / min), 10th-90th percentile over the scans")
+    for path, header, records, yaml, robot in _odd_scans_in_even_maps(logs, config):
+        robot = robot or settings_from_header(header).robot
+        for name, s in likelihood_spread(records, yaml, robot).items():
+            label = f"{robot.scan.model.effective_beams:g} effective beams" if name == "tempered" else name
+            cells = "; ".join(f"over {b}: 10^{np.percentile(s[:, j], 10):.3g} - 10^{np.percentile(s[:, j], 90):.3g}"
+                              for j, b in enumerate(boxes))
+            print(f"{os.path.basename(path)[:24]:>24} | {label:>20} | {cells}  ({len(s)} scans)", flush=True)
+    return 0
+
+
+def _odd_scans_in_even_maps(logs, config):
+    """Per CARMEN log: (path, header, its odd scans' records, the YAML of a map from its even
+    scans, the robot of --config or None), made in a temporary folder that goes when done."""
+    from tools.experiments.laser_logs import odd_scan_records, prepare
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for path in logs:
+            log, yaml = prepare(path, tmp)
+            header, records = odd_scan_records(log)
+            yield path, header, records, yaml, _scan_config_from(config, header)
+
+
 def bench_laser_logs(args):
     """Per real log and seed: time to first fix, share within 20 cm / 10 deg after it, median and
     max error, jumps over 1 m, time per scan; then from the first corrected pose. `--config ROBOT.toml`
     runs its [scan] settings instead of the defaults."""
-    from tools.experiments.laser_logs import localize, odd_scan_records, prepare
+    from tools.experiments.laser_logs import localize
 
     logs = args.laser_logs or shared_carmen_logs()
     if not logs:
         raise LeggedMclError("no CARMEN log given and none found under ../shared/data/carmen")
     if args.seeds < 1:
         raise LeggedMclError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.spread:
+        return _laser_log_spreads(logs, args.config)
     print("real laser logs: a map from the even scans (map from-log), the odd scans localized in it; "
           "errors against the logs' corrected poses")
     print(f"{'log':>24} {'seed':>4} | {'first fix s':>11} {'within':>7} {'median cm':>9} {'max cm':>7} {'jumps':>5} "
           f"{'ms/scan':>7} {'in 95%':>6}")
-    with tempfile.TemporaryDirectory() as tmp:
-        for path in logs:
-            log, yaml = prepare(path, tmp)
-            header, records = odd_scan_records(log)
-            robot = _scan_config_from(args.config, header)
-            runs = []
-            for seed in range(args.seeds):
-                r = localize(header, records, yaml, seed=seed, robot=robot)
-                runs.append(r)
-                print(f"{os.path.basename(path)[:24]:>24} {seed:>4} | {r.first_fix_s:>11.1f} {100 * r.within:>6.1f}% "
-                      f"{r.median_cm:>9.1f} {r.max_cm:>7.0f} {r.jumps:>5} {r.ms_per_scan:>7.1f} {100 * r.covered:>5.1f}%",
-                      flush=True)
-            t = localize(header, records, yaml, seed=0, start="truth", robot=robot)
-            print(f"{'':>24} {'all':>4} | {max(r.first_fix_s for r in runs):>11.1f} "
-                  f"{100 * min(r.within for r in runs):>6.1f}% {max(r.median_cm for r in runs):>9.1f} "
-                  f"{max(r.max_cm for r in runs):>7.0f} {sum(r.jumps for r in runs):>5} "
-                  f"{np.mean([r.ms_per_scan for r in runs]):>7.1f} {100 * min(r.covered for r in runs):>5.1f}%  "
-                  f"(worst over {args.seeds} seeds; "
-                  f"{runs[0].scans} scans)")
-            print(f"{'':>24} {'true':>4} | from the first corrected pose: within {100 * t.within:.1f}%, median "
-                  f"{t.median_cm:.1f} cm, max {t.max_cm:.0f} cm, jumps {t.jumps}, in its 95 % ellipsoid "
-                  f"{100 * t.covered:.1f}%")
+    for path, header, records, yaml, robot in _odd_scans_in_even_maps(logs, args.config):
+        runs = []
+        for seed in range(args.seeds):
+            r = localize(header, records, yaml, seed=seed, robot=robot)
+            runs.append(r)
+            print(f"{os.path.basename(path)[:24]:>24} {seed:>4} | {r.first_fix_s:>11.1f} {100 * r.within:>6.1f}% "
+                  f"{r.median_cm:>9.1f} {r.max_cm:>7.0f} {r.jumps:>5} {r.ms_per_scan:>7.1f} {100 * r.covered:>5.1f}%",
+                  flush=True)
+        t = localize(header, records, yaml, seed=0, start="truth", robot=robot)
+        print(f"{'':>24} {'all':>4} | {max(r.first_fix_s for r in runs):>11.1f} "
+              f"{100 * min(r.within for r in runs):>6.1f}% {max(r.median_cm for r in runs):>9.1f} "
+              f"{max(r.max_cm for r in runs):>7.0f} {sum(r.jumps for r in runs):>5} "
+              f"{np.mean([r.ms_per_scan for r in runs]):>7.1f} {100 * min(r.covered for r in runs):>5.1f}%  "
+              f"(worst over {args.seeds} seeds; "
+              f"{runs[0].scans} scans)")
+        print(f"{'':>24} {'true':>4} | from the first corrected pose: within {100 * t.within:.1f}%, median "
+              f"{t.median_cm:.1f} cm, max {t.max_cm:.0f} cm, jumps {t.jumps}, in its 95 % ellipsoid "
+              f"{100 * t.covered:.1f}%")
     return 0

@@ -209,8 +209,8 @@ def own_schemas(log, frames, encoding):
     """Each own topic's schema: the union over the log's records (and the replayed
     estimates) as they will be encoded."""
     schemas = {}
-    for f in frames[:1]:
-        schemas["/estimate"] = shape(for_json(estimate_body(f)))
+    if frames:
+        schemas["/estimate"] = shape(for_json(estimate_body(frames[0])))
     for f in frames[1:]:  # the estimates' shape varies only in the truth and error (None or numbers)
         schemas["/estimate"] = merge(schemas["/estimate"], shape({"error": f["error"], "truth": f["truth"]}))
     for rec in LogReader(log):

@@ -108,3 +108,36 @@ def localize(header, records, map_yaml, seed=0, particles=None, start=None, robo
                   jumps=jumps, ms_per_scan=1000 * elapsed / len(a), scans=len(a),
                   covered=covered(np.column_stack([a[:, 1] - a[:, 4], a[:, 2] - a[:, 5], dth])[after],
                                   a[after, 7:].reshape(-1, 3, 3)))
+
+
+SPREAD_BOXES = ((1.0, 0.5), (0.10, math.radians(2.0)))  # (half-width m, half-width rad) around the corrected pose
+SPREAD_STEPS = 21  # poses per axis of each box's grid
+
+
+def likelihood_spread(records, map_yaml, robot, every=5, boxes=SPREAD_BOXES, steps=SPREAD_STEPS):
+    """How sharply one scan's tempered likelihood picks out the corrected pose: for every
+    `every`-th scan with a corrected pose before it, the sensor model's log-likelihood on a
+    steps^3 grid of poses over each box (+-xy m, +-theta rad) around that pose, max minus
+    min, in log10. Returns {"tempered": (scans, boxes), "every beam": (scans, boxes)}: the
+    model as `robot.scan.model` configures it, and with every selected beam counted whole."""
+    from onboard.laser.occupancy_map import load_map
+    from onboard.laser.scan_localizer import scan_arrays
+    from onboard.laser.scan_model import select_beams, tempered_log_likelihood
+
+    grid, cfg = load_map(map_yaml), robot.scan.model
+    unit = np.linspace(-1.0, 1.0, steps)
+    cube = np.array(np.meshgrid(unit, unit, unit, indexing="ij")).reshape(3, -1)  # (3, steps^3) in [-1, 1]
+    tempered, whole, truth, k = [], [], None, 0
+    for rec in records:
+        if rec.get("type") == "truth":
+            truth = np.array([rec["x"], rec["y"], rec["theta"]], float)
+        elif rec.get("type") == "scan" and truth is not None:
+            k += 1
+            if k % every == 0:
+                beams = select_beams(*scan_arrays(rec), cfg)
+                rows = [tempered_log_likelihood(truth[:, None] + cube * np.array([[xy], [xy], [th]]), beams, grid, cfg)
+                        for xy, th in boxes]
+                tempered.append([np.ptp(t) for t, _ in rows])
+                whole.append([np.ptp(h) for _, h in rows])
+            truth = None
+    return {"tempered": np.array(tempered) / math.log(10), "every beam": np.array(whole) / math.log(10)}

@@ -11,6 +11,8 @@ records (`/odometry`, `/landmarks`, ...).
 import json
 import math
 
+from onboard.logs.records import ERROR
+
 from tools.foxglove import messages as fx
 
 # our own topics, as the export writes them from a log (the layout plots these)
@@ -98,7 +100,7 @@ class LiveScene:
             yield "/foxglove/log", "foxglove.Log", log
 
     def _error(self, p, t):
-        yield "/foxglove/log", "foxglove.Log", fx.record_log(t, dict(p, type="error"))
+        yield "/foxglove/log", "foxglove.Log", fx.record_log(t, dict(p, type=ERROR))
 
     def _static(self, p, t):
         from tools.viewer.timeline import world_of_static

@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from onboard.logs.records import CONTROL, DISTURBANCE, ERROR, GAP, INVALID
+
 SCENE_HEIGHT = 0.05  # m: rays and labels are drawn this far above the carpet
 MAP_WALL_HEIGHT = 0.3  # m: an occupied map cell's cuboid
 COLOURS = {  # as the browser viewer draws them (r, g, b, a: 0..1)
@@ -153,11 +155,11 @@ def record_log(t, rec):
     disturbance, a recording gap, an invalid record, a control request), or None. (A
     safety-state change is in `stats`: `safety_log`.)"""
     kind, get = rec.get("type"), rec.get
-    line = {"error": ("error", f"{get('stage')}: {get('error')}", "runtime"),
-            "disturbance": ("warning", f"disturbance: {get('kind')}", "simulator"),
-            "gap": ("warning", f"recording gap: {get('dropped')} records dropped ({get('reason')})", "recorder"),
-            "invalid": ("warning", f"invalid record: {get('reason')}", "recorder"),
-            "control": ("info", f"control: {get('cmd')}", "control")}.get(kind)
+    line = {ERROR: ("error", f"{get('stage')}: {get('error')}", "runtime"),
+            DISTURBANCE: ("warning", f"disturbance: {get('kind')}", "simulator"),
+            GAP: ("warning", f"recording gap: {get('dropped')} records dropped ({get('reason')})", "recorder"),
+            INVALID: ("warning", f"invalid record: {get('reason')}", "recorder"),
+            CONTROL: ("info", f"control: {get('cmd')}", "control")}.get(kind)
     return log_entry(t, *line) if line else None
 
 
