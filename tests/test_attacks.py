@@ -587,6 +587,70 @@ def test_a_flood_of_valid_serial_frames_neither_stalls_the_poll_nor_floods_the_f
     assert len(composed) > 20 and all(r["dx"] > 0.001 for r in composed)  # several 1 mm steps in each
 
 
+def test_a_controller_that_stops_reading_never_blocks_the_loop(monkeypatch):
+    """A controller that hangs (or a hostile one) and stops reading fills the port's output
+    buffer: the commands that do not fit are dropped and counted, the call returns at once
+    (pyserial's write with write_timeout=0 retried EAGAIN forever), and when it reads again
+    the cut frame is dropped alone and the next command arrives whole."""
+    import os
+    import threading
+    import tty
+
+    from hal.devices import serial_backend
+    from hal.devices import serial_protocol as sp
+    from hal.devices.serial_backend import SerialBackend
+
+    writes = {"whole": 0, "part": 0}
+
+    class CountedWrites:  # the backend's os, its writes counted: whole, in part (none: EAGAIN)
+        def __getattr__(self, name):
+            return getattr(os, name)
+
+        def write(self, fd, data):
+            n = os.write(fd, data)
+            writes["whole" if n == len(data) else "part"] += 1
+            return n
+
+    monkeypatch.setattr(serial_backend, "os", CountedWrites())
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    backend = SerialBackend(os.ttyname(slave), baud=1_000_000)
+
+    def commands():
+        for k in range(20000):  # ~0.7 MB of commands, far beyond a pty's buffer
+            backend.walk(0.1, 0.0, k * 1e-4)
+
+    sender = threading.Thread(target=commands, daemon=True)
+    sender.start()
+    sender.join(30)
+    blocked = sender.is_alive()
+    if blocked:  # end the test: read so the spinning write gets through
+        while sender.is_alive():
+            try:
+                os.read(master, 65536)
+            except BlockingIOError:
+                pass
+    assert not blocked, "a command write waited on a controller that does not read"
+    assert backend.dropped_commands > 1000
+    reader, got = sp.FrameReader(), []
+    for _ in range(2):  # what the buffer held, then one command after the controller reads again
+        while True:
+            try:
+                got += reader.feed(os.read(master, 65536))
+            except BlockingIOError:
+                break
+        backend.walk(0.25, 0.0, 0.5)
+    backend.close()
+    os.close(master)
+    os.close(slave)
+    # every command written whole arrives (the pty takes its buffer in bursts: several may be cut),
+    # and only the ones cut short are bad, never the command after one
+    assert len(got) > 100 and len(got) == writes["whole"] - 1  # the last walk is not read
+    assert reader.counters.errors() <= writes["part"]
+    assert got[-1][0] == sp.WALK_COMMAND and got[-1][2] == {"vx": 0.25, "vy": 0.0, "vtheta": 0.5}
+
+
 def test_merged_odometry_ends_where_the_steps_do():
     from hal.devices.serial_backend import merged_odometry
     from onboard.filter.motion_model import compose

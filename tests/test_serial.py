@@ -1,6 +1,7 @@
 """The serial joint-controller protocol: framing, fuzzing, and the real serial
 path end to end over a pseudo-terminal with the fake controller."""
 
+import os
 import time
 
 import pytest
@@ -80,6 +81,13 @@ def test_every_corrupted_frame_is_counted(frames, salt, chunk):
         assert c.sequence_gaps == lost_between
 
 
+def test_empty_frames_are_skipped_not_counted():
+    """Delimiters in a row (the host ends a command it wrote in part with one) are no error."""
+    reader = sp.FrameReader()
+    got = reader.feed(b"\x00\x00" + sp.encode_frame(sp.WALK_COMMAND, 7, {"vx": 0.1}) + b"\x00")
+    assert [(t, seq) for t, seq, _ in got] == [(sp.WALK_COMMAND, 7)] and reader.counters.errors() == 0
+
+
 def test_oversize_and_unknown_frames_are_counted():
     reader = sp.FrameReader()
     junk = b"\x07" * (sp.MAX_FRAME + 10) + b"\x00"
@@ -118,10 +126,13 @@ def test_yanked_link_recovers(field, calibration, tmp_path):
         runtime = _serial_runtime(field, calibration, f"serial://{link}?timeout=0.3", task="scan")
         runtime.run(cycles=60)
         frames_before = runtime.driver.frames
+        old_pty = fake.path
         fake.yank()
-        runtime.run(cycles=runtime.cycles + 60)  # 2 s unplugged: the loop runs on
+        runtime.run(cycles=runtime.cycles + 60)  # 2 s unplugged: the loop runs on (and let go of the pty)
         during = runtime.stats()
+        taken = os.openpty()  # the freed /dev/pts number goes to someone else meanwhile (CI's other tests)
         fake.restore()
+        assert fake.path != old_pty  # plugged back in under another number: only the link finds it
         deadline = time.monotonic() + 10
         while runtime.stats()["serial_reconnects"] == 0 and time.monotonic() < deadline:
             runtime.run(cycles=runtime.cycles + 15)
@@ -129,6 +140,8 @@ def test_yanked_link_recovers(field, calibration, tmp_path):
         runtime.run(cycles=runtime.cycles + 60)
         after = runtime.stats()
         runtime.backend.close()
+        for fd in taken:
+            os.close(fd)
     assert frames_before > 30
     assert during["serial_outages"] == 1 and during["serial_link_alive"] == 0 and during["cycles"] == 120
     assert after["serial_reconnects"] == 1 and after["serial_outage_seconds"] >= 1.5

@@ -73,6 +73,9 @@ def test_serial_link_faults_are_counted_and_survived():
     seconds = 20.0
     soak = Soak(seconds / 60, parse_spec("bit-flip:40,byte-drop:40,link-loss:6,serial-flood:10", serial=True),
                 fast=False, seed=1, serial=True)
+    # the host opens the controller by a stable name (test_serial's yanked-link test: a pty plugged back
+    # in under another number); by its /dev/pts path it reconnected only when the number came back
+    assert soak.fake.device == soak.fake.link != soak.fake.path
     r = soak.run()
     assert r["crashes"] == 0 and r["records_lost"] == 0
     assert r["faults"].get("bit-flip", 0) > 0 and r["faults"].get("byte-drop", 0) > 0

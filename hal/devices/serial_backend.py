@@ -2,7 +2,9 @@
 speaking the protocol of docs/serial-protocol.md (framing in `serial_protocol`).
 
 Never blocks the loop: reads take what the port has (timeout 0), writes are
-non-blocking and a command that does not fit is dropped and counted. Bad
+non-blocking and a command that does not fit is dropped and counted (one that
+fitted in part is ended by a delimiter before the next frame, so the controller
+drops it alone). Bad
 frames are counted and skipped (the reader resynchronises at the next 0x00).
 When the port fails (unplugged, controller reset) the backend closes it and
 tries again with exponential backoff (0.1 s doubling to 2 s) on later polls,
@@ -22,6 +24,7 @@ after a late cycle, nothing changes.
 """
 
 import math
+import os
 import time
 
 import serial
@@ -95,6 +98,7 @@ class SerialBackend(Backend):
             self._down_since = None
             self.reconnects += 1
         self._backoff = BACKOFF_START
+        self._cut_partial = False  # the last command was written in part (the output buffer filled)
         self.reader.resync()
         self._last_frame = self.clock()
 
@@ -176,14 +180,21 @@ class SerialBackend(Backend):
             return
         frame = sp.encode_frame(msg_type, self.seq, payload)
         self.seq = (self.seq + 1) & 0xFF
+        if self._cut_partial:  # the last frame went out in part: a delimiter ends it before this one
+            frame = sp.DELIMITER + frame
         try:
-            if (self.port.write(frame) or 0) < len(frame):
-                self.dropped_commands += 1
-        except serial.SerialTimeoutException:
-            self.dropped_commands += 1
+            # os.write, not pyserial's write: with write_timeout=0 that retries a full output
+            # buffer (EAGAIN) in a loop, and a controller that stops reading would hang the loop
+            sent = os.write(self.port.fileno(), frame)
+        except BlockingIOError:
+            sent = 0
         except (serial.SerialException, OSError):
             self.dropped_commands += 1
             self._lost()
+            return
+        if sent < len(frame):
+            self.dropped_commands += 1
+        self._cut_partial = 0 < sent < len(frame) or (self._cut_partial and sent == 0)
 
     def walk(self, vx, vy, vtheta):
         self._send(sp.WALK_COMMAND, {"vx": float(vx), "vy": float(vy), "vtheta": float(vtheta)})

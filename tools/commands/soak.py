@@ -67,16 +67,17 @@ class Soak:
         self.progress = progress  # a file to print a progress line to every PROGRESS_SECONDS, or None
         self.rng = np.random.default_rng(seed)
         self.log = FaultLog()
-        self._tmp = None
+        self._tmp = tempfile.TemporaryDirectory(prefix="soak-")  # the recording unless given; the serial link
         if record is None:
-            self._tmp = tempfile.TemporaryDirectory(prefix="soak-")
             record = str(Path(self._tmp.name) / "soak.log")
         self.record = record
         self.fake = None
         if serial:
             from tools.commands.fake_controller import FakeController
 
-            self.fake = FakeController(load_field(), seed=seed).start()
+            # the port by a stable name, as udev names a USB adapter (/dev/serial/by-id/...): a cable
+            # plugged back in is a new pty, under another /dev/pts number when one was taken meanwhile
+            self.fake = FakeController(load_field(), seed=seed, link=str(Path(self._tmp.name) / "controller")).start()
             hal = f"serial://{self.fake.device}?baud=1000000"
         elif hal is None:
             hal = f"sim://?seed={seed}&scenario=figure-8" + ("&camera=frames" if frames else "")
