@@ -4,8 +4,8 @@ speaking the protocol of docs/serial-protocol.md (framing in `serial_protocol`).
 Never blocks the loop: reads take what the port has (timeout 0), writes are
 non-blocking and a command that does not fit is dropped and counted (one that
 fitted in part is ended by a delimiter before the next frame, so the controller
-drops it alone). Bad
-frames are counted and skipped (the reader resynchronises at the next 0x00).
+drops it alone). Bad frames are counted and skipped (the reader resynchronises
+at the next 0x00).
 When the port fails (unplugged, controller reset) the backend closes it and
 tries again with exponential backoff (0.1 s doubling to 2 s) on later polls,
 while the loop and the filter run on; outages are counted and timed.
