@@ -99,11 +99,15 @@ def test_a_condition_switched_over_the_control_channel_replays(tmp_path, capsys)
 
 
 def test_a_soak_run_with_faults_replays(tmp_path, capsys):
-    from tools.commands.faults import parse_spec
+    from tools.commands.faults import RECORDING_FAULTS, parse_spec
     from tools.commands.soak import Soak
 
     log = tmp_path / "soak.log"
-    soak = Soak(0.2, parse_spec("all"), fast=True, seed=1, record=str(log))
+    # every fault but the full disk: a recording cut back by one is not the robot's run, and says so
+    # (docs/log-format.md, `gap`; tests/test_recording.py); whether the seeded schedule draws one
+    # depends on the path the robot walks, which depends on the filter
+    faults = {k: v for k, v in parse_spec("all").items() if k not in RECORDING_FAULTS}
+    soak = Soak(0.2, faults, fast=True, seed=1, record=str(log))
     soak.runtime.estimates = []
     r = soak.run()
     assert r["faults_total"] > 5 and r["records_lost"] == 0

@@ -242,7 +242,10 @@ def test_the_estimate_is_the_particles_after_an_update_and_carried_by_odometry_b
             assert (est.x, est.y, est.theta, est.confidence) == (fresh.x, fresh.y, fresh.theta, fresh.confidence)
         else:
             carried += 1
-            assert est == carried_estimate(before, odo["dx"], odo["dy"], odo["dtheta"], field.carpet)
+            moved = carried_estimate(before, odo["dx"], odo["dy"], odo["dtheta"], field.carpet)
+            assert (est.x, est.y, est.theta, est.weight) == (moved.x, moved.y, moved.theta, moved.weight)
+            # grown by the noise: its volume (a turn's shear may move spread between x, y and theta; det G is 1)
+            assert np.linalg.det(est.cov) >= np.linalg.det(before.cov) and est.confidence <= before.confidence
             assert math.hypot(est.x - fresh.x, est.y - fresh.y) < 0.05 or fresh.confidence < 0.5  # the cloud's mean
     assert carried > 50
     loc.reset((1.0, 0.5, 0.3))
@@ -256,7 +259,8 @@ def test_batched_reseeding_replaces_at_the_same_rate(sim_run):
     counts = {}
     for every in (1, 4):
         cfg = FilterConfig()
-        cfg = dataclasses.replace(cfg, reseed=dataclasses.replace(cfg.reseed, min_every=every, max_fraction=0.0))
+        cfg = dataclasses.replace(cfg, reseed=dataclasses.replace(cfg.reseed, min_every=every, max_fraction=0.0,
+                                                                  min_fraction=0.01))
         loc = Localizer(field, cfg, cal, seed=2)
         for odo, lm in cycles:
             loc.odometry(odo["t"], odo["dx"], odo["dy"], odo["dtheta"])

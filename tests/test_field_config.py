@@ -113,7 +113,7 @@ def test_conditions_are_three_switches():
     [
         ("[filter]\nparticles = 0\n", "particles must be in"),
         ("[filter]\nparticle = 10\n", "unknown key 'particle'"),
-        ("[filter.motion]\ntrans_per_trans = -1.0\n", "must be >= 0"),
+        ("[filter.motion]\ntrans_per_metre = -1.0\n", "must be >= 0"),
         ("[filter.sensor]\ndistance_sigma = nan\n", "must be finite"),
         ("[filter.capped_step]\nup = 'big'\n", "expected a number"),
         ("[filter]\nhistory = 1\n", "expected true or false"),

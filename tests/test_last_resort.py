@@ -112,9 +112,9 @@ def test_a_recorded_bug_replays_the_same(tmp_path, monkeypatch, capsys):
     real = localizer_module.triangulate
     calls = {"n": 0}
 
-    def sometimes(*a, **k):  # fails on every 7th reseed, deterministically
+    def sometimes(*a, **k):  # fails on every 3rd reseed, deterministically
         calls["n"] += 1
-        if calls["n"] % 7 == 0:
+        if calls["n"] % 3 == 0:
             raise IndexError("a deliberate bug")
         return real(*a, **k)
 

@@ -98,7 +98,7 @@ def _reseeded_after_one_frame(field, calibration, condition, distances, landmark
 
     cfg = apply_condition(FilterConfig(), condition)
     cfg = dataclasses.replace(cfg, reseed=dataclasses.replace(cfg.reseed, distances=distances, single_landmark=False,
-                                                              min_every=1))
+                                                              min_every=1, min_fraction=0.01))
     loc = Localizer(field, cfg, calibration, seed=1)
     lm, b, d = view((0.0, 0.0, 0.0), landmarks)
     loc.landmarks(0.0, [{"landmark": field.landmarks[i].id, "bearing": float(bi), "distance": float(di),

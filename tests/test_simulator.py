@@ -171,7 +171,8 @@ def _toml_value(v):
 @given(st.sampled_from(["filter", "filter.motion", "filter.sensor", "filter.capped_step",
                         "filter.landmark_history", "filter.reseed", "filter.estimate", "other"]),
        st.dictionaries(st.sampled_from(["particles", "history", "up", "down", "max_age", "capacity",
-                                        "fit_threshold", "smoothing", "trans_per_trans", "distance_sigma",
+                                        "fit_threshold", "smoothing", "trans_per_metre", "distance_sigma", "weighting",
+                                        "outlier_rate", "distances", "bearing_correlation_time",
                                         "cluster_cell", "enabled", "bogus"]),
                        st.booleans() | st.integers(-10**6, 10**6) | st.floats() | st.text(max_size=4),
                        max_size=5))

@@ -1,5 +1,8 @@
 """Error statistics of estimates against ground truth."""
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
 from onboard.angles import wrap_angle
@@ -58,3 +61,51 @@ def time_to_localize(steps, max_position=0.20, max_angle=np.radians(10.0)):
     if len(ok) == 0:
         return None
     return with_truth[ok[0]].t - with_truth[0].t
+
+
+FIX_XY, FIX_THETA = 0.20, math.radians(10.0)  # m, rad: "within 20 cm / 10 deg", a fix
+JUMP = 1.0  # m: an estimate that moves this much more than the truth did between two updates jumped
+
+
+@dataclass(frozen=True)
+class Track:
+    """A run's estimates against its truth. Over every update: `mean`, `median`, `p95` (m) and
+    `within` (the share within 20 cm / 10 deg). From the first fix (the first update within
+    20 cm / 10 deg) on: `first_fix_s` (s after the first update; inf: never), and the same
+    figures after it (`*_after`), its largest error, and `jumps` (updates at which the estimate
+    moved over 1 m more than the truth did)."""
+
+    mean: float
+    median: float
+    p95: float
+    within: float
+    first_fix_s: float
+    mean_after: float
+    median_after: float
+    p95_after: float
+    max_after: float
+    within_after: float
+    jumps: int
+    updates: int
+    first: int | None  # the index of the first fix
+
+
+def track(t, estimate, truth):
+    """Track of estimates (K, 3) and truth (K, 3) (x, y m, theta rad) at times t (K,) s."""
+    t, e, g = (np.asarray(a, float) for a in (t, estimate, truth))
+    err = np.hypot(e[:, 0] - g[:, 0], e[:, 1] - g[:, 1])
+    dth = np.abs(wrap_angle(e[:, 2] - g[:, 2]))
+    ok = (err <= FIX_XY) & (dth <= FIX_THETA)
+    if not len(err):
+        nan = float("nan")
+        return Track(nan, nan, nan, nan, math.inf, nan, nan, nan, nan, 0.0, 0, 0, None)
+    first = int(np.argmax(ok)) if ok.any() else None
+    moved = np.hypot(np.diff(e[:, 0]), np.diff(e[:, 1])) - np.hypot(np.diff(g[:, 0]), np.diff(g[:, 1]))
+    p = summarize(err)
+    if first is None:
+        return Track(p["mean"], p["median"], p["p95"], 0.0, math.inf, math.inf, math.inf, math.inf, math.inf, 0.0, 0,
+                     len(err), None)
+    a = summarize(err[first:])
+    return Track(p["mean"], p["median"], p["p95"], float(ok.mean()), float(t[first] - t[0]), a["mean"], a["median"],
+                 a["p95"], float(err[first:].max()), float(ok[first:].mean()), int(np.sum(moved[first:] > JUMP)),
+                 len(err), first)

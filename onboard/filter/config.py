@@ -11,19 +11,25 @@ from onboard.tomlconf import check_nonneg, check_positive
 
 @dataclass(frozen=True)
 class MotionNoise:
-    """Odometry noise of the motion update (robot frame). Standard deviations:
-    translation sigma = trans_per_trans * |d| + trans_per_rot * |dtheta|  (m),
-    rotation sigma    = rot_per_rot * |dtheta| + rot_per_trans * |d|      (rad),
-    plus a diffusion floor of trans_diffusion m/sqrt(s) and rot_diffusion
-    rad/sqrt(s) so a standing robot's cloud does not collapse. The defaults cover
-    a legged walk's ~10 % odometry scale error and slip."""
+    """Odometry noise of the motion update (robot frame), as noise densities: the
+    variance of an increment grows linearly with the distance walked, the angle
+    turned and the time taken, so that the same motion reported in 1, 2 or 10
+    records gets the same spread (a random walk; eq. 1's noise):
+    translation variance = trans_per_metre^2 |d| + trans_per_radian^2 |dtheta| + trans_per_second^2 dt  (m^2),
+    rotation variance    = rot_per_radian^2 |dtheta| + rot_per_metre^2 |d| + rot_per_second^2 dt     (rad^2).
+    Each coefficient is the standard deviation after one unit: m after 1 m walked,
+    1 rad turned or 1 s (even standing: the cloud of a standing robot does not
+    collapse), rad likewise. The defaults give the spread per second that the
+    earlier per-record model (0.15 of each increment, 0.01 m and 0.02 rad per
+    sqrt(s)) gave a walking ERS-7 at 30 Hz (0.3 m/s, 0.3 rad/s), and the same
+    standing; `legged-mcl calib noise` fits them from logs with truth."""
 
-    trans_per_trans: float = 0.15
-    trans_per_rot: float = 0.02  # m per rad turned
-    rot_per_rot: float = 0.15
-    rot_per_trans: float = 0.15  # rad per m walked
-    trans_diffusion: float = 0.01  # m / sqrt(s)
-    rot_diffusion: float = 0.02  # rad / sqrt(s)
+    trans_per_metre: float = 0.03  # m per sqrt(m) walked
+    trans_per_radian: float = 0.005  # m per sqrt(rad) turned
+    trans_per_second: float = 0.01  # m per sqrt(s)
+    rot_per_radian: float = 0.055  # rad per sqrt(rad) turned
+    rot_per_metre: float = 0.02  # rad per sqrt(m) walked
+    rot_per_second: float = 0.02  # rad per sqrt(s)
 
     def validate(self):
         check_nonneg(self, *(f.name for f in dataclasses.fields(self)))

@@ -31,14 +31,32 @@ class Estimate:
     weight: float
 
 
-def carried_estimate(est, dx, dy, dtheta, carpet):
+def carried_estimate(est, dx, dy, dtheta, carpet, growth=None):
     """`est` moved by a robot-frame odometry increment (dx, dy m, dtheta rad; the
     motion model's deterministic part, eq. 1) and kept on the carpet (xmin, xmax,
     ymin, ymax): the estimate between sensor updates, as AMCL's is the last
-    update's carried by odometry. Covariance, confidence and weight are the update's."""
+    update's carried by odometry. `growth` (sigma_t m, sigma_r rad, confidence_spread m):
+    the increment's noise (motion_model.motion_sigmas), and the covariance grows by it
+    as an EKF's prediction does (cov' = G cov G^T + V diag(st^2, st^2, sr^2) V^T, linearized
+    at the mid-point heading), its confidence falling with the spread as the estimate's
+    does; None keeps the update's covariance and confidence. The weight is the update's."""
     x, y, theta = compose_one(est.x, est.y, est.theta, dx, dy, dtheta)
-    return Estimate(min(max(x, carpet[0]), carpet[1]), min(max(y, carpet[2]), carpet[3]), theta, est.cov,
-                    est.confidence, est.weight)
+    cov, confidence = est.cov, est.confidence
+    if growth is not None:
+        sigma_t, sigma_r, confidence_spread = growth
+        mid = est.theta + 0.5 * dtheta
+        c, s = math.cos(mid), math.sin(mid)
+        ax, ay = -s * dx - c * dy, c * dx - s * dy  # d(x, y) / d(theta)
+        g = np.array([[1.0, 0.0, ax], [0.0, 1.0, ay], [0.0, 0.0, 1.0]])
+        v = np.array([[c, -s, 0.5 * ax], [s, c, 0.5 * ay], [0.0, 0.0, 1.0]])
+        cov = g @ cov @ g.T + (v * np.array([sigma_t * sigma_t, sigma_t * sigma_t, sigma_r * sigma_r])) @ v.T
+        before = math.sqrt(max(float(est.cov[0, 0] + est.cov[1, 1]), 0.0))
+        after = math.sqrt(max(float(cov[0, 0] + cov[1, 1]), 0.0))
+        grew = after - before
+        if grew > 0.0:  # (the shear of a turn can shrink x and y a little: no more confident for it)
+            confidence *= math.exp(-min(grew / confidence_spread, 700.0))
+    return Estimate(min(max(x, carpet[0]), carpet[1]), min(max(y, carpet[2]), carpet[3]), theta, cov,
+                    confidence, est.weight)
 
 
 def weighted_estimate(pose, w):

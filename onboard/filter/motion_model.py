@@ -9,16 +9,17 @@ from onboard.angles import wrap_angle, wrap_angle_in_place, wrap_one
 
 
 def motion_sigmas(dx, dy, dtheta, dt, noise):
-    """Standard deviations (translation m, rotation rad) of one increment.
-
-    Grow linearly with the distance walked and the angle turned (the
-    `MotionNoise` coefficients) plus a diffusion floor growing with sqrt(dt).
-    """
+    """Standard deviations (translation m, rotation rad) of one increment: the
+    variances grow linearly with the distance walked, the angle turned and the time
+    taken (`MotionNoise`'s densities), so that they add up over records to the same
+    spread whatever the record rate."""
     trans = math.hypot(dx, dy)
     rot = abs(dtheta)
-    root_dt = math.sqrt(max(dt, 0.0))
-    sigma_t = noise.trans_per_trans * trans + noise.trans_per_rot * rot + noise.trans_diffusion * root_dt
-    sigma_r = noise.rot_per_rot * rot + noise.rot_per_trans * trans + noise.rot_diffusion * root_dt
+    dt = max(dt, 0.0)
+    sigma_t = math.sqrt(noise.trans_per_metre ** 2 * trans + noise.trans_per_radian ** 2 * rot
+                        + noise.trans_per_second ** 2 * dt)
+    sigma_r = math.sqrt(noise.rot_per_radian ** 2 * rot + noise.rot_per_metre ** 2 * trans
+                        + noise.rot_per_second ** 2 * dt)
     return sigma_t, sigma_r
 
 

@@ -46,14 +46,20 @@ def log_mean_exp(log_values):
     return top + float(np.log(np.exp(log_values - top).mean()))
 
 
+def chi2_quantile(dof, z):
+    """The chi-square quantile with `dof` degrees of freedom at the standard normal quantile `z`
+    (Wilson-Hilferty): dof (1 - 2 / (9 dof) + sqrt(2 / (9 dof)) z)^3; floats or arrays, dof > 0."""
+    a = 2.0 / (9.0 * np.asarray(dof, float))
+    return dof * (1.0 - a + np.sqrt(a) * z) ** 3
+
+
 def kld_bound(k, err, z):
     """Fox (2003), KLD-sampling's bound: the sample size for which the KL divergence between the
     sample-based and the true distribution stays below `err` with the confidence
-    of the normal quantile `z`, when the samples occupy k bins (Wilson-Hilferty):
-    n = (k - 1) / (2 err) * (1 - 2 / (9 (k - 1)) + sqrt(2 / (9 (k - 1))) z)^3."""
+    of the normal quantile `z`, when the samples occupy k bins:
+    n = chi2_quantile(k - 1, z) / (2 err)."""
     km1 = np.maximum(np.asarray(k, float) - 1.0, 1.0)
-    a = 2.0 / (9.0 * km1)
-    return np.where(np.asarray(k) > 1, km1 / (2.0 * err) * (1.0 - a + np.sqrt(a) * z) ** 3, 1.0)
+    return np.where(np.asarray(k) > 1, chi2_quantile(km1, z) / (2.0 * err), 1.0)
 
 
 def histogram_bins(pose, bin_xy, bin_theta):
@@ -198,32 +204,59 @@ class ParticleFilter:
 
     def weight(self, log_likelihood):
         """Importance weighting (AMCL style, beside the capped step): p *= likelihood,
-        normalised to sum 1, computed in log space."""
+        normalised to sum 1, computed in log space. Returns the log of the evidence,
+        sum(p likelihood) / sum(p) before the update (-inf when no particle explains
+        the measurement at all: the weights are kept)."""
         log_likelihood = np.where(np.isnan(log_likelihood), -np.inf, log_likelihood)
         top = float(np.max(log_likelihood))
         if not np.isfinite(top):  # no particle explains the scan at all: keep the weights
-            return
+            return -math.inf
         scaled = np.exp(log_likelihood - top)  # in (0, 1], the best particle at 1
         w = self.p * scaled
-        total = float(w.sum())
+        total, before = float(w.sum()), float(self.p.sum())
         self.p = w / total if total > 0 else np.full(self.n, 1.0 / self.n)
+        return top + math.log(total / before) if total > 0 and before > 0 else -math.inf
+
+    def effective_size(self):
+        """The effective sample size of the weights, (sum p)^2 / sum p^2 (n when they are equal)."""
+        total = float(self.p.sum())
+        return total * total / float(np.dot(self.p, self.p)) if total > 0 else 0.0
+
+    def replace_lightest(self, poses, weights):
+        """Importance weighting's reseeding hook: the k = poses.shape[1] particles of least
+        weight become `poses` (3, k) with `weights` (k,), and the set's weights are normalised."""
+        k = min(poses.shape[1], self.n)
+        if k == 0:
+            return
+        idx = np.argpartition(self.p, k - 1)[:k] if k < self.n else np.arange(self.n)
+        self.pose[:, idx] = poses[:, :k]
+        self.p[idx] = weights[:k]
+        total = float(self.p.sum())
+        if total > 0 and math.isfinite(total):
+            self.p /= total
+        else:
+            self.p[:] = 1.0 / self.n
 
     def resample_uniform(self):
         """Resample in proportion to probability; copies start again at 1/n (AMCL)."""
         self.resample()
         self.p[:] = 1.0 / self.n
 
-    def estimate(self, cfg):
-        """Best-cluster pose estimate (see `onboard.filter.estimate`)."""
-        return best_cluster_estimate(self.pose, self.p, self.carpet, cfg)
+    def estimate(self, cfg, probabilities=True):
+        """Best-cluster pose estimate (see `onboard.filter.estimate`); `probabilities` False
+        for importance weights."""
+        return best_cluster_estimate(self.pose, self.p, self.carpet, cfg, probabilities)
 
 
-def reseed_fraction(fit, cfg):
+def reseed_fraction(fit, cfg, agreement=1.0):
     """The share of the set to replace: cfg.min_fraction while the smoothed fit is at
-    or above cfg.fit_threshold, rising linearly to cfg.max_fraction as it falls to 0."""
+    or above cfg.fit_threshold (0: that rule off) and the smoothed agreement is 1,
+    rising linearly to cfg.max_fraction as either falls to 0, whichever asks for more."""
     if not cfg.enabled:
         return 0.0
     deficit = max(0.0, 1.0 - fit / cfg.fit_threshold) if cfg.fit_threshold > 0 and np.isfinite(fit) else 0.0
+    if np.isfinite(agreement):
+        deficit = max(deficit, 1.0 - agreement)
     return max(cfg.min_fraction, cfg.max_fraction * deficit)
 
 

@@ -8,17 +8,22 @@ sensor update + capped step (eqs. 4-6, DST) -> reseed -> resample (eq. 3) ->
 estimate. Odometry (`odometry`) moves particles and history between frames.
 """
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
 
 from onboard.filter.estimate import carried_estimate
+from onboard.filter.motion_model import motion_sigmas
 from onboard.landmarks.distance_correction import IDENTITY
 from onboard.logs.records import LANDMARKS, is_landmark_id
 from onboard.landmarks.landmark_history import LandmarkHistory
-from onboard.landmarks.sensor_model import observation_rows, rows_likelihood
-from onboard.filter.particle_filter import AugmentedMcl, ParticleFilter
+from onboard.landmarks.config import IMPORTANCE, METRIC, RAW
+from onboard.landmarks.sensor_model import (bearing_sigma, observation_rows, reading_counts, rows_likelihood,
+                                            rows_log_likelihood, rows_terms, weighted_terms)
+from onboard.filter.particle_filter import AugmentedMcl, ParticleFilter, chi2_quantile
 from onboard.filter.particle_filter import reseed_fraction
 from onboard.landmarks.reseeding import triangulate
 
@@ -71,6 +76,10 @@ class Localizer:
         self._kinds = [lm.kind for lm in field.landmarks]  # for the per-kind distance correction
         self.look_alikes = [field.look_alikes(i) for i in range(len(field.landmarks))]
         self.fit = 1.0  # smoothed per-observation likelihood of the particle set (the interface's fit)
+        self.agreement = 1.0  # smoothed: 1 while the best particles explain the frames within the noise
+        self._agreement_z = NormalDist().inv_cdf(cfg.reseed.agreement)
+        self._last_seen = np.full(len(field.landmarks), -np.inf)  # s: each landmark's latest sighting
+        self._jitter = reseed_jitter(cfg)
         self.augmented = AugmentedMcl(cfg.augmented) if cfg.augmented.enabled else None
         self.last_odometry_t = None
         self.stats = LocalizerStats()
@@ -87,7 +96,8 @@ class Localizer:
             self.pf.reset_gaussian(*pose, sigma_xy, sigma_theta)
         if self.history is not None:
             self.history.clear()
-        self.fit = 1.0
+        self.fit = self.agreement = 1.0
+        self._last_seen[:] = -np.inf
         self._estimate = None
 
     def spread(self, sigma_xy, sigma_theta):
@@ -104,6 +114,7 @@ class Localizer:
         from onboard.landmarks.config import apply_condition
 
         self.cfg = apply_condition(self.cfg, condition)
+        self._jitter = reseed_jitter(self.cfg)
         if self.cfg.history and self.history is None:
             self.history = LandmarkHistory(self.cfg.landmark_history, len(self.field.landmarks))
         elif not self.cfg.history:
@@ -115,8 +126,9 @@ class Localizer:
         self.last_odometry_t = t
         self.stats.odometry += 1
         self.pf.predict(dx, dy, dtheta, dt, self.cfg.motion)
-        if self._estimate is not None:
-            self._estimate = carried_estimate(self._estimate, dx, dy, dtheta, self.field.carpet)
+        if self._estimate is not None:  # carried, its covariance grown by the motion's noise
+            growth = (*motion_sigmas(dx, dy, dtheta, dt, self.cfg.motion), self.cfg.estimate.confidence_spread)
+            self._estimate = carried_estimate(self._estimate, dx, dy, dtheta, self.field.carpet, growth)
         if self.history is not None:
             self.history.move(dx, dy, dtheta)
 
@@ -133,17 +145,58 @@ class Localizer:
                 self.history.add(t, obs.index[ranged], obs.distance[ranged], obs.bearing[ranged], obs.confidence[ranged])
         if len(obs):
             self._estimate = None  # the set changes: computed afresh (also when a step below fails)
-            rows = self._rows(obs)
-            likelihood = rows_likelihood(self.pf.pose, rows)
-            self.pf.update(likelihood, self.cfg.capped_step)
-            frame_fit = (float(likelihood.sum()) / len(likelihood)) ** (1.0 / max(rows.n_factors, 1))
+            rows = self._rows(obs, self._reading_counts(t, obs))
+            terms = rows_terms(self.pf.pose, rows)
+            log_likelihood = weighted_terms(rows, terms, rows.weights)
+            # the agreement takes each reading whole: is the set compatible with what was just seen
+            whole = log_likelihood if rows.check_weights is rows.weights else \
+                weighted_terms(rows, terms, rows.check_weights)
+            n_factors = max(rows.n_factors, 1)
             a = self.cfg.reseed.smoothing
-            self.fit = (1.0 - a) * self.fit + a * frame_fit
+            self.agreement += a * (frame_agreement(float(whole.max()), n_factors, self._agreement_z) - self.agreement)
+            log_evidence = self._weigh(log_likelihood)  # eq. 6, or importance weights
+            frame_fit = math.exp(log_evidence / n_factors)
+            self.fit += a * (frame_fit - self.fit)
             self._reseed(obs, rows)
             if self.augmented is not None:
-                self._inject(rows, self.augmented.injection_probability(math.log(max(frame_fit, 1e-300))))
-            self.pf.resample()
+                self._inject(rows, self.augmented.injection_probability(log_evidence / n_factors))
+            self._resample()
         return self.estimate()
+
+    def _weigh(self, log_likelihood):
+        """The sensor update of the set by one frame's log-likelihoods (N,), which it may
+        overwrite: the capped step (eq. 6) towards the likelihoods, or, with importance
+        weighting, the weights times the likelihoods, normalized. Returns the log of the
+        frame's mean likelihood over the set (capped step: each particle counted alike;
+        importance: weighted, the evidence), the source of the fit."""
+        if self.cfg.weighting == IMPORTANCE:
+            return self.pf.weight(log_likelihood)
+        likelihood = np.exp(log_likelihood, out=log_likelihood)
+        self.pf.update(likelihood, self.cfg.capped_step)
+        return math.log(max(float(likelihood.sum()) / len(likelihood), 1e-300))
+
+    def _resample(self):
+        """Eq. 3 after every frame with observations (the capped step); with importance
+        weights only when the effective sample size has fallen below cfg.resample_ess of the set."""
+        if self.cfg.weighting != IMPORTANCE:
+            self.pf.resample()
+        elif self.pf.effective_size() < self.cfg.resample_ess * self.pf.n:
+            self.pf.resample_uniform()
+
+    def _replace(self, poses, rows):
+        """The least probable particles become `poses` (3, k) (reseeding, injection): through the
+        capped step from the probability of the particle each replaces (eq. 6), or, with
+        importance weights, the best of them at the set's average weight and the others in
+        proportion to their likelihood. (They come from the observations, so their likelihood
+        says which explains the frame best, not how probable they are: like the capped step's,
+        they have to earn more weight over the frames that follow.)"""
+        if self.cfg.weighting != IMPORTANCE:
+            self.pf.replace_least_probable(poses, rows_likelihood(poses, rows), self.cfg.capped_step)
+            return
+        weights = rows_log_likelihood(poses, rows)
+        weights -= weights.max()
+        np.exp(weights, out=weights)
+        self.pf.replace_lightest(poses, weights / self.pf.n)
 
     def sense(self, t, record):
         """A `landmarks` record (the interface's sensor update)."""
@@ -155,7 +208,7 @@ class Localizer:
         when only motion updates moved it, that estimate carried by the odometry
         (`carried_estimate`), as AMCL publishes its last update's pose through odom."""
         if self._estimate is None:
-            self._estimate = self.pf.estimate(self.cfg.estimate)
+            self._estimate = self.pf.estimate(self.cfg.estimate, self.cfg.weighting != IMPORTANCE)
         return self._estimate
 
     @property
@@ -209,12 +262,30 @@ class Localizer:
 
     @property
     def _corrects_distances(self):
-        """FA on and a calibration to apply (eq. 11)."""
-        return self.cfg.distance_correction and not self.calibration.is_identity
+        """FA on, raw distances, and a calibration to apply (eq. 11)."""
+        return self.cfg.distance_correction and self.cfg.sensor.distances == RAW and not self.calibration.is_identity
 
-    def _rows(self, obs):
+    @property
+    def _distances_trusted(self):
+        """Distances good enough to triangulate from by the paper's rule (reseed.distances
+        "corrected"): corrected by FA, or metric as measured."""
+        return self._corrects_distances or self.cfg.sensor.distances == METRIC
+
+    def _reading_counts(self, t, obs):
+        """(bearing, distance) counts of this frame's readings (sensor_model.reading_counts), from the
+        time since each landmark was last seen; None when every reading counts whole."""
+        sensor = self.cfg.sensor
+        if sensor.bearing_correlation_time <= 0.0 and sensor.distance_correlation_time <= 0.0:
+            return None
+        elapsed = t - self._last_seen[obs.index]  # inf for a first sighting
+        self._last_seen[obs.index] = t
+        return (reading_counts(elapsed, sensor.bearing_correlation_time),
+                reading_counts(elapsed, sensor.distance_correlation_time))
+
+    def _rows(self, obs, counts=None):
         """One frame's observations as sensor-model rows (eq. 5's factors): a row per
-        observation of a unique landmark, one per look-alike of a non-unique one."""
+        observation of a unique landmark, one per look-alike of a non-unique one;
+        `counts` as observation_rows takes them."""
         if self._all_unique or self.unique[obs.index].all():
             cand_index, cand_obs = obs.index, np.arange(len(obs))
         else:
@@ -222,14 +293,15 @@ class Localizer:
             cand_index = np.concatenate(groups)
             cand_obs = np.repeat(np.arange(len(obs)), [len(g) for g in groups])
         return observation_rows(self.field.xy, cand_index, cand_obs, (obs.bearing, obs.distance, obs.confidence),
-                                self.cfg.sensor, self.cfg.distance_updates)
+                                self.cfg.sensor, self.cfg.distance_updates, counts)
 
     def _reseed(self, obs, rows):
-        """Replace the least probable particles by triangulated poses, as many as
-        the smoothed fit says (sensor resetting); while only the minimum applies,
-        every cfg.reseed.min_every-th frame, that many times the minimum."""
+        """Replace the least probable particles by triangulated poses (sensor resetting), as many as
+        the smoothed fit (the paper's rule) or the disagreement says, whichever asks for more
+        (`reseed_fraction`); while only the minimum applies, every cfg.reseed.min_every-th frame,
+        that many times the minimum."""
         cfg = self.cfg.reseed
-        fraction = reseed_fraction(self.fit, cfg)
+        fraction = reseed_fraction(self.fit, cfg, self.agreement)
         if fraction <= cfg.min_fraction and cfg.min_every > 1:
             self._quiet_frames += 1
             if self._quiet_frames < cfg.min_every:
@@ -242,23 +314,22 @@ class Localizer:
         index, bearing, distance = self._reseed_inputs(obs)
         if len(index) == 0:
             return
-        if cfg.distances == "corrected" and not self._corrects_distances:
+        if cfg.distances == "corrected" and not self._distances_trusted:
             distance = np.full(len(index), np.nan)  # raw distances: triangulate from bearings alone
-        poses = triangulate(self.field.xy[index], bearing, distance, n, self.rng, cfg)
+        poses = triangulate(self.field.xy[index], bearing, distance, n, self.rng, self._jitter, around=self.pf.pose[:2])
         poses = poses[:, self.pf.on_carpet(poses)]
         if poses.shape[1] == 0:
             return
-        self.pf.replace_least_probable(poses, rows_likelihood(poses, rows), self.cfg.capped_step)
+        self._replace(poses, rows)
         self.stats.reseeded += poses.shape[1]
 
     def _inject(self, rows, probability):
         """Augmented MCL: a binomial(n, probability) draw of the least probable particles
-        become random poses on the carpet, through the capped step like reseeded ones."""
+        become random poses on the carpet, weighted like reseeded ones (`_replace`)."""
         k = int(self.rng.binomial(self.pf.n, min(probability, 1.0)))
         if k == 0:
             return
-        poses = self.pf.uniform_poses(k)
-        self.pf.replace_least_probable(poses, rows_likelihood(poses, rows), self.cfg.capped_step)
+        self._replace(self.pf.uniform_poses(k), rows)
         self.stats.injected += k
 
     def _reseed_inputs(self, obs):
@@ -279,6 +350,24 @@ class Localizer:
             np.concatenate([h_o, bearing[extra]]),
             np.concatenate([h_d, distance[extra]]),
         )
+
+
+def reseed_jitter(cfg):
+    """The reseed table with the measurement noise sampled into candidates: its own, or the
+    sensor model's where that is sharper (a calibrated model says what the noise is)."""
+    r, sensor = cfg.reseed, cfg.sensor
+    return dataclasses.replace(r, bearing_sigma=min(r.bearing_sigma, bearing_sigma(sensor)),
+                               distance_sigma=min(r.distance_sigma, sensor.distance_sigma))
+
+
+def frame_agreement(best_log_likelihood, n_factors, z):
+    """How well a frame's best particle explains it, in (0, 1]: 1 when its normalized squared
+    residuals, -2 ln L (eq. 5's log with the model's own sigmas), are within the chi-square
+    quantile of n_factors degrees of freedom at the normal quantile z (a pose at the truth
+    scores that or better that often); beyond it, the per-factor likelihood of the best
+    particle relative to that bound."""
+    excess = -2.0 * best_log_likelihood - float(chi2_quantile(n_factors, z))
+    return 1.0 if excess <= 0.0 else math.exp(-0.5 * excess / n_factors)
 
 
 def _first_per_landmark(index, bearing, distance):

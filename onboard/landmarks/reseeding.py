@@ -80,45 +80,56 @@ def poses_from_three_bearings(l1, l2, l3, b1, b2, b3):
     return x, y, theta
 
 
-def triangulate(landmark_xy, bearing, distance, n, rng, cfg):
+def triangulate(landmark_xy, bearing, distance, n, rng, cfg, around=None):
     """Up to n candidate poses (3, m) from observations of unique landmarks:
     `landmark_xy` (K, 2), `bearing` (K,) rad, `distance` (K,) m or NaN.
 
     Uses the most constraining methods the observations allow: two ranges
     (two or more distances) and three bearings (three or more landmarks), half
-    each when both apply; otherwise a circle around a single ranged landmark
-    (when cfg.single_landmark).
+    each when both apply, from groups of landmarks seen at least
+    cfg.min_separation apart (`_apart`); otherwise a circle around a ranged landmark
+    (when cfg.single_landmark): at the directions from the landmark of positions
+    drawn from `around` (2, M) m (the particle set's: where the set says the robot
+    may be), or all around it when None.
     Noise: bearing cfg.bearing_sigma rad, distance cfg.distance_sigma relative.
     """
     k = len(bearing)
     ranged = [i for i, v in enumerate(distance.tolist()) if math.isfinite(v)]
-    methods = []
-    if len(ranged) >= 2:
-        methods.append("ranges")
-    if k >= 3:
-        methods.append("bearings")
-    if not methods and len(ranged) == 1 and cfg.single_landmark:
+    apart = _apart(bearing.tolist(), math.sin(cfg.min_separation))
+    groups = {"ranges": [g for g in combinations(ranged, 2) if apart(g)],
+              "bearings": [g for g in combinations(range(k), 3) if apart(g)]}
+    methods = [m for m in ("ranges", "bearings") if groups[m]]
+    if not methods and ranged and cfg.single_landmark:
         methods.append("circle")
     if not methods or n <= 0:
         return np.zeros((3, 0))
     each, extra = divmod(n, len(methods))
-    out = [_triangulated(method, each + (j < extra), landmark_xy, bearing, distance, ranged, rng, cfg)
-           for j, method in enumerate(methods) if each + (j < extra) > 0]
+    out = [_triangulated(method, each + (j < extra), landmark_xy, bearing, distance, ranged, rng, cfg, around,
+                         groups.get(method)) for j, method in enumerate(methods) if each + (j < extra) > 0]
     return out[0] if len(out) == 1 else np.concatenate(out, axis=1)
 
 
-def _triangulated(method, n, landmark_xy, bearing, distance, ranged, rng, cfg):
-    """n candidate poses (3, <= n) by one of `triangulate`'s methods."""
-    k = len(bearing)
+def _apart(bearing, least):
+    """Whether a group of observations (indices) is seen at bearings at least asin(least) apart, pairwise:
+    two circles cross at the angle between their landmarks' bearings, and a triangulation from
+    landmarks seen nearly in line carries the measurement noise over divided by that sine."""
+    return lambda group: all(abs(math.sin(bearing[i] - bearing[j])) >= least for i, j in combinations(group, 2))
+
+
+def _triangulated(method, n, landmark_xy, bearing, distance, ranged, rng, cfg, around=None, groups=None):
+    """n candidate poses (3, <= n) by one of `triangulate`'s methods, from its `groups` of observations."""
     if method == "circle":
         i = ranged[0]
         e = rng.standard_normal((2, n))
         d = distance[i] * (1.0 + cfg.distance_sigma * e[0])
         b = bearing[i] + cfg.bearing_sigma * e[1]
-        phi = rng.uniform(-np.pi, np.pi, n)
+        if around is None:
+            phi = rng.uniform(-np.pi, np.pi, n)
+        else:
+            at = around[:, rng.integers(around.shape[1], size=n)]
+            phi = np.arctan2(at[1] - landmark_xy[i, 1], at[0] - landmark_xy[i, 0])
         return np.stack(poses_from_range_bearing(landmark_xy[i, 0], landmark_xy[i, 1], d, b, phi))
     width = 2 if method == "ranges" else 3
-    groups = list(combinations(ranged if method == "ranges" else range(k), width))
     # one group (the usual two or three landmarks): the same for every candidate, broadcast
     pick = np.array(groups).T if len(groups) == 1 else np.array(groups)[rng.integers(len(groups), size=n)].T
     e = rng.standard_normal((2 * width if method == "ranges" else width, n))  # (width, 1 or n) picks

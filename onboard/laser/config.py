@@ -48,6 +48,12 @@ class ScannerSpec:
             raise ValueError("angle_min and beams x angle_increment must lie within one turn")
 
 
+# A wheeled laser robot's odometry noise: the spread per metre the earlier per-record model (0.15 of each
+# increment, 0.01 m and 0.02 rad per sqrt(s)) gave at the shared CARMEN logs' record steps (ACES 3.6 cm, CSAIL 20 cm:
+# 4.3e-3 and 7.3e-3 m^2, 1.1e-2 and 1.6e-2 rad^2 per metre), now whatever the record rate.
+LASER_MOTION = MotionNoise(trans_per_metre=0.07, trans_per_radian=0.01, trans_per_second=0.01, rot_per_radian=0.055,
+                           rot_per_metre=0.1, rot_per_second=0.02)
+
 GLOBAL_CANDIDATES = 200_000  # 20 per particle: on the shared logs the first fix at the first or second scan
 
 
@@ -56,7 +62,7 @@ class ScanFilterConfig:
     """The laser localizer in a map (onboard.laser.scan_localizer; [scan] table)."""
 
     particles: int = 10000
-    motion: MotionNoise = field(default_factory=MotionNoise)
+    motion: MotionNoise = LASER_MOTION
     model: ScanModelConfig = field(default_factory=ScanModelConfig)
     augmented: AugmentedMclConfig = field(default_factory=lambda: AugmentedMclConfig(enabled=True))
     estimate: EstimateConfig = field(default_factory=lambda: EstimateConfig(cluster_cell=0.5))

@@ -111,6 +111,9 @@ class RobotConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)  # fallen / picked-up states (onboard/runtime/safety.py)
 
 
+RECORD_TABLES = ("statistics", "provenance")  # what a fitted fragment (calib noise) says of itself: read by people
+
+
 def load_robot_config(path=None) -> RobotConfig:
     """Load a robot config TOML (every table and key optional); None gives the defaults."""
     if path is None:
@@ -119,9 +122,9 @@ def load_robot_config(path=None) -> RobotConfig:
     data = read_toml(path)
     known = [f.name for f in dataclasses.fields(RobotConfig)]
     for key in data:
-        if key not in known or not isinstance(data[key], dict):
+        if key not in known + list(RECORD_TABLES) or not isinstance(data[key], dict):
             raise ConfigError(f"{path}: unknown table '{key}' (known: {', '.join(known)})")
-    robot = from_table(RobotConfig, data, str(path))
+    robot = from_table(RobotConfig, {k: v for k, v in data.items() if k not in RECORD_TABLES}, str(path))
     return dataclasses.replace(robot, runtime=files_beside(robot.runtime, Path(path).parent))
 
 

@@ -36,7 +36,8 @@ from onboard.runtime.recorder import Recorder
 from onboard.runtime.recordings import RecordingsBudget
 from onboard.runtime.service import ServiceNotifier
 from onboard.runtime.settings import (RunSettings, build_driver, settings_from_header, settings_header,
-                                      with_overrides, without_uncorrected_distances, world_of_header)
+                                      distances_of_header, with_overrides, without_uncorrected_distances,
+                                      world_of_header)
 from onboard.vision.colour_table import MAX_TABLE_BYTES
 from onboard.vision.detector import SIM_COLOUR_TABLE
 
@@ -195,7 +196,7 @@ def _settings(launch, robot, rt, backend, field):
         raise ConfigError(f"{table}: cannot read the colour table: {e.strerror}") from None
     robot = dataclasses.replace(robot, runtime=rt)
     s = RunSettings(robot=robot, seed=launch.seed or 0, calibration=calibration, colour_table=colour_table,
-                    odometry=odometry_calibration(rt), **world)
+                    odometry=odometry_calibration(rt), distances=distances_of_header(header), **world)
     return without_uncorrected_distances(with_overrides(s, initial_pose=launch.initial_pose)), rt
 
 

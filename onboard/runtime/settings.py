@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 from onboard import __version__
 from onboard.errors import ConfigError, LeggedMclError, LogError
-from onboard.landmarks.config import apply_condition
+from onboard.landmarks.config import METRIC, apply_condition
 from onboard.landmarks.distance_correction import IDENTITY, DistanceCorrection, calibration_from_dict
 from onboard.landmarks.field import Field, field_from_dict, load_field
 from onboard.runtime.config import ODOMETRY_SOURCES, RobotConfig
@@ -39,6 +39,8 @@ class RunSettings:
     notes: tuple = ()  # one-line notes on what was chosen for the user (e.g. no calibration: no distances)
     # where the robot starts: (x, y, theta, sigma_xy, sigma_theta) m and rad, a Gaussian cloud; None: anywhere
     initial_pose: tuple | None = None
+    # what the source's distances are (its header's `distances`: "raw" or "metric"); None: as the robot config says
+    distances: str | None = None
 
     @property
     def kind(self) -> str:
@@ -47,6 +49,14 @@ class RunSettings:
 
     def particles(self) -> int:
         return self.robot.scan.particles if self.kind == "laser" else self.robot.filter.particles
+
+    def filter_config(self):
+        """The landmark filter's config as it runs: the robot's [filter], its distances what the
+        source says they are (a log's `distances` describes its records, whatever robot replays them)."""
+        f = self.robot.filter
+        if self.distances is None or self.distances == f.sensor.distances:
+            return f
+        return dataclasses.replace(f, sensor=dataclasses.replace(f.sensor, distances=self.distances))
 
 
 def plain(value):
@@ -74,7 +84,8 @@ def settings_header(s: RunSettings) -> dict:
     if s.kind == "laser":
         out.update(map=str(s.map), map_sha256=s.map_sha256)
     else:
-        out.update(field=s.field.to_dict(), condition=s.robot.filter.condition)
+        f = s.filter_config()
+        out.update(field=s.field.to_dict(), condition=f.condition, distances=f.sensor.distances)
     return out
 
 
@@ -134,7 +145,21 @@ def settings_from_header(header, where="header") -> RunSettings:
     except ConfigError as e:
         raise LogError(f"{where}: initial_pose: {e}") from None
     return dataclasses.replace(RunSettings(robot=robot, seed=seed, calibration=calibration, colour_table=table,
-                                           odometry=odometry, initial_pose=initial), **world_of_header(header, where))
+                                           odometry=odometry, initial_pose=initial,
+                                           distances=distances_of_header(header, where)), **world_of_header(header, where))
+
+
+def distances_of_header(header, where="header"):
+    """What a source's distances are, from its header's `distances` ("raw": vision's, corrected by
+    the calibration; "metric": as measured), or None when it does not say; LogError for another value."""
+    from onboard.landmarks.config import DISTANCES
+
+    value = header.get("distances")
+    if value is None:
+        return None
+    if value not in DISTANCES:
+        raise LogError(f"{where}: distances must be one of {', '.join(DISTANCES)}, got {value!r}")
+    return value
 
 
 INITIAL_SIGMA = (0.2, 0.1)  # m, rad: an initial pose's default spread (as AMCL's initial_cov ~ 0.25 m, 0.26 rad)
@@ -211,9 +236,11 @@ def without_uncorrected_distances(s: RunSettings):
     (condition `all` becomes `hst`), rather than raw ones (on a 300 s figure-8: 33.4 cm mean error with raw distances,
     13.5 cm without). The settings it returns carry the one-line note of what it chose
     (`notes`, said on the console and recorded in the header)."""
-    f = s.robot.filter
-    if s.kind != "landmarks" or not (f.distance_updates and f.distance_correction and s.calibration.is_identity):
+    if s.kind != "landmarks":
         return s
+    f = s.filter_config()
+    if f.sensor.distances == METRIC or not (f.distance_updates and f.distance_correction and s.calibration.is_identity):
+        return s  # metric distances need no calibration
     robot = dataclasses.replace(s.robot, filter=dataclasses.replace(f, distance_updates=False, distance_correction=False))
     return dataclasses.replace(s, robot=robot, notes=(*s.notes, UNCALIBRATED))
 
@@ -233,7 +260,7 @@ def build_localizer(s: RunSettings):
         return ScanLocalizer(load_map(s.map), s.robot.scan, seed=s.seed)
     from onboard.landmarks.localizer import Localizer
 
-    return Localizer(s.field, s.robot.filter, s.calibration, seed=s.seed)
+    return Localizer(s.field, s.filter_config(), s.calibration, seed=s.seed)
 
 
 def build_driver(s: RunSettings):

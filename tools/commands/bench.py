@@ -73,7 +73,12 @@ def add_arguments(p):
     p.add_argument("--laser-logs", nargs="*", metavar="LOG.gz", help="localization on real CARMEN logs (default: "
                    "the shared ACES and CSAIL logs): a map from the even scans, the odd ones localized from a uniform "
                    "start over --seeds seeds")
-    p.add_argument("--seeds", type=int, default=10, help="--laser-logs: seeds per log (default 10)")
+    p.add_argument("--landmark-logs", nargs="*", metavar="DATASET_DIR", help="localization on real range-bearing "
+                   "landmark logs (UTIAS MRCLAM; default: the shared Dataset 6): every robot from a uniform start with the "
+                   "defaults and with the noise calib noise fits on the dataset, over --seeds seeds, beside a plain EKF "
+                   "started at the true pose")
+    p.add_argument("--markdown", metavar="FILE", help="--landmark-logs: also write the tables as markdown")
+    p.add_argument("--seeds", type=int, default=10, help="--laser-logs, --landmark-logs: seeds per log (default 10)")
     p.add_argument("--spread", action="store_true", help="--laser-logs: instead of localizing, how sharply each "
                    "fifth odd scan's likelihood picks out its corrected pose (log10 of max/min over a grid around it)")
     p.add_argument("--kld", action="store_true", help="the legged filter with KLD-sampling off and on: particles, "
@@ -99,6 +104,8 @@ def run(args):
         return bench_kld(args, cfg)
     if args.laser_logs is not None:
         return bench_laser_logs(args)
+    if args.landmark_logs is not None:
+        return bench_landmark_logs(args)
     if args.budget:
         from tools.commands.bench_budget import bench_budget
 
@@ -531,4 +538,60 @@ def bench_laser_logs(args):
         print(f"{'':>24} {'true':>4} | from the first corrected pose: within {100 * t.within:.1f}%, median "
               f"{t.median_cm:.1f} cm, max {t.max_cm:.0f} cm, jumps {t.jumps}, in its 95 % ellipsoid "
               f"{100 * t.covered:.1f}%")
+    return 0
+
+
+def shared_mrclam_datasets():
+    """The shared MRCLAM dataset folders (tools.common.shared_data)."""
+    folder = shared_data("mrclam")
+    return sorted(str(p) for p in folder.iterdir() if p.is_dir()) if folder else []
+
+
+LANDMARK_COLUMNS = ("mean cm", "median", "p95", "within", "first fix s", "after: mean", "p95", "jumps", "ms/frame")
+
+
+def bench_landmark_logs(args):
+    """Per dataset and robot: the defaults and the dataset's own fitted noise over --seeds seeds
+    (and --config's, when given), and the EKF from the true pose; a markdown copy with --markdown."""
+    from onboard.runtime.config import load_robot_config
+    from tools.experiments.landmark_logs import localize, prepare, reference_ekf, summary
+
+    datasets = args.landmark_logs or shared_mrclam_datasets()
+    if not datasets:
+        raise LeggedMclError("no MRCLAM dataset given and none found under ../shared/data/mrclam")
+    if args.seeds < 1:
+        raise LeggedMclError(f"--seeds must be >= 1, got {args.seeds}")
+    extra = load_robot_config(args.config) if args.config else None
+    lines = ["| dataset, robot | filter | seeds | " + " | ".join(LANDMARK_COLUMNS) + " |",
+             "|---|---|---:|" + "---:|" * len(LANDMARK_COLUMNS)]
+    print("real landmark logs: each robot from a uniform start, errors against motion-capture truth at every "
+          "frame; 'after' from the first fix (20 cm / 10 deg); jumps after it (over 1 m more than the truth moved)")
+    with tempfile.TemporaryDirectory() as tmp:
+        for folder in datasets:
+            logs, noise_path = prepare(folder, tmp)
+            calibrated = load_robot_config(noise_path)
+            rows = [("defaults", None), ("calib noise", calibrated)] + ([(f"--config {args.config}", extra)]
+                                                                       if extra is not None else [])
+            for log in logs:
+                name = f"{os.path.basename(os.path.normpath(folder))} {log.rsplit('-', 1)[-1][:-4]}"
+                results = [(label, args.seeds, summary([localize(log, robot, seed) for seed in range(args.seeds)]))
+                           for label, robot in rows]
+                results.append(("EKF (true start)", 1, summary([reference_ekf(log, calibrated)])))
+                for label, seeds, r in results:
+                    cells = [f"{100 * r['mean']:.1f}", f"{100 * r['median']:.1f}", f"{100 * r['p95']:.1f}",
+                             f"{100 * r['within']:.0f} %", f"{r['first_fix_s']:.1f}", f"{100 * r['mean_after']:.1f}",
+                             f"{100 * r['p95_after']:.1f}", str(r["jumps"]), f"{r['ms_per_frame']:.2f}"]
+                    if seeds > 1:
+                        cells[0] += f" (worst {100 * r['mean_worst']:.1f})"
+                        cells[2] += f" ({100 * r['p95_worst']:.1f})"
+                    print(f"{name:>24} {label[:20]:>20} {seeds:>3} | " + "  ".join(f"{h} {c}" for h, c in
+                                                                                zip(LANDMARK_COLUMNS, cells)),
+                          flush=True)
+                    lines.append(f"| {name} | {label} | {seeds} | " + " | ".join(cells) + " |")
+    if args.markdown:
+        from tools.common import atomic_output
+
+        with atomic_output(args.markdown) as f:
+            f.write("\n".join(lines) + "\n")
+        print(f"wrote {args.markdown}")
     return 0

@@ -63,6 +63,14 @@ def add_arguments(p):
     q.add_argument("--turns", type=int, default=2, help="collect: full turns in place (default 2)")
     q.add_argument("--name", default="unknown", help="robot id recorded in the file")
     q.set_defaults(step=odometry)
+    q = sub.add_parser("noise", help="the filter's sensor and motion noise from logs with truth: a robot config "
+                                     "fragment for --config")
+    q.add_argument("logs", nargs="+", metavar="LOG", help="logs with ground truth (a simulator's, motion capture's)")
+    q.add_argument("--out", metavar="NOISE.toml", required=True, help="the fragment (replaced only when the fit succeeds)")
+    q.add_argument("--calibration", metavar="CAL.toml", help="correct raw distances with this first (default: the "
+                                                           "logs' recorded calibration)")
+    q.add_argument("--name", default="unknown", help="robot id recorded in the file")
+    q.set_defaults(step=noise)
     q = sub.add_parser("colors", help="learn a colour table from labelled frames; confusion on held-out ones")
     q.add_argument("samples", nargs="*", metavar="LABELLED",
                    help="frames with labels: .npz with 'frame' (HxWx3 uint8 YCbCr), 'labels' (HxW indices), "
@@ -558,3 +566,131 @@ def colors(args):
         top = ", ".join(f"{k} {v / total:.1%}" for k, v in sorted(row.items(), key=lambda kv: -kv[1])[:3])
         print(f"  {true:>8}: {right / total:6.1%} right ({top})")
     return 0
+
+
+def noise(args):
+    """Fit the sensor and motion noise (calib.noise) and write a robot config fragment: the noise,
+    the parameters that follow from it (docs/calibration.md, "Noise"), statistics and provenance."""
+    from calib.noise import (MotionWindows, Residuals, correlation_time, fit_motion, fit_with_outliers,
+                             motion_windows, observation_residuals)
+    from calib.odometry import series_of
+    from onboard.landmarks.config import METRIC, RAW
+    from onboard.landmarks.sensor_model import BEARING_SPAN, LOG_DISTANCE_SPAN
+
+    given = load_calibration(args.calibration) if args.calibration else None
+    residuals, windows, kinds, uncorrected = Residuals(), MotionWindows(), set(), []
+    for k, path in enumerate(args.logs):
+        reader = LogReader(path)
+        # one particle: the filter is not what is measured, only the frames vision reads and their truth
+        s = with_overrides(settings_from_header(reader.header, where=f"{path}: header"), particles=1)
+        if s.kind != "landmarks":
+            raise LeggedMclError(f"{path}: a laser robot's log: no landmark sightings to fit a sensor's noise from")
+        distances = s.filter_config().sensor.distances
+        kinds.add(distances)
+        cal = None if distances == METRIC else (given or (None if s.calibration.is_identity else s.calibration))
+        if distances == RAW and cal is None:
+            uncorrected.append(path)
+        before = len(residuals.bearing)
+        observation_residuals(sensor_steps(build_driver(s), reader), s.field, cal, residuals, k)
+        warn_damage(reader)
+        reader = LogReader(path)
+        n_windows = len(windows.errors)
+        motion_windows(series_of(reader), out=windows)
+        print(f"{path}: {len(residuals.bearing) - before} sightings with truth, "
+              f"{len(windows.errors) - n_windows} odometry windows")
+    if len(kinds) > 1:
+        raise LeggedMclError("the logs' distances differ (some raw, some metric): fit each kind of robot on its own")
+    for path in uncorrected:
+        print(f"note: {path}: raw distances and no calibration: the distance noise is of uncorrected distances "
+              "(give --calibration)")
+    if len(residuals.bearing) < MIN_SIGHTINGS:
+        raise CalibrationError(f"only {len(residuals.bearing)} sightings with truth (need {MIN_SIGHTINGS}): "
+                               "logs with landmark sightings and truth at their frames")
+    bearing, b_inlier = fit_with_outliers(residuals.bearing, BEARING_SPAN)
+    d = np.array(residuals.distance)
+    ranged = np.isfinite(d)
+    if ranged.sum() < MIN_SIGHTINGS:
+        raise CalibrationError(f"only {int(ranged.sum())} sightings with a distance (need {MIN_SIGHTINGS})")
+    distance, d_in = fit_with_outliers(d[ranged], LOG_DISTANCE_SPAN)
+    d_inlier = np.zeros(len(d))
+    d_inlier[ranged] = d_in
+    tau_b, step_b, rho_b = correlation_time(residuals.t, residuals.landmark, residuals.log, residuals.bearing,
+                                            b_inlier, bearing)
+    tau_d, step_d, rho_d = correlation_time(residuals.t, residuals.landmark, residuals.log, d, d_inlier, distance)
+    motion = fit_motion(windows)
+    fragment = noise_fragment(bearing, distance, tau_b, tau_d, motion.noise, kinds.pop())
+    m = motion.noise
+    print(f"bearing: sigma {bearing.sigma:.4f} rad, mean {bearing.mean:+.4f} rad, outliers {100 * bearing.outlier_rate:.2f} %"
+          f" ({bearing.n} sightings); consecutive readings correlated {rho_b:.2f} at {step_b:.2f} s: "
+          f"correlation time {tau_b:.2f} s")
+    print(f"distance: sigma {100 * distance.sigma:.2f} %, mean {100 * distance.mean:+.2f} %, outliers "
+          f"{100 * distance.outlier_rate:.2f} % ({distance.n} sightings); correlated {rho_d:.2f} at {step_d:.2f} s: "
+          f"correlation time {tau_d:.2f} s")
+    print(f"motion ({motion.windows} windows, {motion.outliers} left out): translation {m.trans_per_metre:.4f} m/sqrt(m), "
+          f"{m.trans_per_radian:.4f} m/sqrt(rad), {m.trans_per_second:.4f} m/sqrt(s); rotation {m.rot_per_radian:.4f} "
+          f"rad/sqrt(rad), {m.rot_per_metre:.4f} rad/sqrt(m), {m.rot_per_second:.4f} rad/sqrt(s)")
+    print("  windows inside their 95 % ellipsoid: " + ", ".join(f"{v:g} s {100 * c:.0f} %"
+                                                               for v, c in motion.covered.items()))
+    statistics = {"sightings": bearing.n, "ranged_sightings": distance.n,
+                  "bearing_sigma": round(bearing.sigma, 6), "bearing_mean": round(bearing.mean, 6),
+                  "bearing_outlier_rate": round(bearing.outlier_rate, 6), "bearing_correlation": round(rho_b, 4)
+                  if math.isfinite(rho_b) else -1.0,
+                  "distance_sigma": round(distance.sigma, 6), "distance_mean": round(distance.mean, 6),
+                  "distance_outlier_rate": round(distance.outlier_rate, 6), "distance_correlation": round(rho_d, 4)
+                  if math.isfinite(rho_d) else -1.0, "reading_interval_s": round(step_b, 4) if math.isfinite(step_b)
+                  else -1.0, "motion_windows": motion.windows, "motion_outliers": motion.outliers,
+                  "motion_covered": {f"{v:g}s": round(c, 4) for v, c in motion.covered.items()}}
+    provenance = {"robot": args.name, "date": datetime.date.today().isoformat(), "source": ", ".join(args.logs),
+                  "command": "legged-mcl calib noise"}
+    fragment.update(statistics={"noise": statistics}, provenance={"noise": provenance})
+    write_fragment(args.out, fragment)
+
+
+MIN_SIGHTINGS = 30
+
+
+def noise_fragment(bearing, distance, tau_b, tau_d, motion, distances):
+    """The robot config tables for the fitted noise: [filter.sensor] and [filter.motion] as fitted,
+    and what follows from a calibrated model (docs/calibration.md, "Noise"): importance weighting
+    for eq. 6's capped step, the paper's fit threshold and trickle of reseeding off (the agreement
+    rule remains), candidates jittered by the fitted noise, and the landmark history kept only
+    while the odometry since an observation is surer than the observation itself."""
+    from dataclasses import asdict
+
+    from onboard.landmarks.config import HistoryConfig
+    from onboard.landmarks.sensor_model import sharpness_of
+
+    sb, sd = bearing.total_sigma, distance.total_sigma
+    h = HistoryConfig()
+    # the heading error the odometry adds since an observation was made, against the bearing's own sigma
+    limit = lambda default, density: min(default, (sb / density) ** 2) if density > 0 else default  # noqa: E731
+    history = {"max_age": limit(h.max_age, motion.rot_per_second), "max_travel": limit(h.max_travel, motion.rot_per_metre),
+               "max_turn": limit(h.max_turn, motion.rot_per_radian)}
+    return {"filter": {"weighting": "importance",
+                       "sensor": {"bearing_sharpness": sharpness_of(sb), "distance_sigma": sd,
+                                  "outlier_rate": max(bearing.outlier_rate, distance.outlier_rate),
+                                  "bearing_correlation_time": tau_b, "distance_correlation_time": tau_d,
+                                  "distances": distances},
+                       "motion": asdict(motion),
+                       "reseed": {"fit_threshold": 0.0, "min_fraction": 0.0, "bearing_sigma": sb, "distance_sigma": sd},
+                       "landmark_history": history}}
+
+
+FRAGMENT_COMMENT = """legged-mcl robot config fragment: the noise `legged-mcl calib noise` fitted (docs/calibration.md, "Noise").
+Give it with --config, or copy its tables into the robot's TOML. [filter.sensor]: bearing_sharpness is eq. 4's
+50 for the fitted bearing sigma (pi^2 / (2 sigma^2)); distance_sigma relative. The rest follows from a calibrated
+model: importance weighting (eq. 6's capped step would throw most of a sharp sensor's evidence away), the paper's
+fit threshold and constant reseeding off, candidates jittered by the fitted noise, the landmark history's limits
+where the odometry's heading noise reaches the bearing's. [statistics] and [provenance] are for people."""
+
+
+def write_fragment(path, tables):
+    """The fragment, checked as --config will read it, then renamed over `path`."""
+    from onboard.runtime.config import load_robot_config
+    from onboard.tomlconf import dumps
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "w") as f:
+            f.write(dumps(tables, comment=FRAGMENT_COMMENT))
+        load_robot_config(tmp)  # a fragment --config refuses is never written
+    print(f"wrote {path}")

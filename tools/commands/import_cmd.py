@@ -9,13 +9,19 @@ tools/importers/carmen.py).
 of sensor_msgs/LaserScan, nav_msgs/Odometry and tf (tools/importers/rosbag.py;
 the `rosbags` package, in the tools extra).
 
-The log names no map unless `--map` gives one: build one with `legged-mcl map
+`legged-mcl import mrclam DATASET_DIR --robot N --out OUT.log`: one robot of
+the UTIAS MRCLAM dataset (real range-bearing sightings of barcoded landmarks,
+Vicon truth; tools/importers/mrclam.py): a legged-mcl log with the field inline
+and metric distances (header `distances: "metric"`).
+
+A laser log names no map unless `--map` gives one: build one with `legged-mcl map
 from-log OUT.log`, then replay with `--map`.
 """
 
 import os
 
 from tools.common import atomic_path
+from tools.importers.range_bearing import DEFAULT_BORDER
 
 
 def _common(p):
@@ -40,9 +46,22 @@ def add_arguments(p):
     b.add_argument("--odom-topic", default="/odom")
     b.add_argument("--truth-topic", help="poses to record as truth (Odometry, PoseStamped, PoseWithCovarianceStamped)")
     _common(b)
+    m = sub.add_parser("mrclam", help="one robot of a UTIAS MRCLAM dataset (range-bearing landmarks, Vicon truth)",
+                       description=__doc__)
+    m.add_argument("log", metavar="DATASET_DIR", help="the dataset's folder (.dat files, or the same gzipped)")
+    m.add_argument("--robot", type=int, required=True, metavar="N", help="the robot, 1-5")
+    m.add_argument("--out", required=True, metavar="OUT.log")
+    m.add_argument("--border", type=float, default=DEFAULT_BORDER, metavar="M",
+                   help=f"carpet beyond the landmarks' bounding box, where the robot may be (default {DEFAULT_BORDER:g} m)")
+    m.add_argument("--frame-period", type=float, metavar="S", help="the camera's frame period, for the empty frames "
+                   "the dataset leaves out (default: the median interval between frames that saw something)")
+    m.add_argument("--no-empty-frames", action="store_true", help="only the frames that saw something")
+    m.add_argument("--force", action="store_true", help="replace OUT if it exists")
 
 
 def run(args):
+    if args.format == "mrclam":
+        return import_mrclam(args)
     if args.format == "carmen":
         from tools.importers.carmen import read_carmen
 
@@ -80,3 +99,32 @@ def write_imported(args, records, laser_pose, max_range, counts):
         w.write(header)
         for rec in records:
             w.write(rec)
+
+
+def import_mrclam(args):
+    """`import mrclam`: one robot's files to one log, written beside OUT and renamed into place."""
+    from onboard.errors import LeggedMclError
+    from onboard.logs.log_format import LogWriter
+    from tools.importers.mrclam import read_mrclam
+    from tools.importers.range_bearing import to_log
+
+    if not args.border >= 0:
+        raise LeggedMclError(f"--border must be >= 0 m, got {args.border:g}")
+    if args.frame_period is not None and not args.frame_period > 0:
+        raise LeggedMclError(f"--frame-period must be > 0 s, got {args.frame_period:g}")
+    data = read_mrclam(args.log, args.robot)
+    header, records = to_log(data, border=args.border, frame_period=args.frame_period,
+                             empty_frames=not args.no_empty_frames, source="mrclam",
+                             imported_from=f"{os.path.basename(os.path.normpath(args.log))}/Robot{args.robot}")
+    with atomic_path(args.out, force=args.force) as tmp, LogWriter(tmp) as w:
+        w.write(header)
+        for rec in records:
+            w.write(rec)
+    c = header["import"]
+    print(f"wrote {args.out}: {c['frames_with_sightings']} frames with {c['observations']} sightings "
+          f"(+{c['empty_frames']} empty frames at {1.0 / header['rate']:.3f} s), {c['odometry']} odometry steps from "
+          f"{c['velocity_rows']} velocity rows, truth at every frame; dropped: {c['other_robot_sightings']} sightings "
+          f"of other robots, {c['unknown_barcodes']} of unknown barcodes, "
+          f"{c['sightings_outside_truth_or_odometry']} outside the time with truth and odometry; field origin at "
+          f"({header['field_offset'][0]:.3f}, {header['field_offset'][1]:.3f}) m of the dataset's frame")
+    return 0

@@ -13,6 +13,7 @@ import json
 import sys
 
 from onboard.errors import LeggedMclError, LogError
+from onboard.landmarks.config import RAW
 from onboard.landmarks.distance_correction import load_calibration
 from onboard.landmarks.field import load_field
 from onboard.logs import records as R
@@ -144,13 +145,14 @@ def summary(log, settings, driver, steps, info):
               f"moved enough), {c['injected']} particles injected, {c['reseeded']} reseeded from reflections; "
               f"{settings.robot.scan.particles} particles, seed {settings.seed}", file=info)
     else:
-        cfg, s = settings.robot.filter, driver.loc.stats
+        cfg, s = settings.filter_config(), driver.loc.stats
         print(f"{log}: {len(steps)} frames, {s.odometry} odometry records, {s.observations} observations "
               f"({s.rejected_observations} rejected), {s.reseeded} particles reseeded, {c['bad_records']} bad records; "
               f"condition {cfg.condition}, {cfg.particles} particles, seed {settings.seed}", file=info)
         for note in settings.notes:
             print(f"note: {note}", file=info)
-        if cfg.distance_correction and cfg.distance_updates and settings.calibration.is_identity:
+        if cfg.distance_correction and cfg.distance_updates and settings.calibration.is_identity \
+                and cfg.sensor.distances == RAW:
             print("note: distance correction is on but no calibration was recorded or given: the distances are "
                   "used uncorrected (as asked)", file=info)
     if c["internal_errors"]:

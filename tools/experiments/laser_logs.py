@@ -21,10 +21,7 @@ import numpy as np
 from onboard.angles import wrap_angle
 from onboard.errors import LeggedMclError
 from onboard.logs.log_format import LogReader
-from tools.metrics import covered
-
-FIX_XY, FIX_THETA = 0.20, math.radians(10.0)  # m, rad: "within 20 cm / 10 deg"
-JUMP = 1.0  # m
+from tools.metrics import covered, track
 
 
 @dataclass
@@ -93,19 +90,11 @@ def localize(header, records, map_yaml, seed=0, particles=None, start=None, robo
         rows.append((step.t, e.x, e.y, e.theta, *step.truth, *np.ravel(e.cov)))
     elapsed = time.perf_counter() - t0
     a = np.array(rows)
-    err = np.hypot(a[:, 1] - a[:, 4], a[:, 2] - a[:, 5])
+    tr = track(a[:, 0], a[:, 1:4], a[:, 4:7])
+    after = slice(tr.first, None) if tr.first is not None else slice(0, 0)
     dth = wrap_angle(a[:, 3] - a[:, 6])
-    ok = (err <= FIX_XY) & (np.abs(dth) <= FIX_THETA)
-    first = int(np.argmax(ok)) if ok.any() else None
-    moved_est = np.hypot(np.diff(a[:, 1]), np.diff(a[:, 2]))
-    moved_truth = np.hypot(np.diff(a[:, 4]), np.diff(a[:, 5]))
-    after = slice(first, None) if first is not None else slice(0, 0)
-    jumps = int(np.sum((moved_est - moved_truth)[first:] > JUMP)) if first is not None else 0
-    return LogRun(first_fix_s=(a[first, 0] - a[0, 0]) if first is not None else math.inf,
-                  within=float(ok[after].mean()) if first is not None else 0.0,
-                  median_cm=100 * float(np.median(err[after])) if first is not None else math.inf,
-                  max_cm=100 * float(err[after].max()) if first is not None else math.inf,
-                  jumps=jumps, ms_per_scan=1000 * elapsed / len(a), scans=len(a),
+    return LogRun(first_fix_s=tr.first_fix_s, within=tr.within_after, median_cm=100 * tr.median_after,
+                  max_cm=100 * tr.max_after, jumps=tr.jumps, ms_per_scan=1000 * elapsed / len(a), scans=len(a),
                   covered=covered(np.column_stack([a[:, 1] - a[:, 4], a[:, 2] - a[:, 5], dth])[after],
                                   a[after, 7:].reshape(-1, 3, 3)))
 
