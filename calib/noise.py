@@ -167,13 +167,50 @@ class MotionWindows:
     length: list = field(default_factory=list)  # s: the window length it was cut for
 
 
-def motion_windows(series, lengths=WINDOWS, skip_after=SKIP_AFTER, out=None):
+LAGS = np.arange(0.0, 1.001, 0.01)  # s: the odometry lags tried
+LAG_STEP = 0.05  # s: the grid the turn rates are compared on
+
+
+def turn_rates(series, lag=0.0):
+    """(true, reported) turn rates (rad/s) of one log's series on a regular grid over its truth,
+    the reported ones taken to happen `lag` s after their records; truth gaps left out."""
+    T, O, _ = series
+    if len(T) < 3 or len(O) < 3:
+        return np.zeros(0), np.zeros(0)
+    t = np.arange(T[0, 0] + 1.0, T[-1, 0] - 1.0, LAG_STEP)
+    j = np.clip(np.searchsorted(T[:, 0], t), 1, len(T) - 1)
+    t = t[T[j, 0] - T[j - 1, 0] <= TRUTH_GAP]
+    true_heading = np.interp(t, T[:, 0], T[:, 3])
+    reported = np.interp(t, O[:, 0] + lag, np.cumsum(O[:, 3]))
+    return np.gradient(true_heading, t), np.gradient(reported, t)
+
+
+def odometry_lag(all_series, lags=LAGS):
+    """The lag (s) at which the reported turn rates best match the true ones (their correlation,
+    over every log), and that correlation; (0, nan) when the robot hardly turned."""
+    best = (0.0, math.nan)
+    for lag in lags:
+        pairs = [turn_rates(s, lag) for s in all_series]
+        a = np.concatenate([p[0] for p in pairs])
+        b = np.concatenate([p[1] for p in pairs])
+        if len(a) < MIN_WINDOWS or np.std(a) < 1e-3 or np.std(b) < 1e-3:
+            return 0.0, math.nan
+        rho = float(np.corrcoef(a, b)[0, 1])
+        if not math.isfinite(best[1]) or rho > best[1]:
+            best = (float(lag), rho)
+    return best
+
+
+def motion_windows(series, lengths=WINDOWS, skip_after=SKIP_AFTER, out=None, lag=0.0):
     """The windows of one log's series (calib.odometry.series_of: truth, odometry, disturbance
-    times), for every window length."""
+    times), for every window length; the odometry taken to happen `lag` s after its records."""
     out = out if out is not None else MotionWindows()
     T, O, D = series
     if len(T) < 2 or not len(O):
         return out
+    if lag:
+        O = O.copy()
+        O[:, 0] += lag
     for length in lengths:
         i = 0
         while i < len(T) - 1:

@@ -12,7 +12,8 @@ import numpy as np
 
 from onboard.angles import wrap_angle, wrap_angle_fast
 from onboard.landmarks.landmark_history import expired
-from onboard.landmarks.sensor_model import MIN_DISTANCE
+from onboard.landmarks.sensor_model import (BEARING_SPAN, LOG_DISTANCE_SPAN, MIN_DISTANCE, bearing_sigma,
+                                            outlier_floor)
 
 
 def bearing_similarity(measured, expected, sharpness=50.0):
@@ -42,13 +43,17 @@ def observation_likelihood(pose, field_xy, cand_index, cand_obs, obs, sensor, us
     each raised to its observation's confidence, the best over look-alikes."""
     bearing, distance, confidence = obs
     exp_b, exp_d = expected_bearing_distance(pose, field_xy[cand_index])
-    s = bearing_similarity(bearing[cand_obs, None], exp_b, sensor.bearing_sharpness)
+    # each similarity levels off at the outlier floor: exp(-q / 2) for outlier_floor's q
+    floor_b = np.exp(-0.5 * outlier_floor(bearing_sigma(sensor), BEARING_SPAN, sensor.outlier_rate))
+    floor_d = np.exp(-0.5 * outlier_floor(sensor.distance_sigma, LOG_DISTANCE_SPAN, sensor.outlier_rate))
+    s = np.maximum(bearing_similarity(bearing[cand_obs, None], exp_b, sensor.bearing_sharpness), floor_b)
     n_factors = len(bearing)
     if use_distance:
         has_d = np.isfinite(distance[cand_obs])
         if has_d.any():
             d = np.where(has_d, distance[cand_obs], 1.0)[:, None]
-            s = s * np.where(has_d[:, None], distance_similarity(d, exp_d, sensor.distance_sigma), 1.0)
+            s_d = np.maximum(distance_similarity(d, exp_d, sensor.distance_sigma), floor_d)
+            s = s * np.where(has_d[:, None], s_d, 1.0)
             n_factors += int(np.isfinite(distance).sum())
     if len(cand_obs) != len(bearing):
         starts = np.flatnonzero(np.r_[True, cand_obs[1:] != cand_obs[:-1]])

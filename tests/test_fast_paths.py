@@ -57,10 +57,10 @@ def frames(draw):
 
 
 @settings(max_examples=300, deadline=None)
-@given(frames(), st.booleans(), st.floats(0.05, 0.5))
-def test_the_log_space_sensor_model_equals_the_product_of_similarities(frame, use_distance, sigma):
+@given(frames(), st.booleans(), st.floats(0.05, 0.5), st.sampled_from([0.0, 0.01, 0.2]), st.sampled_from([50.0, 2e4]))
+def test_the_log_space_sensor_model_equals_the_product_of_similarities(frame, use_distance, sigma, outliers, sharp):
     field_xy, cand_index, cand_obs, obs, pose = frame
-    sensor = SensorModel(distance_sigma=sigma)
+    sensor = SensorModel(distance_sigma=sigma, outlier_rate=outliers, bearing_sharpness=sharp)
     got, n_got = observation_likelihood(pose, field_xy, cand_index, cand_obs, obs, sensor, use_distance)
     want, n_want = ref.observation_likelihood(pose, field_xy, cand_index, cand_obs, obs, sensor, use_distance)
     assert n_got == n_want

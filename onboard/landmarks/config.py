@@ -163,11 +163,15 @@ class FilterConfig:
     below `resample_ess` of it: what a calibrated sensor model needs, whose
     likelihood falls by orders of magnitude within a few sigma where the capped
     step would let a pose 3 sigma off keep 90 % of its probability per frame
-    (`calib noise` chooses it)."""
+    (`calib noise` chooses it). `odometry_lag` (s): the robot moves this long
+    after its odometry says (a velocity command executed late): each increment
+    is applied once an input at least that much later arrives (`calib noise`
+    measures it; 0: at once)."""
 
     particles: int = 400
     weighting: str = CAPPED_STEP
     resample_ess: float = 0.5
+    odometry_lag: float = 0.0  # s
     history: bool = True
     distance_updates: bool = True
     distance_correction: bool = True
@@ -183,6 +187,8 @@ class FilterConfig:
     def validate(self):
         if self.weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {', '.join(WEIGHTINGS)}, got '{self.weighting}'")
+        if not 0 <= self.odometry_lag <= 5:
+            raise ValueError(f"odometry_lag must be in 0..5 s, got {self.odometry_lag}")
         if not 0 < self.resample_ess <= 1:
             raise ValueError(f"resample_ess must be in (0, 1], got {self.resample_ess}")
         if not 1 <= self.particles <= 1_000_000:

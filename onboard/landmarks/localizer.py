@@ -10,6 +10,7 @@ estimate. Odometry (`odometry`) moves particles and history between frames.
 
 import dataclasses
 import math
+from collections import deque
 from dataclasses import dataclass
 from statistics import NormalDist
 
@@ -80,6 +81,7 @@ class Localizer:
         self._agreement_z = NormalDist().inv_cdf(cfg.reseed.agreement)
         self._last_seen = np.full(len(field.landmarks), -np.inf)  # s: each landmark's latest sighting
         self._jitter = reseed_jitter(cfg)
+        self._pending = deque()  # (t + odometry_lag, dx, dy, dtheta): odometry whose motion has not happened yet
         self.augmented = AugmentedMcl(cfg.augmented) if cfg.augmented.enabled else None
         self.last_odometry_t = None
         self.stats = LocalizerStats()
@@ -121,7 +123,22 @@ class Localizer:
             self.history = None
 
     def odometry(self, t, dx, dy, dtheta):
-        """Robot-frame displacement (m, m, rad) since the previous odometry input, at time t (s)."""
+        """Robot-frame displacement (m, m, rad) since the previous odometry input, at time t (s).
+        With cfg.odometry_lag, the motion it reports happens that much later: it is held until
+        an input at least that much later comes (`_catch_up`)."""
+        if self.cfg.odometry_lag > 0.0:
+            self._pending.append((t + self.cfg.odometry_lag, dx, dy, dtheta))
+            self._catch_up(t)
+        else:
+            self._move(t, dx, dy, dtheta)
+
+    def _catch_up(self, t):
+        """Apply the held odometry that has happened by time t (s)."""
+        while self._pending and self._pending[0][0] <= t:
+            self._move(*self._pending.popleft())
+
+    def _move(self, t, dx, dy, dtheta):
+        """The motion update by one increment, at time t (s)."""
         dt = 0.0 if self.last_odometry_t is None else min(max(t - self.last_odometry_t, 0.0), MAX_DT)
         self.last_odometry_t = t
         self.stats.odometry += 1
@@ -137,6 +154,8 @@ class Localizer:
         (rad), `distance` (raw m or None), `confidence` (0..1). Unknown ids and
         non-finite values are counted and skipped. Returns the estimate."""
         self.stats.frames += 1
+        if self._pending:
+            self._catch_up(t)
         obs = self._arrays(observations)
         if self.history is not None:
             self.history.expire(t)

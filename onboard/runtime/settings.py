@@ -233,8 +233,8 @@ UNCALIBRATED = ("no distance calibration: distance updates are off (bearings and
 def without_uncorrected_distances(s: RunSettings):
     """The best the filter can do with what it has: a config that wants corrected
     distances (distance_correction) but has no calibration gets no distance updates
-    (condition `all` becomes `hst`), rather than raw ones (on a 300 s figure-8: 33.4 cm mean error with raw distances,
-    13.5 cm without). The settings it returns carry the one-line note of what it chose
+    (condition `all` becomes `hst`), rather than raw ones (on a 300 s figure-8: 34.5 cm mean error with raw distances,
+    12.1 cm without: docs/calibration.md). Metric distances need no calibration. The settings it returns carry the one-line note of what it chose
     (`notes`, said on the console and recorded in the header)."""
     if s.kind != "landmarks":
         return s

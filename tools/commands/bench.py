@@ -547,7 +547,7 @@ def shared_mrclam_datasets():
     return sorted(str(p) for p in folder.iterdir() if p.is_dir()) if folder else []
 
 
-LANDMARK_COLUMNS = ("mean cm", "median", "p95", "within", "first fix s", "after: mean", "p95", "jumps", "ms/frame")
+LANDMARK_COLUMNS = ("mean cm", "median", "p95", "within", "first fix s (worst)", "after: mean", "p95", "jumps", "ms/frame")
 
 
 def bench_landmark_logs(args):

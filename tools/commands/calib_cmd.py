@@ -572,13 +572,13 @@ def noise(args):
     """Fit the sensor and motion noise (calib.noise) and write a robot config fragment: the noise,
     the parameters that follow from it (docs/calibration.md, "Noise"), statistics and provenance."""
     from calib.noise import (MotionWindows, Residuals, correlation_time, fit_motion, fit_with_outliers,
-                             motion_windows, observation_residuals)
+                             motion_windows, observation_residuals, odometry_lag)
     from calib.odometry import series_of
     from onboard.landmarks.config import METRIC, RAW
     from onboard.landmarks.sensor_model import BEARING_SPAN, LOG_DISTANCE_SPAN
 
     given = load_calibration(args.calibration) if args.calibration else None
-    residuals, windows, kinds, uncorrected = Residuals(), MotionWindows(), set(), []
+    residuals, series, kinds, uncorrected = Residuals(), [], set(), []
     for k, path in enumerate(args.logs):
         reader = LogReader(path)
         # one particle: the filter is not what is measured, only the frames vision reads and their truth
@@ -593,11 +593,8 @@ def noise(args):
         before = len(residuals.bearing)
         observation_residuals(sensor_steps(build_driver(s), reader), s.field, cal, residuals, k)
         warn_damage(reader)
-        reader = LogReader(path)
-        n_windows = len(windows.errors)
-        motion_windows(series_of(reader), out=windows)
-        print(f"{path}: {len(residuals.bearing) - before} sightings with truth, "
-              f"{len(windows.errors) - n_windows} odometry windows")
+        series.append(series_of(LogReader(path)))
+        print(f"{path}: {len(residuals.bearing) - before} sightings with truth, {len(series[-1][1])} odometry records")
     if len(kinds) > 1:
         raise LeggedMclError("the logs' distances differ (some raw, some metric): fit each kind of robot on its own")
     for path in uncorrected:
@@ -617,8 +614,12 @@ def noise(args):
     tau_b, step_b, rho_b = correlation_time(residuals.t, residuals.landmark, residuals.log, residuals.bearing,
                                             b_inlier, bearing)
     tau_d, step_d, rho_d = correlation_time(residuals.t, residuals.landmark, residuals.log, d, d_inlier, distance)
+    lag, lag_rho = odometry_lag(series)
+    windows = MotionWindows()
+    for s in series:
+        motion_windows(s, out=windows, lag=lag)
     motion = fit_motion(windows)
-    fragment = noise_fragment(bearing, distance, tau_b, tau_d, motion.noise, kinds.pop())
+    fragment = noise_fragment(bearing, distance, tau_b, tau_d, motion.noise, kinds.pop(), lag)
     m = motion.noise
     print(f"bearing: sigma {bearing.sigma:.4f} rad, mean {bearing.mean:+.4f} rad, outliers {100 * bearing.outlier_rate:.2f} %"
           f" ({bearing.n} sightings); consecutive readings correlated {rho_b:.2f} at {step_b:.2f} s: "
@@ -626,6 +627,8 @@ def noise(args):
     print(f"distance: sigma {100 * distance.sigma:.2f} %, mean {100 * distance.mean:+.2f} %, outliers "
           f"{100 * distance.outlier_rate:.2f} % ({distance.n} sightings); correlated {rho_d:.2f} at {step_d:.2f} s: "
           f"correlation time {tau_d:.2f} s")
+    print(f"odometry lag {1000 * lag:.0f} ms (the reported turn rate matches the true one best then: correlation "
+          f"{lag_rho:.3f})")
     print(f"motion ({motion.windows} windows, {motion.outliers} left out): translation {m.trans_per_metre:.4f} m/sqrt(m), "
           f"{m.trans_per_radian:.4f} m/sqrt(rad), {m.trans_per_second:.4f} m/sqrt(s); rotation {m.rot_per_radian:.4f} "
           f"rad/sqrt(rad), {m.rot_per_metre:.4f} rad/sqrt(m), {m.rot_per_second:.4f} rad/sqrt(s)")
@@ -638,7 +641,8 @@ def noise(args):
                   "distance_sigma": round(distance.sigma, 6), "distance_mean": round(distance.mean, 6),
                   "distance_outlier_rate": round(distance.outlier_rate, 6), "distance_correlation": round(rho_d, 4)
                   if math.isfinite(rho_d) else -1.0, "reading_interval_s": round(step_b, 4) if math.isfinite(step_b)
-                  else -1.0, "motion_windows": motion.windows, "motion_outliers": motion.outliers,
+                  else -1.0, "odometry_lag_correlation": round(lag_rho, 4) if math.isfinite(lag_rho) else -1.0,
+                  "motion_windows": motion.windows, "motion_outliers": motion.outliers,
                   "motion_covered": {f"{v:g}s": round(c, 4) for v, c in motion.covered.items()}}
     provenance = {"robot": args.name, "date": datetime.date.today().isoformat(), "source": ", ".join(args.logs),
                   "command": "legged-mcl calib noise"}
@@ -649,7 +653,7 @@ def noise(args):
 MIN_SIGHTINGS = 30
 
 
-def noise_fragment(bearing, distance, tau_b, tau_d, motion, distances):
+def noise_fragment(bearing, distance, tau_b, tau_d, motion, distances, lag):
     """The robot config tables for the fitted noise: [filter.sensor] and [filter.motion] as fitted,
     and what follows from a calibrated model (docs/calibration.md, "Noise"): importance weighting
     for eq. 6's capped step, the paper's fit threshold and trickle of reseeding off (the agreement
@@ -666,7 +670,7 @@ def noise_fragment(bearing, distance, tau_b, tau_d, motion, distances):
     limit = lambda default, density: min(default, (sb / density) ** 2) if density > 0 else default  # noqa: E731
     history = {"max_age": limit(h.max_age, motion.rot_per_second), "max_travel": limit(h.max_travel, motion.rot_per_metre),
                "max_turn": limit(h.max_turn, motion.rot_per_radian)}
-    return {"filter": {"weighting": "importance",
+    return {"filter": {"weighting": "importance", "odometry_lag": lag,
                        "sensor": {"bearing_sharpness": sharpness_of(sb), "distance_sigma": sd,
                                   "outlier_rate": max(bearing.outlier_rate, distance.outlier_rate),
                                   "bearing_correlation_time": tau_b, "distance_correlation_time": tau_d,
@@ -679,7 +683,8 @@ def noise_fragment(bearing, distance, tau_b, tau_d, motion, distances):
 FRAGMENT_COMMENT = """legged-mcl robot config fragment: the noise `legged-mcl calib noise` fitted (docs/calibration.md, "Noise").
 Give it with --config, or copy its tables into the robot's TOML. [filter.sensor]: bearing_sharpness is eq. 4's
 50 for the fitted bearing sigma (pi^2 / (2 sigma^2)); distance_sigma relative. The rest follows from a calibrated
-model: importance weighting (eq. 6's capped step would throw most of a sharp sensor's evidence away), the paper's
+model: importance weighting (eq. 6's capped step would throw most of a sharp sensor's evidence away), the
+odometry's lag behind the motion it reports (where the reported turn rate matches the truth's best), the paper's
 fit threshold and constant reseeding off, candidates jittered by the fitted noise, the landmark history's limits
 where the odometry's heading noise reaches the bearing's. [statistics] and [provenance] are for people."""
 

@@ -82,7 +82,8 @@ def write_report(out: Path, results: dict, meta: dict):
           "(triangulation needs two ranged or three seen landmarks, and uses distances only once FA "
           "has corrected them; a fixed few particles, 5 %, replaced every frame); `ours` is condition "
           "All with legged-mcl's default filter, which "
-          "also reseeds from a single ranged landmark and replaces 1-25 % as the fit worsens.", "",
+          "also reseeds from a single ranged landmark and replaces up to 25 % as the fit worsens or the best particle "
+          "stops explaining what is seen, none while it does.", "",
           f"p-values: {TTEST}. Paper figures are the published ones (`tools/experiments/data/paper_results.toml`); "
           "'n/a' where the source text is illegible.", ""]
     checks = []

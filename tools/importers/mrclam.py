@@ -16,6 +16,7 @@ barcodes no subject has, are dropped and counted. The rest is
 
 import gzip
 import os
+import zlib
 
 import numpy as np
 
@@ -41,7 +42,7 @@ def read_rows(path, columns):
         opener = gzip.open if path.endswith(".gz") else open
         with opener(path, "rb") as f:
             raw = f.read(MAX_TEXT_BYTES + 1)
-    except (OSError, EOFError) as e:
+    except (OSError, EOFError, zlib.error) as e:
         raise ImportError_(f"{path}: cannot read: {getattr(e, 'strerror', None) or e}") from None
     if len(raw) > MAX_TEXT_BYTES:
         raise ImportError_(f"{path}: more than {MAX_TEXT_BYTES >> 20} MB of text: not an MRCLAM file")

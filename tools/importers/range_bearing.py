@@ -66,15 +66,15 @@ def increasing(t):
 
 
 def arc(v, w, dt):
-    """The body-frame displacement (dx, dy, dtheta) of moving at v m/s and w rad/s for
-    dt s along a circular arc (a straight line when w is 0); arrays or floats."""
+    """The odometry increment (dx, dy, dtheta) of moving at v m/s and w rad/s for dt s along a
+    circular arc (a straight line when w is 0), as the motion model composes increments: at
+    the mid-point heading (onboard.filter.motion_model.compose), so the arc is its chord,
+    2 (v / w) sin(w dt / 2) ahead at half the turn, and no sideways part. Arrays or floats."""
     th = w * dt
-    small = np.abs(th) < 1e-9
-    safe = np.where(small, 1.0, th)
-    chord_x = np.where(small, 1.0 - th * th / 6.0, np.sin(safe) / safe)  # sin(th) / th
-    chord_y = np.where(small, th / 2.0, (1.0 - np.cos(safe)) / safe)  # (1 - cos th) / th
-    d = v * dt
-    return d * chord_x, d * chord_y, th
+    half = 0.5 * th
+    small = np.abs(half) < 1e-6
+    sinc = np.where(small, 1.0 - half * half / 6.0, np.sin(half) / np.where(small, 1.0, half))  # sin(h) / h
+    return v * dt * sinc, np.zeros_like(sinc), th
 
 
 def group_frames(t, join=FRAME_JOIN):
