@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calib.fit import CalibrationError
+from calib.odometry import TRUTH_GAP, truth_windows
 from onboard.angles import wrap_angle
 from onboard.filter.config import MotionNoise
 from onboard.filter.particle_filter import chi2_quantile
@@ -41,7 +42,6 @@ from onboard.filter.particle_filter import chi2_quantile
 WINDOWS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)  # s: the motion fit's window lengths
 MIN_RESIDUALS = 30  # of bearings (and of distances, to fit them)
 MIN_WINDOWS = 20  # motion windows over all lengths
-TRUTH_GAP = 0.5  # s: a window whose truth has a longer gap is not used
 SKIP_AFTER = 6.0  # s after a disturbance (a simulator's kick or kidnap) not used
 MAX_TRUTH_AGE = 0.05  # s: a frame is paired with a truth record at most this much older
 CORRELATION_BINS = 4  # bins of the typical interval between readings of a landmark
@@ -205,27 +205,14 @@ def motion_windows(series, lengths=WINDOWS, skip_after=SKIP_AFTER, out=None, lag
     """The windows of one log's series (calib.odometry.series_of: truth, odometry, disturbance
     times), for every window length; the odometry taken to happen `lag` s after its records."""
     out = out if out is not None else MotionWindows()
-    T, O, D = series
-    if len(T) < 2 or not len(O):
-        return out
-    if lag:
-        O = O.copy()
-        O[:, 0] += lag
+    T = series[0]
     for length in lengths:
-        i = 0
-        while i < len(T) - 1:
-            j = int(np.searchsorted(T[:, 0], T[i, 0] + length - 1e-9))
-            if j >= len(T):
-                break
-            t0, t1 = T[i, 0], T[j, 0]
-            k0, k1 = np.searchsorted(O[:, 0], t0, side="right"), np.searchsorted(O[:, 0], t1, side="right")
-            near = D.size and np.any((D > t0 - skip_after) & (D <= t1))
-            if not near and k1 > k0 and np.max(np.diff(T[i:j + 1, 0])) <= TRUTH_GAP:
-                e, units = _window(T[i], T[j], O[k0:k1])
+        for i, j, odometry in truth_windows(series, length, skip_after, lag):
+            if odometry is not None:
+                e, units = _window(T[i], T[j], odometry)
                 out.errors.append(e)
                 out.units.append(units)
                 out.length.append(length)
-            i = j
     return out
 
 

@@ -59,29 +59,43 @@ def series_of(records):
     return T, O, np.array(disturbances, float)
 
 
-def windows_of(series, window=1.0, skip_after=6.0, lag=0.0):
-    """The windows' sums (an array per quantity) of one log's series, its odometry
-    taken to happen `lag` s after it was reported."""
+TRUTH_GAP = 0.5  # s: a window whose truth has a longer gap is not used
+
+
+def truth_windows(series, window, skip_after=6.0, lag=0.0):
+    """One log's series cut into consecutive windows of `window` s of truth: for each, the
+    truth rows it starts and ends at, and its odometry rows (taken to happen `lag` s after
+    they were reported), or None for a window not to use (near a disturbance: within
+    `skip_after` s after one; without odometry; with a gap in the truth)."""
     T, O, D = series
-    out = {k: [] for k in ("ax", "ay", "d", "turn", "dist", "dtheta")}
-    out_skipped = 0
     if len(T) < 2 or not len(O):
-        return {**{k: np.zeros((0, 2) if k in ("ax", "ay", "d") else 0) for k in out}, "skipped": 0}
-    O = O.copy()
-    O[:, 0] += lag
+        return
+    if lag:
+        O = O.copy()
+        O[:, 0] += lag
     i = 0
     while i < len(T) - 1:
         j = int(np.searchsorted(T[:, 0], T[i, 0] + window - 1e-9))
         if j >= len(T):
-            break
+            return
         t0, t1 = T[i, 0], T[j, 0]
         near = D.size and np.any((D > t0 - skip_after) & (D <= t1))
         k0, k1 = np.searchsorted(O[:, 0], t0, side="right"), np.searchsorted(O[:, 0], t1, side="right")
-        if near or k1 == k0 or np.max(np.diff(T[i:j + 1, 0])) > 0.5:
+        bad = near or k1 == k0 or np.max(np.diff(T[i:j + 1, 0])) > TRUTH_GAP
+        yield i, j, None if bad else O[k0:k1]
+        i = j
+
+
+def windows_of(series, window=1.0, skip_after=6.0, lag=0.0):
+    """The windows' sums (an array per quantity) of one log's series, its odometry
+    taken to happen `lag` s after it was reported."""
+    T = series[0]
+    out = {k: [] for k in ("ax", "ay", "d", "turn", "dist", "dtheta")}
+    out_skipped = 0
+    for i, j, o in truth_windows(series, window, skip_after, lag):
+        if o is None:
             out_skipped += 1
-            i = j
             continue
-        o = O[k0:k1]
         phi = np.interp(o[:, 0], T[:, 0], T[:, 3]) - T[i, 3]  # the true heading at each increment
         c, s = np.cos(phi), np.sin(phi)
         out["ax"].append([np.sum(c * o[:, 1]), np.sum(s * o[:, 1])])
@@ -92,7 +106,6 @@ def windows_of(series, window=1.0, skip_after=6.0, lag=0.0):
         out["turn"].append(np.sum(o[:, 3]))
         out["dist"].append(np.sum(np.hypot(o[:, 1], o[:, 2])))
         out["dtheta"].append(T[j, 3] - T[i, 3])
-        i = j
     arrays = {k: np.array(v, float).reshape((-1, 2) if k in ("ax", "ay", "d") else -1) for k, v in out.items()}
     arrays["skipped"] = out_skipped
     return arrays
