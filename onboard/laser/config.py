@@ -48,11 +48,13 @@ class ScannerSpec:
             raise ValueError("angle_min and beams x angle_increment must lie within one turn")
 
 
-# A wheeled laser robot's odometry noise: the spread per metre the earlier per-record model (0.15 of each
+# A wheeled laser robot's odometry noise: about the spread per metre the earlier per-record model (0.15 of each
 # increment, 0.01 m and 0.02 rad per sqrt(s)) gave at the shared CARMEN logs' record steps (ACES 3.6 cm, CSAIL 20 cm:
-# 4.3e-3 and 7.3e-3 m^2, 1.1e-2 and 1.6e-2 rad^2 per metre), now whatever the record rate.
-LASER_MOTION = MotionNoise(trans_per_metre=0.07, trans_per_radian=0.01, trans_per_second=0.01, rot_per_radian=0.055,
-                           rot_per_metre=0.1, rot_per_second=0.02)
+# 4.3e-3 and 7.3e-3 m^2, 1.1e-2 and 1.6e-2 rad^2 per metre), now whatever the record rate; 0.085 m and 0.12 rad per
+# sqrt(m) (7.2e-3 m^2 and 1.4e-2 rad^2 per metre) keep CSAIL's errors inside the cloud's 95 % ellipsoid as often as
+# before (docs/results/laser-logs.md: 0.07 and 0.1 gave 87.7-92.1 %).
+LASER_MOTION = MotionNoise(trans_per_metre=0.085, trans_per_radian=0.01, trans_per_second=0.01, rot_per_radian=0.055,
+                           rot_per_metre=0.12, rot_per_second=0.02)
 
 GLOBAL_CANDIDATES = 200_000  # 20 per particle: on the shared logs the first fix at the first or second scan
 
