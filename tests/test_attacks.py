@@ -546,10 +546,9 @@ def test_a_silent_sensor_is_reported_once_and_its_return_too(field, capsys):
 
 def test_a_flood_of_valid_serial_frames_neither_stalls_the_poll_nor_floods_the_filter(field):
     import os
-    import time
 
     from hal.devices import serial_protocol as sp
-    from hal.devices.serial_backend import FLOOD, POLL_SECONDS, SerialBackend
+    from hal.devices.serial_backend import FLOOD, POLL_BYTES, READ_CHUNK, SerialBackend
 
     master, slave = os.openpty()
     import tty
@@ -561,15 +560,24 @@ def test_a_flood_of_valid_serial_frames_neither_stalls_the_poll_nor_floods_the_f
         {"landmark": "goal-blue", "bearing": 0.1, "distance": 2.0}]}) +
         sp.encode_frame(sp.ODOMETRY, k & 0xFF, {"t": 1.0 + k * 1e-3, "dx": 0.001, "dy": 0.0, "dtheta": 0.0})
         for k in range(2000))
-    written, worst, got, most, composed = 0, 0.0, [], 0, []
+    written, worst, got, most, composed = 0, 0, [], 0, []
+    port_read, taken = backend.port.read, []
+
+    def counted_read(n):  # the bytes each poll takes from the port: counted, not timed (any host, any load)
+        chunk = port_read(n)
+        taken.append(len(chunk))
+        return chunk
+
+    backend.port.read = counted_read
     for _ in range(100):  # the controller keeps the port full for 100 polls
         try:
             written += os.write(master, frames[written % len(frames):][:16384])
         except BlockingIOError:
             pass
-        t0, superseded = time.perf_counter(), backend.superseded
+        superseded = backend.superseded
+        taken.clear()
         polled = backend.poll()
-        worst = max(worst, time.perf_counter() - t0)
+        worst = max(worst, sum(taken))
         got += polled
         most = max([most] + [sum(r["type"] == kind for r in polled) for kind in ("odometry", "landmarks")])
         # FLOOD + 1 set aside: more than FLOOD + 1 of one kind came, and frames alternate between the two
@@ -579,7 +587,7 @@ def test_a_flood_of_valid_serial_frames_neither_stalls_the_poll_nor_floods_the_f
     backend.close()
     os.close(master)
     os.close(slave)
-    assert worst < POLL_SECONDS + 0.01, f"a poll took {worst * 1e3:.1f} ms"
+    assert 0 < worst <= POLL_BYTES + READ_CHUNK, f"a poll read {worst} bytes"  # bounded, however full the port
     # a poll passes on at most FLOOD records of a kind (beyond: the newest observations, one composed
     # odometry); on a loaded machine a poll can read only a few frames, which pass as they are
     assert most <= FLOOD and len(got) / 100 <= 2 * FLOOD

@@ -155,14 +155,19 @@ def test_bench_budget_quick_prints_a_table_that_parses(capsys):
     """`bench --budget --quick` (short inputs): every budget row, counted where valgrind is
     installed, with its budget, margin, wall clock and a result."""
     from tools.commands.bench_budget import parse_table
+    from tools.commands.bench_inputs import real_frames
     from tools.instruction_counts import available
 
     assert main(["bench", "--budget", "--quick"]) in (0, 1)  # 1: a figure over its budget
     rows = parse_table(capsys.readouterr().out)
-    assert len(rows) == 5 and all(r["result"] in ("PASS", "FAIL", "UNCOUNTED") for r in rows.values())
+    real = real_frames() is not None  # the real frames' three rows where ../shared/data/aibo is
+    assert len(rows) == 5 + 3 * real and all(r["result"] in ("PASS", "FAIL", "UNCOUNTED") for r in rows.values())
     filt = next(r for name, r in rows.items() if name.startswith("filter cycle, 400 particles"))
     memory = next(r for name, r in rows.items() if name.startswith("peak resident memory of that loop"))
-    assert filt["budget"] == "1.20 M" and memory["budget"] == "48.00 MB" and memory["counted"].endswith(" MB")
+    assert filt["budget"] == "1.20 M" and memory["budget"] == "40.00 MB" and memory["counted"].endswith(" MB")
+    if real:
+        worst = rows["vision, one real cluttered 208x160 frame (worst frame)"]
+        assert worst["budget"] == "4.00 M" and "real camera frame" in " ".join(rows)
     assert filt["wall clock (median)"].endswith(" ms")
     if available():
         assert all(r["result"] != "UNCOUNTED" for r in rows.values())

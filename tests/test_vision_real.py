@@ -10,6 +10,7 @@ import pytest
 from calib.colours import RUNSWIFT_CLASSES, import_runswift, learn_lookup
 from onboard.landmarks.field import load_field
 from onboard.vision.colour_table import load_colour_table
+from onboard.vision.config import SCANS, VisionConfig
 from onboard.vision.detector import SIM_COLOUR_TABLE, Vision
 from tools.cli import main
 from tools.common import shared_data
@@ -47,13 +48,15 @@ def _runswift_pixels(cal_name):
     return np.stack([y, v, u], 1), code
 
 
-def test_no_field_landmark_on_the_real_lab_frames():
-    """Before: a blue goal at 2.36 m, yellow goals at 2.46 and 8.9 m, a pink-over-yellow beacon."""
+@pytest.mark.parametrize("scan", SCANS)
+def test_no_field_landmark_on_the_real_lab_frames(scan):
+    """Before: a blue goal at 2.36 m, yellow goals at 2.46 and 8.9 m, a pink-over-yellow beacon.
+    Nothing, whether vision scans its grid (the robot's default) or every pixel."""
     field = load_field()
     frames = _frames()
     assert len(frames) >= 2
     for name, table in _tables().items():
-        vision = Vision(field, table)
+        vision = Vision(field, table, cfg=VisionConfig(scan=scan))
         for path in frames:
             frame = read_frame(path)
             for pan, tilt in ((0.0, 0.0), (0.0, 0.3), (0.0, -0.2)):  # the head angles at capture are not known

@@ -158,3 +158,16 @@ def _blobs_vectorized(cls, row, start, end, shape):
     kinds = cls[order][first]
     return [Blob(int(kinds[k]), int(u0[k]), int(u1[k]), int(v0[k]), int(v1[k]), int(pixels[k]), float(cu[k]),
                  float(cv[k])) for k in range(roots.size)]
+
+
+
+def region_blob(roi, cls, u0=0, v0=0, min_pixels=4):
+    """All of a class image's `cls` pixels taken as one blob (a window drawn around one
+    coarse blob): its box, pixel count and centroid in frame px, the window at (u0, v0);
+    None under `min_pixels`."""
+    rows, cols = np.nonzero(roi == cls)  # rows increase
+    n = rows.size
+    if n < min_pixels:
+        return None
+    return Blob(int(cls), int(cols.min()) + u0, int(cols.max()) + 1 + u0, int(rows[0]) + v0, int(rows[-1]) + 1 + v0, n,
+                float(cols.sum()) / n + 0.5 + u0, float(rows.sum()) / n + 0.5 + v0)

@@ -51,10 +51,26 @@ def head_rotation(pan, tilt):
     return rz @ ry
 
 
+def camera_xyz(cam: CameraModel, pan, tilt):
+    """The camera's position (x, y, z) floats in the body frame, z above the ground (m):
+    the neck joint plus `head_length` along the head, Rz(pan) Ry(tilt) (1, 0, 0)."""
+    ct = math.cos(tilt) * cam.head_length
+    return cam.neck_x + ct * math.cos(pan), ct * math.sin(pan), cam.neck_height - cam.head_length * math.sin(tilt)
+
+
 def camera_position(cam: CameraModel, pan, tilt):
     """The camera's position (3,) in the body frame, z above the ground (m)."""
-    neck = np.array([cam.neck_x, 0.0, cam.neck_height])
-    return neck + head_rotation(pan, tilt) @ np.array([cam.head_length, 0.0, 0.0])
+    return np.array(camera_xyz(cam, pan, tilt))
+
+
+def point_angles(cam: CameraModel, u, v, pan, tilt):
+    """`bearing_elevation` of one image point (u, v px) as floats, without arrays (vision
+    measures two points per detection: numpy's per-call cost would be most of it)."""
+    cx, cy = cam.centre
+    x, y, z = cam.focal, cx - u, cy - v  # the pixel's ray, camera frame
+    ct, st = math.cos(tilt), math.sin(tilt)
+    x, z = ct * x + st * z, ct * z - st * x  # Ry(tilt)
+    return pan + math.atan2(y, x), math.atan2(z, math.hypot(x, y))  # Rz(pan) turns the bearing only
 
 
 def pixel_rays(cam: CameraModel, u, v, pan, tilt):

@@ -71,6 +71,14 @@ class PixelWords:
         return np.concatenate((self._body[start:split:step, cols], tail)) if start < split else tail
 
 
+    def grid(self, rows, col_start, col_step):
+        """The words at `rows` (an increasing px index array, above the frame's last row) x
+        every `col_step`-th column from `col_start`: one gather, (len(rows), columns)."""
+        if rows.size and rows[-1] >= self._split:
+            raise ValueError("a grid's rows stop above the frame's last row (its words reach past the frame)")
+        return self._body[:, col_start::col_step][rows]  # the columns a view, the rows one gather
+
+
 class _Table:
     """What both kinds share: `classes` (0 is `unknown`), `index(name)`, `save(path)` of `to_bytes()`,
     `segment(frame)` through `segment_words(PixelWords(frame)[:, :])`."""

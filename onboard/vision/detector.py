@@ -22,16 +22,20 @@ horizon.
 
 import math
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 
-from onboard.vision.blobs import Blob, blobs
+from onboard.vision.blobs import blobs, region_blob
 from onboard.vision.colour_table import PixelWords
-from onboard.vision.camera import CameraModel, bearing_elevation, camera_position
+from onboard.vision.camera import CameraModel, camera_xyz, point_angles
 from onboard.vision.config import REASONS, VisionConfig
+from onboard.vision.scan_grid import GridCache, farthest_sighting
 from onboard.errors import LeggedMclError
 from onboard.resources import shipped_path
 
+RANKED_POOL = 64  # grid blobs ranked per frame at most (the largest): bounds the pairing's cost in clutter
+RANKED_BY_LOOPS = 12  # up to this many, ranked in plain Python (numpy's per-call cost dominates there)
 CONFIDENT_PIXELS = 20.0  # apparent height (px) at which a detection's confidence reaches 1
 
 
@@ -44,6 +48,10 @@ class VisionStats:
     frames: int = 0
     bad_frames: int = 0
     detections: int = 0
+    candidates: int = 0  # grid blobs that could be landmarks
+    candidate_pixels: int = 0  # pixels classified looking closer at them
+    capped_frames: int = 0  # frames with more candidates than the cap lets vision look at
+    candidates_skipped: int = 0  # candidates those frames left unlooked at (the lowest ranked)
 
 
 class Vision:
@@ -65,6 +73,15 @@ class Vision:
                 self.goals[idx[0]] = lm
         self.wanted = sorted({c for pair in self.beacons for c in pair} | set(self.goals))
         self.green = table.index(cfg.green) if cfg.green in table.classes else None
+        n = len(table.classes)
+        self._pair_classes = np.zeros((n, n), bool)  # [top, bottom]: a beacon's colour order
+        for top, bottom in self.beacons:
+            self._pair_classes[top, bottom] = True
+        self._goal_classes = np.zeros(n, bool)
+        self._goal_classes[list(self.goals)] = True
+        self._horizon_tan = math.tan(cfg.horizon)
+        self.grids = GridCache(cam, field, cfg.min_range, cfg.scan_range or min(farthest_sighting(field), cfg.max_range),
+                               cfg.scan_margin, cfg.scan_hits, cfg.scan_max_step)
         self.warnings = []  # what makes some landmarks unseeable with this table (one line each)
         if self.goals and self.green is None and cfg.goal_green_below > 0:
             self.warnings.append(f"the colour table has no '{cfg.green}' class ([vision] green): no goal can be "
@@ -91,7 +108,7 @@ class Vision:
             self.stats.bad_frames += 1
             raise
         words = PixelWords(frame)  # the frame's pixels as words, read once (colour_table)
-        regions = self._find_blobs(words)  # [(blob, its region's class image, the region's offset)]
+        regions = self._find_blobs(words, tilt)  # [(blob, its region's class image, the region's offset)]
         found = [b for b, _, _ in regions]
         out, used = [], set()
         # beacons: a top blob directly above a bottom blob of the pair's colours
@@ -188,9 +205,9 @@ class Vision:
         cut_side = u0 <= 0 or u1 >= cam.width
         cut_top, cut_bottom = r0 <= 0, r1 >= cam.height
         uc = 0.5 * (u0 + u1)
-        bearings, e = bearing_elevation(cam, np.array([uc, uc]), np.array([v0, v1]), pan, tilt)
-        b_cam, e_top, e_bottom = float(bearings[0]), float(e[0]), float(e[1])
-        cp = camera_position(cam, pan, tilt)
+        b_cam, e_top = point_angles(cam, uc, v0, pan, tilt)
+        _, e_bottom = point_angles(cam, uc, v1, pan, tilt)
+        cp = camera_xyz(cam, pan, tilt)
         span = math.tan(e_top) - math.tan(e_bottom)
         margins = list(margins)
         surface = lm.width / 2 if lm.kind == "beacon" else 0.0  # a beacon is a cylinder; a goal's panel lies on its line
@@ -234,47 +251,107 @@ class Vision:
         return {"landmark": lm.id, "bearing": round(math.atan2(by, bx), 6),
                 "distance": None if d_cam is None else round(math.hypot(bx, by), 6), "confidence": round(conf, 4)}, None
 
-    def _find_blobs(self, words):
-        """Blobs of the landmark colours, coarse to fine: segment every other row and
-        column (a quarter of the pixels), then each coarse blob's neighbourhood at
-        full resolution, so only landmarks cost full-resolution work. Returns
-        (blob in full-frame px, the class image of its region, the region's (u, v) offset).
-        With more than `refine_blobs` coarse blobs (a real frame's clutter) the whole frame
-        is segmented at full resolution once instead."""
-        coarse = blobs(self.table.segment_words(words[::2, ::2]), self.wanted, min_pixels=2)
-        if len(coarse) > self.cfg.refine_blobs:  # a cluttered frame: one full-resolution pass costs less
+    def _find_blobs(self, words, tilt):
+        """Blobs of the landmark colours: (blob in full-frame px, the class image of its
+        region, the region's (u, v) offset), largest first. `scan = "grid"`: the scan grid
+        first (scan_grid), then a closer look at full resolution around the grid blobs
+        that can be landmarks, best ranked first, within the per-frame cap. `"full"`:
+        every pixel classified once."""
+        if self.cfg.scan == "full":
             classes = self.table.segment_words(words[:, :])
             return [(b, classes, (0, 0)) for b in blobs(classes, self.wanted)]
+        grid = self.grids.grid(tilt)
+        if grid.samples == 0:
+            return []
+        coarse = blobs(self.table.segment_words(words.grid(grid.rows, grid.col_start, grid.col_step)), self.wanted, min_pixels=1)
+        order = self._ranked(coarse, grid)
+        skipped = max(len(coarse) - RANKED_POOL, 0)
         h, w = words.shape
+        windows, pixels = [], 0  # (class, u0, v0, width, height) px of each closer look
+        for k in order:
+            c = coarse[k]
+            # the blob reaches at most to the samples next to its outermost ones
+            u0, u1 = max(int(grid.cols[c.u0]) - grid.col_step + 1, 0), min(int(grid.cols[c.u1 - 1]) + grid.col_step, w)
+            v0, v1 = int(grid.row_above[c.v0]), int(grid.row_below[c.v1 - 1])
+            area = (u1 - u0) * (v1 - v0)
+            if len(windows) >= self.cfg.max_candidates or pixels + area > self.cfg.max_candidate_pixels:
+                skipped += 1  # over the frame's cap: counted, never looked at
+                continue
+            pixels += area
+            windows.append((c.cls, u0, v0, u1 - u0, v1 - v0))
         out = []
-        for c in coarse:
-            u0, u1 = max(2 * c.u0 - 2, 0), min(2 * c.u1 + 2, w)
-            v0, v1 = max(2 * c.v0 - 2, 0), min(2 * c.v1 + 2, h)
-            roi = self.table.segment_words(words[v0:v1, u0:u1])
-            b = _region_blob(roi, c.cls, u0, v0)  # the region holds one blob: its statistics, no second labelling
-            if b is not None:
-                out.append((b, roi, (u0, v0)))
+        if windows:  # every window classified in one pass, each one's blob measured in one more
+            classes = self.table.segment_words(np.concatenate([words[v0:v0 + hh, u0:u0 + ww]
+                                                               for _, u0, v0, ww, hh in windows], axis=None))
+            start = 0
+            for cls, u0, v0, ww, hh in windows:
+                roi = classes[start:start + ww * hh].reshape(hh, ww)
+                b = region_blob(roi, cls, u0, v0)  # the region holds one blob: its statistics, no second labelling
+                if b is not None:
+                    out.append((b, roi, (u0, v0)))
+                start += ww * hh
+        self.stats.candidates += len(order)
+        self.stats.candidate_pixels += pixels
+        if skipped:
+            self.stats.capped_frames += 1
+            self.stats.candidates_skipped += skipped
         out.sort(key=lambda t: -t[0].pixels)
         return out
 
+    def _ranked(self, coarse, grid):
+        """Indices of the grid blobs (largest first, as `blobs` gives them) worth a closer
+        look, best first: pairs stacked in a beacon's colour order where the beacon's height
+        puts them (`_where_a_beacon_can_be`), largest pairs first; then those of a goal colour,
+        largest first. Others cannot be a landmark and are not looked at. Only the RANKED_POOL
+        largest are ranked (the rest are counted as skipped)."""
+        pool = coarse[:RANKED_POOL]
+        pairs = self._pairs_arrays(pool) if len(pool) > RANKED_BY_LOOPS else self._pairs_loops(pool)
+        ranked = [k for i, j in pairs if self._where_a_beacon_can_be(pool[i], pool[j], grid) for k in (i, j)]
+        ranked += [k for k, b in enumerate(pool) if b.cls in self.goals]
+        return list(dict.fromkeys(ranked))  # each once, at its best rank
 
-_CENTRES = np.arange(4096) + 0.5  # pixel centres (px), sliced for a region's rows or columns
+    def _pairs_loops(self, pool):
+        """The grid blobs (i, j) stacked in a beacon's colour order (`_stacked`), largest pairs first."""
+        pairs = sorted((-(t.pixels + b.pixels), i, j) for i, t in enumerate(pool) for j, b in enumerate(pool)
+                       if (t.cls, b.cls) in self.beacons and _stacked(t, b))
+        return [(i, j) for _, i, j in pairs]
+
+    def _pairs_arrays(self, pool):
+        """`_pairs_loops` vectorized, for a cluttered frame's many grid blobs."""
+        n = len(pool)
+        cls, u0, u1, v0, v1, px, _, _ = np.fromiter(chain.from_iterable(pool), float, 8 * n).reshape(n, 8).T
+        pair = self._pair_classes[cls.astype(np.intp)[:, None], cls.astype(np.intp)]  # [i, j]: i over j a beacon's
+        pair &= (np.abs(v0 - v1[:, None]) <= 1) & (v0[:, None] < v0)  # j's first row by i's last, below its first
+        pair &= np.minimum(u1[:, None], u1) - np.maximum(u0[:, None], u0) >= 1  # sharing a column
+        top, bottom = np.nonzero(pair)
+        if not top.size:
+            return []
+        by_size = np.argsort(-(px[top] + px[bottom]), kind="stable")
+        return list(zip(top[by_size].tolist(), bottom[by_size].tolist()))
+
+    def _where_a_beacon_can_be(self, top, bottom, grid):
+        """Whether a pair of grid blobs can be its beacon as seen by the grid: the `horizon`
+        check of `_detection` on the grid's rows. Between samples the top edge's elevation
+        tangent tau and the bottom edge's beta are known to a range; a beacon with its
+        coloured part from `lo` to `lo + H` m (lo relative to the camera) at distance d has
+        beta = lo / d and tau - beta = H / d, so beta - lo (tau - beta) / H = 0. The pair can be
+        it when that residual, at its extremes over the ranges, can come within tan(horizon)."""
+        lm = self.beacons[(top.cls, bottom.cls)]
+        a = (lm.base - grid.camera_height) / lm.height
+        rt = grid.row_tan
+        tau = (rt[grid.rows[top.v0]], rt[grid.row_above[top.v0]])  # the top edge lies between these row edges
+        last = bottom.v1 - 1
+        beta = (rt[grid.row_below[last]], rt[grid.rows[last] + 1])
+        residuals = [(1 + a) * b - a * t for t in tau for b in beta]
+        tol = self._horizon_tan
+        return min(residuals) <= tol and max(residuals) >= -tol
 
 
-def _region_blob(roi, cls, u0, v0, min_pixels=4):
-    """The blob of class `cls` in a region drawn around one coarse blob (plus a 2 px
-    margin): its box, pixel count and centroid in frame px; None under `min_pixels`."""
-    mask = roi == cls
-    per_row = mask.sum(axis=1)
-    n = int(per_row.sum())
-    if n < min_pixels:
-        return None
-    per_col = mask.sum(axis=0)
-    rows, cols = per_row.nonzero()[0], per_col.nonzero()[0]
-    cv = float(per_row @ _CENTRES[:per_row.size]) / n
-    cu = float(per_col @ _CENTRES[:per_col.size]) / n
-    return Blob(int(cls), int(cols[0]) + u0, int(cols[-1]) + 1 + u0, int(rows[0]) + v0, int(rows[-1]) + 1 + v0, n,
-                cu + u0, cv + v0)
+def _stacked(top, bottom):
+    """Grid blobs (grid rows and columns) that can be a beacon's two bands: `bottom`'s first
+    row at most one grid row from `top`'s last, below its first, sharing a column."""
+    gap = bottom.v0 - top.v1
+    return -1 <= gap <= 1 and top.v0 < bottom.v0 and min(top.u1, bottom.u1) - max(top.u0, bottom.u0) >= 1
 
 
 def _above(top, bottom):
@@ -346,10 +423,14 @@ class CameraReader:
         return self._vision
 
     def counters(self) -> dict:
-        """`vision_rejected_<check>`: look-alikes vision refused, once it has run."""
+        """`vision_rejected_<check>`: look-alikes vision refused; `vision_capped_frames` and
+        `vision_candidates_skipped`: frames with more candidates than the per-frame cap lets
+        vision look at, and the candidates left (the lowest ranked); once it has run."""
         if self._vision is None:
             return {}
-        return {f"vision_rejected_{k}": v for k, v in self._vision.rejected.items()}
+        st = self._vision.stats
+        return {**{f"vision_rejected_{k}": v for k, v in self._vision.rejected.items()},
+                "vision_capped_frames": st.capped_frames, "vision_candidates_skipped": st.candidates_skipped}
 
     def warnings(self) -> list:
         """What makes some landmarks unseeable with this vision's table (one line each)."""

@@ -33,7 +33,8 @@ from onboard.landmarks.field import load_field
 from onboard.landmarks.localizer import Localizer
 
 from tools.commands.bench_inputs import (FILTER_BUDGET, INPUT_SECONDS, INPUT_SEED, LOOP_BUDGET, MEMORY_BUDGET_MB,
-                                VISION_BUDGET, VISION_FRAMES, bench_input, count_instructions,
+                                REAL_VISION_MEDIAN_BUDGET, REAL_VISION_WORST_BUDGET, VISION_BUDGET, VISION_FRAMES,
+                                bench_input, count_instructions, count_vision_per_frame, file_input,
                                 count_loop_instructions, loop_runs, read_bench_input, run_cycles, vision_input)
 from tools.common import add_filter_options, filter_config, shared_data
 from tools.instruction_counts import differenced
@@ -218,15 +219,115 @@ def vision_bias(field, vision, frames):
     return out
 
 
-def file_input(paths, table=None):
-    """(field, vision, [(frame, 0, None)]) of frames from files (tools.frames), with a colour table
-    (a file or a rUNSWift .cal) or the simulator's."""
-    from onboard.vision.detector import SIM_COLOUR_TABLE, Vision
-    from tools.commands.vision_cmd import load_table
-    from tools.frames import read_frame
+REACH_FRAMES = 1500  # rendered frames anywhere on the carpet for the detections-by-range report
+
+
+CAP_FRAMES = 300  # rendered frames with a far beacon for the cap's cost
+CLUTTER_PAIRS = (0, 2, 4, 8)
+
+
+def print_cap_cost(n, seed=INPUT_SEED + 3):
+    """What the per-frame cap costs at the far end: `n` frames rendered with a beacon 4-6 m
+    away in view, each with k pink-over-yellow pairs (bands of 4-12 px) pasted elsewhere,
+    the far beacon's detection rate with the cap (as on board) and without it."""
+    import dataclasses
+
+    from hal.sim.render import PALETTE, Renderer
+    from onboard.vision.camera import project
+    from onboard.vision.config import VisionConfig
+    from onboard.vision.detector import default_vision
 
     field = load_field()
-    return field, Vision(field, load_table(table or SIM_COLOUR_TABLE)), [(read_frame(p), 0.0, None) for p in paths]
+    renderer, rng = Renderer(field), np.random.default_rng(seed)
+    modes = {"cap": default_vision(field), "no cap": default_vision(field, cfg=dataclasses.replace(
+        VisionConfig(), max_candidates=10 ** 6, max_candidate_pixels=10 ** 9))}
+    cam = modes["cap"].cam
+    pink, yellow = (np.round(PALETTE[c]).astype(np.uint8) for c in ("pink", "yellow"))
+    beacons = [lm for lm in field.landmarks if lm.kind == "beacon" and len(lm.colors) == 2]
+    if not beacons:
+        return
+    x0, x1, y0, y1 = field.carpet
+    hits, frames = {}, 0
+    while frames < n:
+        lm = beacons[rng.integers(len(beacons))]
+        x, y = rng.uniform(x0, x1), rng.uniform(y0, y1)
+        if not 4.0 <= np.hypot(lm.x - x, lm.y - y) < 6.0:
+            continue
+        th = float(np.arctan2(lm.y - y, lm.x - x) + rng.uniform(-0.3, 0.3))
+        frame = renderer.frame((x, y, th), 0.0, 0.0, rng)
+        c, s = np.cos(th), np.sin(th)
+        bx, by = c * (lm.x - x) + s * (lm.y - y), -s * (lm.x - x) + c * (lm.y - y)
+        u_beacon = float(project(cam, np.array([[bx], [by], [lm.base]]), 0.0, 0.0)[0][0])
+        frames += 1
+        for k in CLUTTER_PAIRS:
+            f, placed = frame.copy(), 0
+            while placed < k:
+                size = int(rng.integers(4, 12))
+                u, v = int(rng.integers(0, cam.width - size)), int(rng.integers(0, cam.height - 2 * size))
+                if abs(u - u_beacon) < 20 + size:
+                    continue  # not over the beacon
+                f[v:v + size, u:u + size], f[v + size:v + 2 * size, u:u + size] = pink, yellow
+                placed += 1
+            for m, vision in modes.items():
+                hits.setdefault((k, m), []).append(any(o["landmark"] == lm.id for o in vision.observe(f, 0.0, 0.0)))
+    print(f"the cap's cost at the far end: a beacon 4-6 m away in view, {n} rendered frames, with k beacon-coloured "
+          f"pairs pasted elsewhere (detected with the cap / without):")
+    for k in CLUTTER_PAIRS:
+        print(f"  {k} pairs: {100 * np.mean(hits[k, 'cap']):5.1f} % / {100 * np.mean(hits[k, 'no cap']):5.1f} %")
+
+
+def print_reach(n, seed=INPUT_SEED + 2):
+    """Vision's detection rate by range, the scan grid (as on board) against every pixel
+    classified (`scan = "full"`), on `n` frames rendered anywhere on the carpet: the
+    landmarks wholly in view, and which of them each found (a detection more than 10 deg
+    off its bearing is counted as false), and the frames the per-frame cap reached."""
+    import dataclasses
+
+    from hal.sim.render import POLE_HEIGHT, Renderer
+    from onboard.vision.camera import project
+    from onboard.vision.config import VisionConfig
+    from onboard.vision.detector import default_vision
+
+    field = load_field()
+    renderer, rng = Renderer(field), np.random.default_rng(seed)
+    modes = {"grid": default_vision(field), "full": default_vision(field, cfg=dataclasses.replace(VisionConfig(),
+                                                                                                scan="full"))}
+    cam = modes["grid"].cam
+    x0, x1, y0, y1 = field.carpet
+    bands, seen, false = {}, {m: {} for m in modes}, dict.fromkeys(modes, 0)
+    for _ in range(n):
+        x, y, th = rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(-np.pi, np.pi)
+        pan = float(rng.uniform(-1.3, 1.3))
+        frame = renderer.frame((x, y, th), pan, 0.0, rng)
+        found = {m: {o["landmark"]: o for o in v.observe(frame, pan, 0.0)} for m, v in modes.items()}
+        for lm in field.landmarks:
+            c, s = np.cos(th), np.sin(th)
+            bx, by = c * (lm.x - x) + s * (lm.y - y), -s * (lm.x - x) + c * (lm.y - y)
+            d = float(np.hypot(bx, by))
+            z0 = (lm.base or POLE_HEIGHT) if lm.kind == "beacon" else 0.0
+            side = np.array([-by, bx]) / d * lm.width / 2
+            pts = np.array([[bx + k * side[0], by + k * side[1], z] for k in (-1, 1) for z in (z0, z0 + lm.height)]).T
+            u, v, depth = project(cam, pts, pan, 0.0)
+            whole = bool(np.all(depth > 0) and np.all((u > 0) & (u < cam.width) & (v > 0) & (v < cam.height)))
+            band = int(d)
+            bands[band] = bands.get(band, 0) + whole
+            for m in modes:
+                o = found[m].get(lm.id)
+                if o is None:
+                    continue
+                if abs(np.remainder(o["bearing"] - np.arctan2(by, bx) + np.pi, 2 * np.pi) - np.pi) > np.radians(10):
+                    false[m] += 1
+                elif whole:
+                    seen[m][band] = seen[m].get(band, 0) + 1
+    print(f"landmarks wholly in view detected, by range, {n} frames rendered anywhere on the carpet "
+          f"(scan grid as on board / every pixel):")
+    for band in sorted(bands):
+        if bands[band]:
+            g, f = (100 * seen[m].get(band, 0) / bands[band] for m in ("grid", "full"))
+            print(f"  {band}-{band + 1} m: {g:5.1f} % / {f:5.1f} %  ({bands[band]} in view)")
+    st = modes["grid"].stats
+    print(f"false detections {false['grid']} / {false['full']}; frames the cap reached {st.capped_frames} "
+          f"({st.candidates_skipped} candidates left unlooked at)")
 
 
 def bench_blobs(sizes=(3, 8, 16, 32), shape=(160, 208)):
@@ -264,9 +365,15 @@ def bench_vision(args):
             return [sys.executable, "-m", "tools.cli", "bench", "--vision", "--cycles", str(cycles), *given]
 
         per_frame = differenced(cmd, 2 * len(args.frames) if args.frames else 2 * VISION_FRAMES)
-        print(f"{per_frame / 1e6:.2f} M instructions per 208x160 frame (budget {VISION_BUDGET / 1e6:.1f} M; "
-              f"{'frames from files' if args.frames else 'rendered frames'}, "
+        print(f"{per_frame / 1e6:.2f} M instructions per 208x160 frame, the mean (budget {VISION_BUDGET / 1e6:.1f} M "
+              f"for a rendered frame; {'frames from files' if args.frames else 'rendered frames'}, "
               f"{'table ' + args.table if args.table else 'the simulator table'})")
+        if args.frames:  # each frame alone: the median and the worst are what the budget holds
+            counts = count_vision_per_frame(args.frames, args.table)
+            for path, n in zip(args.frames, counts):
+                print(f"  {n / 1e6:.2f} M  {path}")
+            print(f"median {np.median(counts) / 1e6:.2f} M (budget {REAL_VISION_MEDIAN_BUDGET / 1e6:.1f} M for real "
+                  f"frames), worst {max(counts) / 1e6:.2f} M (budget {REAL_VISION_WORST_BUDGET / 1e6:.1f} M)")
         return 0
     n = args.cycles if args.cycles is not None else args.repeat
     if n < 0:
@@ -297,6 +404,8 @@ def bench_vision(args):
         print(f"raw distance (uncorrected) against truth, {BIAS_FRAMES} other rendered frames: median relative error")
         for (kind, band), (err, count) in bias.items():
             print(f"  {kind:>6} {band}-{band + 1} m: {100 * err:+6.1f} %  ({count} detections)")
+        print_reach(REACH_FRAMES)
+        print_cap_cost(CAP_FRAMES)
     return 0
 
 

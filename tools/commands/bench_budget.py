@@ -6,6 +6,8 @@ it (the rest is the walk and behaviour's). Rows:
 - the filter cycle at 400 particles (condition all), over the fixed 15 s input
   cycled (bench --instructions);
 - vision on one rendered 208x160 frame (bench --vision --instructions);
+- vision on the real ERS-7 frames beside the project (../shared/data/aibo, with rUNSWift's
+  table), each counted alone: the median frame and the worst;
 - the whole on-board cycle: `python -m onboard` replaying a recording of the
   simulator with rendered camera frames, through vision, telemetry and
   recording on, the recording played twice over so one whole pass is counted;
@@ -110,15 +112,52 @@ def vision_row(counting):
                f"{VISION_FRAMES} frames")
 
 
-def loop_rows(sizes, counting, tmp):
-    from tools.commands.bench_inputs import LOOP_BUDGET, MEMORY_BUDGET_MB, count_loop_instructions, loop_runs
+def real_vision_rows(real, counting):
+    """Vision on each real frame (the shared ERS-7 lab frames, rUNSWift's table): the median
+    and the worst, each frame counted alone."""
+    from tools.commands.bench_inputs import (REAL_VISION_MEDIAN_BUDGET, REAL_VISION_WORST_BUDGET,
+                                             count_vision_per_frame, file_input)
+
+    paths, table = real
+    _, vision, frames = file_input(paths, table)
+    times = {p: [] for p in paths}
+    for _ in range(20):
+        for p, (frame, _, _) in zip(paths, frames):
+            t0 = time.perf_counter()
+            vision.observe(frame, 0.0, 0.0)
+            times[p].append(time.perf_counter() - t0)
+    counts = count_vision_per_frame(paths, table) if counting else None
+    wall = [1e3 * float(np.median(times[p])) for p in paths]
+    worst = int(np.argmax(counts if counts else wall))
+    note = f"{len(paths)} real ERS-7 frames, rUNSWift's {os.path.basename(table)}, each counted alone"
+    return [Row("vision, one real cluttered 208x160 frame (median over frames)",
+                float(np.median(counts)) if counts else None, REAL_VISION_MEDIAN_BUDGET, "M", float(np.median(wall)),
+                note),
+            Row("vision, one real cluttered 208x160 frame (worst frame)", counts[worst] if counts else None,
+                REAL_VISION_WORST_BUDGET, "M", wall[worst], f"{os.path.basename(paths[worst])}")]
+
+
+def loop_rows(sizes, counting, tmp, real=None):
+    from tools.commands.bench_inputs import (LOOP_BUDGET, MEMORY_BUDGET_MB, count_loop_instructions, loop_runs,
+                                             real_frame_log)
+    from tools.commands.bench_inputs import _onboard
 
     sim, replay, log, robot = loop_runs(400, sizes["loop_cycles"], tmp, frames=True)
     value = count_loop_instructions(log, robot, replay["cycles"], tmp, quiet=True) if counting else None
-    return log, [Row("whole on-board cycle with a camera frame, 30 Hz, telemetry and recording on", value, LOOP_BUDGET,
-                "M", replay.get("total_ms_median"), f"replay of {replay['cycles']} cycles, played twice"),
-            Row("peak resident memory of that loop (the replay: what a robot runs)", replay["peak_memory_mb"],
-                MEMORY_BUDGET_MB, "MB", None, f"the simulator's process, with its renderer: {sim['peak_memory_mb']:.1f} MB")]
+    rows = [Row("whole on-board cycle with a camera frame, 30 Hz, telemetry and recording on", value, LOOP_BUDGET,
+                "M", replay.get("total_ms_median"), f"replay of {replay['cycles']} cycles, played twice")]
+    if real is not None:  # the same recording, its frames the real ones: vision on clutter in the whole cycle
+        real_log = os.path.join(tmp, "real-frames.log")
+        real_frame_log(log, real_log, *real)
+        st = _onboard(f"replay://{real_log}", None, tmp, "real", ("--config", robot))
+        value = count_loop_instructions(real_log, robot, st["cycles"], tmp, quiet=True) if counting else None
+        rows.append(Row("whole on-board cycle with a real camera frame, telemetry and recording on", value,
+                        LOOP_BUDGET, "M", st.get("total_ms_median"),
+                        f"that recording, its frames the real ones in turn ({os.path.basename(real[1])})"))
+    rows.append(Row("peak resident memory of that loop (the replay: what a robot runs)", replay["peak_memory_mb"],
+                    MEMORY_BUDGET_MB, "MB", None,
+                    f"the simulator's process, with its renderer: {sim['peak_memory_mb']:.1f} MB"))
+    return log, rows
 
 
 def soak_row(sizes, tmp, log):
@@ -152,9 +191,15 @@ def bench_budget(args, cfg):
     print("\n".join(ic.host_lines()))
     if not counting:
         print("valgrind not found: instruction counts left out (apt-get install valgrind)")
+    from tools.commands.bench_inputs import real_frames
+
+    real = real_frames()
+    if real is None:
+        print("the real ERS-7 frames (../shared/data/aibo) are not here: their rows left out")
     rows = [filter_row(cfg, args.seed, sizes, counting), vision_row(counting)]
+    rows += real_vision_rows(real, counting) if real is not None else []
     with tempfile.TemporaryDirectory() as tmp:
-        log, loop = loop_rows(sizes, counting, tmp)
+        log, loop = loop_rows(sizes, counting, tmp, real)
         rows += loop
         rows.append(soak_row(sizes, tmp, log))
     print(table(rows))

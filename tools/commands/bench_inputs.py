@@ -126,8 +126,8 @@ def count_instructions(cfg, seed=0, condition=None, config=None, seconds=INPUT_S
 
 
 LOOP_SIM_URL = f"sim://?seed={INPUT_SEED}&disturbance=kidnap&every=15"
-LOOP_BUDGET = 4.8e6  # instructions per whole cycle, a camera frame through vision included: 25 % of 576 MHz / 30 Hz
-MEMORY_BUDGET_MB = 48.0  # the loop's peak resident memory (the ERS-7 has 64 MB)
+LOOP_BUDGET = 3.8e6  # instructions per whole cycle, a camera frame through vision included (20 % of 576 MHz / 30 Hz)
+MEMORY_BUDGET_MB = 40.0  # the loop's peak resident memory (the ERS-7 has 64 MB, shared with the walk)
 
 
 def _onboard(hal, cycles, tmp, name, extra=()):
@@ -173,7 +173,10 @@ def count_loop_instructions(log, robot, cycles, tmp, quiet=False):
     return differenced(cmd, cycles, quiet=quiet)
 
 
-VISION_BUDGET = 1.5e6  # instructions per 208x160 frame (the performance issue's target)
+VISION_BUDGET = 1.0e6  # instructions per rendered 208x160 frame (the real-frame budget issue's target)
+REAL_VISION_MEDIAN_BUDGET = 2.5e6  # instructions per real cluttered frame, the median over frames
+REAL_VISION_WORST_BUDGET = 4.0e6  # and on the worst frame
+REAL_TABLE = "tightnnmc.cal"  # rUNSWift's colour table the real frames are counted with
 VISION_FRAMES = 60  # the fixed input: frames rendered at seeded random poses
 
 
@@ -190,3 +193,62 @@ def vision_input(n=VISION_FRAMES, seed=INPUT_SEED):
         pan = float(rng.uniform(-1.3, 1.3))
         frames.append((renderer.frame(pose, pan, 0.0, rng), pan, pose))
     return field, default_vision(field), frames
+
+
+def real_frames():
+    """(frame paths, colour table path) of the real ERS-7 frames beside the project
+    (tools.common.shared_data "aibo": every .png, with rUNSWift's REAL_TABLE), None when absent."""
+    from tools.common import shared_data
+
+    folder = shared_data("aibo")
+    if folder is None or not (folder / REAL_TABLE).is_file():
+        return None
+    paths = sorted(str(p) for p in folder.glob("*.png"))
+    return (paths, str(folder / REAL_TABLE)) if paths else None
+
+
+def count_vision_per_frame(paths, table=None):
+    """Instructions of vision on each frame file alone: callgrind of `bench --vision --cycles`
+    over that frame 2 and 4 times, differenced (start-up and table loading cancel), pinned."""
+    from tools.instruction_counts import callgrind_totals
+
+    def cmd(path, n):
+        return [sys.executable, "-m", "tools.cli", "bench", "--vision", "--cycles", str(n), "--frames", path] + \
+            (["--table", table] if table else [])
+
+    totals = callgrind_totals([cmd(p, n) for p in paths for n in (2, 4)])
+    return [(totals[2 * k + 1] - totals[2 * k]) / 2 for k in range(len(paths))]
+
+
+def real_frame_log(log, out, paths, table):
+    """`log`, a recording of rendered frames, with each frame record's pixels replaced by the
+    real frames in turn and the header's colour table by `table` (a file or a rUNSWift .cal):
+    the whole cycle on real pixels, with the same odometry and clock."""
+    from onboard.logs.log_format import LogReader, LogWriter
+    from onboard.vision.detector import frame_record
+    from tools.commands.vision_cmd import load_table
+    from tools.frames import read_frame
+
+    frames = [read_frame(p) for p in paths]
+    reader = LogReader(log)
+    writer = LogWriter(out)
+    writer.write(dict(reader.header, colour_table=load_table(table).to_bytes()))
+    k = 0
+    for rec in reader:
+        if rec["type"] == "frame":
+            rec = frame_record(rec["t"], frames[k % len(frames)], rec.get("pan", 0.0), rec.get("tilt", 0.0))
+            k += 1
+        writer.write(rec)
+    writer.close()
+    return k
+
+
+def file_input(paths, table=None):
+    """(field, vision, [(frame, 0, None)]) of frames from files (tools.frames), with a colour table
+    (a file or a rUNSWift .cal) or the simulator's."""
+    from onboard.vision.detector import SIM_COLOUR_TABLE, Vision
+    from tools.commands.vision_cmd import load_table
+    from tools.frames import read_frame
+
+    field = load_field()
+    return field, Vision(field, load_table(table or SIM_COLOUR_TABLE)), [(read_frame(p), 0.0, None) for p in paths]
