@@ -158,3 +158,25 @@ def test_replay_options_override_the_recording(tmp_path, capsys):
     other = [(d["t"], d["x"], d["y"], d["theta"]) for d in map(json.loads, out.read_text().splitlines())]
     assert len(other) == len(live.estimates) and other != live.estimates
     assert main(["replay", str(log), "--verify", "--seed", "5"]) == 2  # verify checks the recorded run only
+
+
+def test_a_robots_log_verifies_where_numpy_and_blas_take_other_simd_paths(tmp_path):
+    """The robot's process and the replay's pin numpy and BLAS to their baseline kernels
+    (onboard.pinned_kernels): a log recorded as the robot runs verifies bit for bit in a
+    process told to take other paths, as on another machine of the architecture. (Without
+    the pin, numpy's AVX-512 exp and arctan2 round otherwise, and the replay parted at the
+    first frame on this project's machine.)"""
+    import os
+    import subprocess
+    import sys
+
+    import numpy._core._multiarray_umath as umath
+
+    log = tmp_path / "robot.log"
+    robot_env = {k: v for k, v in os.environ.items() if not k.startswith(("NPY_", "OPENBLAS_CORETYPE"))}
+    subprocess.run([sys.executable, "-m", "onboard", "--hal", "sim://?seed=3", "--fast", "--quiet", "--seconds", "6",
+                    "--record", str(log)], env=robot_env, check=True, capture_output=True)
+    other = dict(robot_env, NPY_DISABLE_CPU_FEATURES=" ".join(umath.__cpu_dispatch__), OPENBLAS_CORETYPE="Haswell")
+    res = subprocess.run([sys.executable, "-m", "tools.cli", "replay", str(log), "--verify"], env=other,
+                         capture_output=True, text=True)
+    assert res.returncode == 0 and "verified: all 180 estimates match" in res.stdout, res.stdout + res.stderr

@@ -3,17 +3,16 @@
 import subprocess
 import sys
 
-from tools.instruction_counts import host_lines, numpy_simd, pinned_env
+from tools.instruction_counts import host_lines, pinned_env
 
 
 def test_a_pinned_child_runs_numpys_baseline_kernels_only():
-    _, dispatch, _ = numpy_simd()
-    probe = ("from tools.instruction_counts import numpy_simd; b, d, on = numpy_simd(); "
-             "print(' '.join(f for f in d if f in on))")
+    probe = ("import numpy._core._multiarray_umath as u; "  # numpy first: the environment alone pins it
+             "print(' '.join(f for f in u.__cpu_dispatch__ if u.__cpu_features__[f]))")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=pinned_env(), check=True)
     assert out.stdout.strip() == ""  # no dispatch target left enabled
     env = pinned_env()
-    assert set(env["NPY_DISABLE_CPU_FEATURES"].split()) == set(dispatch)
+    assert "NPY_DISABLE_CPU_FEATURES" not in env  # numpy refuses it beside NPY_ENABLE_CPU_FEATURES
     assert env["PYTHONHASHSEED"] == "0" and env["OPENBLAS_NUM_THREADS"] == "1"
     import platform
 

@@ -68,7 +68,8 @@ def test_the_grid_follows_the_head_and_is_sparse():
     assert down.samples < level.samples / 4 and down.col_step > level.col_step
     horizon = CAM.height / 2
     near_h = np.abs(level.rows + 0.5 - horizon) < 10
-    assert level.row_steps[near_h].max() < level.row_steps[~near_h].max()
+    steps = level.row_below - level.rows  # px from each sampled row to the next
+    assert steps[near_h].max() < steps[~near_h].max()
     assert cache.grid(0.0 + 1e-4) is level  # kept per tilt quantum
 
 

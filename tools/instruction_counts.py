@@ -2,8 +2,9 @@
 
 A count is the difference of two runs, N and 2N cycles over an input that N
 divides, so start-up cancels and both see the same content. The counted
-process runs pinned: numpy's runtime SIMD dispatch is switched off
-(`NPY_DISABLE_CPU_FEATURES` = every target it could dispatch to), so it runs
+process runs pinned, as every on-board process pins itself (onboard.pinned_kernels):
+numpy's runtime SIMD dispatch is switched off (`NPY_ENABLE_CPU_FEATURES` naming only
+a baseline feature), so it runs
 its baseline kernels (SSE up to 4.2 on x86-64, NEON on ARM64: the 128-bit
 vectors a 576 MHz ARM core has) whatever the host's CPU offers; BLAS runs
 one thread with its SSE4.2 (Nehalem) kernels on x86-64 (OpenBLAS dispatches
@@ -22,6 +23,7 @@ import tempfile
 
 import numpy as np
 
+from onboard import pinned_kernels
 from onboard.errors import LeggedMclError
 
 
@@ -36,13 +38,10 @@ def numpy_simd():
 
 
 def pinned_env():
-    """The environment a counted process runs in (see the module doc)."""
-    _, dispatch, _ = numpy_simd()
-    env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=" ".join(dispatch), OPENBLAS_NUM_THREADS="1",
-               OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONHASHSEED="0")  # one set/dict order every run
-    if platform.machine() in ("x86_64", "AMD64"):
-        env["OPENBLAS_CORETYPE"] = "Nehalem"  # OpenBLAS picks its kernels by CPU too: SSE4.2's, as numpy's baseline
-    return env
+    """The environment a counted process runs in: the kernels every on-board process pins
+    itself to (onboard.pinned_kernels: numpy's baseline, OpenBLAS's baseline core, one
+    thread), and one hash seed (one set/dict order every run)."""
+    return dict(pinned_kernels(os.environ), PYTHONHASHSEED="0")
 
 
 def cpu_model():
@@ -76,7 +75,7 @@ def host_lines():
             f"python {platform.python_version()} {platform.python_implementation()} {sys.executable} "
             f"({platform.python_compiler()}, {platform.python_build()[1]}; configure {' '.join(flags) or 'defaults'}); "
             f"numpy {np.__version__}, SIMD baseline {' '.join(baseline) or 'none'}; dispatch "
-            f"{' '.join(offered) or 'none'} offered by this CPU, all pinned off (NPY_DISABLE_CPU_FEATURES); "
+            f"{' '.join(offered) or 'none'} offered by this CPU, all pinned off (NPY_ENABLE_CPU_FEATURES: baseline only); "
             f"BLAS one thread{', Nehalem kernels' if 'OPENBLAS_CORETYPE' in pinned_env() else ''}",
             f"{valgrind_version()}, callgrind, instructions of the whole process, (I(2N) - I(N)) / N"]
 

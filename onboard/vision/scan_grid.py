@@ -60,7 +60,6 @@ class ScanGrid:
     cols: np.ndarray
     row_above: np.ndarray
     row_below: np.ndarray
-    row_steps: np.ndarray  # px between sampled row k and the next (the last: to the image's end)
     row_tan: np.ndarray = None  # (height + 1,) tan of the elevation of each row edge (px v = 0..height), centre column
     camera_height: float = 0.0  # m above the ground
 
@@ -131,7 +130,7 @@ def make_grid(cam: CameraModel, shapes, tilt, near, far, margin, hits=1.0, max_s
     reachable[-1] = False  # the last row is not sampled (its words are read past the frame: refinement reads it)
     if not reachable.any():
         empty = np.zeros(0, np.intp)
-        return ScanGrid(empty, 0, w, empty, empty, empty, empty, row_tan, zc)
+        return ScanGrid(empty, 0, w, empty, empty, empty, row_tan, zc)
     col_step = int(np.clip(np.floor(width_px[reachable].min() / hits), 1, max_step))
     row_step = np.clip(np.floor(band_px / hits), 1, max_step).astype(int)
     rows, k = [], int(np.flatnonzero(reachable)[0])
@@ -149,7 +148,7 @@ def make_grid(cam: CameraModel, shapes, tilt, near, far, margin, hits=1.0, max_s
     cols = np.arange(col_start, w, col_step, dtype=np.intp)
     above = np.concatenate([[0], rows[:-1] + 1])
     below = np.concatenate([rows[1:], [h]])
-    return ScanGrid(rows, col_start, col_step, cols, above, below, below - rows, row_tan, zc)
+    return ScanGrid(rows, col_start, col_step, cols, above, below, row_tan, zc)
 
 
 class GridCache:
