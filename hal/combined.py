@@ -18,6 +18,10 @@ class CombinedBackend(Backend):
         return self.joints.replays_a_log or self.camera.replays_a_log
 
     @property
+    def validated(self):
+        return self.joints.validated and self.camera.validated
+
+    @property
     def finished(self):
         return self.joints.finished or self.camera.finished
 

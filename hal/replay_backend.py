@@ -27,6 +27,7 @@ from onboard.logs.records import SENSOR_RECORDS
 
 class ReplayBackend(Backend):
     replays_a_log = True
+    validated = True  # the log's reader checked every record it delivers
     def __init__(self, path, speed=0.0, clock=time.monotonic, loop=1):
         self.path, self.speed, self.clock, self.loop = path, speed, clock, loop
         self._log = LogReader(path)  # the header is validated first: a bad file fails here

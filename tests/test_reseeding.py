@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -122,3 +123,16 @@ def test_reseed_distances_setting_is_validated():
 
     with pytest.raises(ValueError, match="distances must be one of always, corrected"):
         ReseedConfig(distances="sometimes").validate()
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(1e-300, 1.0, exclude_max=True))
+def test_the_agreement_quantile_is_the_normal_distributions(p):
+    from statistics import NormalDist
+
+    from onboard.landmarks.localizer import normal_quantile
+
+    assume(0.0 < p < 1.0)
+    z = normal_quantile(p)
+    assert math.isfinite(z)
+    assert z == pytest.approx(NormalDist().inv_cdf(p), rel=1e-12, abs=1e-12)

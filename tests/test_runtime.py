@@ -110,6 +110,34 @@ def test_bad_sensor_data_is_counted_never_fatal(field):
     assert all(map(lambda v: v == v, (runtime.estimate.x, runtime.estimate.y)))  # no NaN got in
 
 
+class TrustedGarbage(GarbageBackend):
+    """The same garbage, from a backend that says (wrongly) it checked its records."""
+
+    validated = True
+
+
+def test_the_driver_checks_again_only_what_its_source_did_not(field, tmp_path):
+    from hal.combined import CombinedBackend
+    from hal.replay_backend import ReplayBackend
+
+    # a source that checks nothing: every bad record is caught by the driver (the test above);
+    # one that says it checked: the driver trusts it, so what is fed is what was checked
+    trusted = _runtime(field, TrustedGarbage(), task="scan")
+    trusted.driver.feed_safely = lambda rec, validated=False: seen.append(validated)
+    seen = []
+    trusted.run(cycles=10)
+    assert seen and all(seen)
+    assert not _runtime(field, GarbageBackend(), task="scan").backend.validated
+    log = tmp_path / "a.log"
+    live, _ = build(parse_launch(["--hal", "sim://?seed=2", "--telemetry", "none", "--record", str(log)]))
+    live.run(cycles=5)
+    live.close()
+    replay = ReplayBackend(str(log))
+    assert replay.validated  # the log's reader checked every record it delivers
+    assert not CombinedBackend(replay, GarbageBackend()).validated
+    assert CombinedBackend(replay, ReplayBackend(str(log))).validated
+
+
 def test_record_then_replay_gives_identical_estimates(field, tmp_path):
     log = tmp_path / "run.log"
     live, _ = build(parse_launch(["--hal", "sim://?seed=11&scenario=figure-8&disturbance=kidnap&every=5",

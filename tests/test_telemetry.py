@@ -133,7 +133,7 @@ def test_an_unknown_framing_is_a_config_error():
 def _telemetry_stage_ms(field, telemetry, cycles=300):
     runtime = _runtime(field, telemetry)
     runtime.run(cycles=cycles)
-    return np.median(np.array(runtime.timings["telemetry"])) * 1e3, runtime
+    return np.median(runtime.timings["telemetry"].values()) * 1e3, runtime
 
 
 def test_no_subscriber_or_a_stalled_one_cannot_slow_the_loop(field):

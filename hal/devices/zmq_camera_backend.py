@@ -45,6 +45,8 @@ MAX_BACKOFF = 30.0  # s between reconnections while the publisher keeps failing
 
 
 class ZmqCameraBackend(Backend):
+    validated = True  # each frame is checked as it is taken off the socket (_take)
+
     def __init__(self, endpoint, topic="frame", max_bytes=MAX_MESSAGE, silence=SILENCE, curve=None, context=None):
         """`curve`: None, or (the publisher's public key, this robot's public and secret keys), z85."""
         self.endpoint, self.topic, self.max_bytes, self.silence = endpoint, topic.encode(), max_bytes, silence

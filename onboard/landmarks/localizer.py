@@ -12,7 +12,6 @@ import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
-from statistics import NormalDist
 
 import numpy as np
 
@@ -78,7 +77,7 @@ class Localizer:
         self.look_alikes = [field.look_alikes(i) for i in range(len(field.landmarks))]
         self.fit = 1.0  # smoothed per-observation likelihood of the particle set (the interface's fit)
         self.agreement = 1.0  # smoothed: 1 while the best particles explain the frames within the noise
-        self._agreement_z = NormalDist().inv_cdf(cfg.reseed.agreement)
+        self._agreement_z = normal_quantile(cfg.reseed.agreement)
         self._last_seen = np.full(len(field.landmarks), -np.inf)  # s: each landmark's latest sighting
         self._jitter = reseed_jitter(cfg)
         self._pending = deque()  # (t + odometry_lag, dx, dy, dtheta): odometry whose motion has not happened yet
@@ -377,6 +376,23 @@ def reseed_jitter(cfg):
     r, sensor = cfg.reseed, cfg.sensor
     return dataclasses.replace(r, bearing_sigma=min(r.bearing_sigma, bearing_sigma(sensor)),
                                distance_sigma=min(r.distance_sigma, sensor.distance_sigma))
+
+
+def normal_quantile(p):
+    """The standard normal distribution's p-quantile (0 < p < 1), by bisection on
+    math.erfc to the float's last bit (statistics.NormalDist().inv_cdf gives the same;
+    importing statistics, and with it fractions and decimal, costs the robot 0.5 MB)."""
+    lo, hi = -40.0, 40.0
+    while True:
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            return mid
+        below = (0.5 * math.erfc(-mid / math.sqrt(2.0)) < p if mid <= 0.0  # each tail where erfc is exact
+                 else 0.5 * math.erfc(mid / math.sqrt(2.0)) > 1.0 - p)
+        if below:
+            lo = mid
+        else:
+            hi = mid
 
 
 def frame_agreement(best_log_likelihood, n_factors, z):

@@ -119,6 +119,8 @@ class _Invalid(Exception):
 def _num(rec, key, optional=False, limit=None):
     """rec[key] as a finite number, |value| <= limit when one is given."""
     v = rec.get(key)
+    if type(v) is float and limit is not None and -limit <= v <= limit:  # the common case (NaN fails it)
+        return v
     if v is None and optional:
         return None
     if key not in rec:

@@ -5,7 +5,9 @@ records through a `Driver`, so a replay of a robot's log is the robot's run.
 
 `feed(record)` per record, in order:
   validate    the log format's checks (onboard.logs.log_format.validate_record): a
-              record that fails them is counted in `bad_records` and skipped
+              record that fails them is counted in `bad_records` and skipped (not
+              checked again when `validated` says its source already did: a log's
+              reader, a backend whose `validated` is True)
   safety      joints -> the safety monitor; while fallen or lifted, odometry and
               sensor records are not used (`paused_records`); its events reset or
               spread the particles
@@ -89,12 +91,14 @@ class Driver:
         self._index = 1  # records seen (validate_record's index: the header is 0, and never fed)
 
     # -- one record -----------------------------------------------------------------
-    def feed(self, rec):
+    def feed(self, rec, validated=False):
         """One record; returns a Step for a sensor record, None otherwise.
+        `validated`: it already passed validate_record where it came from.
         `last_valid` says afterwards whether it passed validation."""
         self.last_valid = False
         try:
-            validate_record(rec, self._index)
+            if not validated:
+                validate_record(rec, self._index)
             self.last_valid = True
             kind = rec["type"]
             if kind in (R.ODOMETRY, R.LANDMARKS, R.FRAME, R.SCAN) and self.safety is not None and self.safety.paused:
@@ -177,13 +181,13 @@ class Driver:
         self.nonfinite_resets += 1
         self.reset(None)
 
-    def feed_safely(self, rec):
+    def feed_safely(self, rec, validated=False):
         """`feed` behind the last resort: a bug in our code (any exception `feed`
         does not document) must not stop the robot, nor a replay of its log.
         `errors` (a LastResort) counts it and keeps its traceback the first
         time that kind is seen, for the caller to write out."""
         try:
-            return self.feed(rec)
+            return self.feed(rec, validated)
         except Exception as e:
             self.errors.caught(e)
             return None

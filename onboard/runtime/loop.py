@@ -28,7 +28,6 @@ import resource
 import signal
 import sys
 import time
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,6 +50,32 @@ TRIM_EVERY = 10  # cycles between heap trims (3 a second at 30 Hz; launcher.heap
 TRIM_SLACK = 0.004  # s (a trim took 0.26 ms median, 1.1 ms at most, in the soak's process: docs/performance.md)
 SCAN_BEAMS_SENT = 90  # a laser scan's beams in `scan` telemetry (evenly strided: a view, not the data)
 THUMBNAIL_STEP = 4  # the `thumbnail` telemetry keeps every 4th pixel each way (52 x 40)
+
+
+class TimingWindow:
+    """The latest `size` durations (s) of one stage, in an array allocated once: keeping
+    them costs the loop no allocation a cycle (a deque of Python floats held about 300 kB
+    across the stages, in the interpreter's arenas)."""
+
+    def __init__(self, size=TIMING_WINDOW):
+        self._seconds = np.zeros(size)
+        self.count = 0  # durations appended in all
+
+    def append(self, seconds):
+        self._seconds[self.count % len(self._seconds)] = seconds
+        self.count += 1
+
+    def __len__(self):
+        return min(self.count, len(self._seconds))
+
+    @property
+    def latest(self):
+        """The latest duration (s); 0 before the first."""
+        return float(self._seconds[(self.count - 1) % len(self._seconds)]) if self.count else 0.0
+
+    def values(self):
+        """The durations kept (s), in no particular order (a copy)."""
+        return self._seconds[: len(self)].copy()
 
 
 @dataclass
@@ -91,7 +116,7 @@ class Runtime:
         self.sensor_silent = False  # no camera frame or scan for [runtime] sensor_silence s
         self.silences = 0
         self._record_errors_reported = 0
-        self.timings = {s: deque(maxlen=TIMING_WINDOW) for s in STAGES + ("total", "gc")}
+        self.timings = {s: TimingWindow() for s in STAGES + ("total", "gc")}
         self.rate = None  # the FixedRate of `run`
         self._stop = False
         self.trim_heap = None  # a function giving freed heap pages back (launcher.heap_trimmer), or None
@@ -121,8 +146,9 @@ class Runtime:
 
         fed, step = [], None  # (record, step) in the order fed
         vision_before = self.driver.vision_seconds
+        validated = self.backend.validated  # a log's records were checked as they were read
         for rec in records:
-            s = self.driver.feed_safely(rec)  # a bug in our code is the driver's last resort's
+            s = self.driver.feed_safely(rec, validated)  # a bug in our code is the driver's last resort's
             fed.append((rec, s, self.driver.last_valid))
             step = s or step
             if s is not None and self.estimates is not None:
@@ -397,7 +423,7 @@ class Runtime:
             out.update(overruns=self.rate.overruns, late_cycles=self.rate.late_cycles)
         for stage, values in self.timings.items():
             if values:
-                v = np.fromiter(values, float) * 1e3
+                v = values.values() * 1e3
                 median, p99 = percentiles(v, (50, 99))
                 out[f"{stage}_ms_median"] = round(median, 4)
                 out[f"{stage}_ms_p99"] = round(p99, 4)

@@ -158,8 +158,16 @@ class LookupTable(_Table):
             raise ConfigError(f"the table names class {int(lut.max())} but lists {len(classes)} classes")
         self.classes = ["unknown", *classes]
         self.bits = bits
-        self.lut = lut
+        # the one copy kept (a second, Y-major one would cost the robot 256 kB at 6 bits, 2 MB at 7)
         self._cr_major = np.ascontiguousarray(lut.transpose(2, 1, 0)).reshape(-1)  # indexed Y + n Cb + n^2 Cr
+
+    @property
+    def lut(self):
+        """The table indexed [Y][Cb][Cr] (a read-only view of the one copy)."""
+        n = 1 << self.bits
+        view = self._cr_major.reshape(n, n, n).transpose(2, 1, 0)
+        view.flags.writeable = False
+        return view
 
     def segment_words(self, words):
         """Pixel words -> uint8 class indices of the same shape (0 unknown)."""

@@ -5,6 +5,7 @@ spends is not counted as the runtime's.
     python tools/commands/attacks.py KIND ENDPOINT SECONDS [RATE]   (it imports only zmq, msgpack, numpy)
 
 KIND:
+  stalled-subscriber   a telemetry subscriber that connects and never reads
   subscription-flood   distinct subscriptions as fast as ZMQ takes them: 40-byte
                        ones for half the time, then 100 kB ones (the trie-growing attack)
   connection-flood     200 idle TCP connections that never speak ZMTP, and 40
@@ -24,7 +25,17 @@ import msgpack
 import numpy as np
 import zmq
 
-KINDS = ("subscription-flood", "connection-flood", "camera-oversize", "camera-multipart")
+KINDS = ("stalled-subscriber", "subscription-flood", "connection-flood", "camera-oversize", "camera-multipart")
+
+
+def stalled_subscriber(endpoint, seconds):
+    s = zmq.Context.instance().socket(zmq.SUB)
+    s.setsockopt(zmq.RCVHWM, 1)
+    s.setsockopt(zmq.LINGER, 0)
+    s.connect(endpoint)
+    s.setsockopt(zmq.SUBSCRIBE, b"")
+    time.sleep(seconds)  # connected, never read
+    s.close(0)
 
 
 def subscription_flood(endpoint, seconds):
@@ -108,7 +119,9 @@ def camera(endpoint, seconds, kind, rate=30.0):
 def main(argv):
     kind, endpoint, seconds = argv[0], argv[1], float(argv[2])
     rate = float(argv[3]) if len(argv) > 3 else 30.0
-    if kind == "subscription-flood":
+    if kind == "stalled-subscriber":
+        stalled_subscriber(endpoint, seconds)
+    elif kind == "subscription-flood":
         subscription_flood(endpoint, seconds)
     elif kind == "connection-flood":
         connection_flood(endpoint, seconds)

@@ -211,8 +211,8 @@ class DiskFull:
 
 class ExternalFaults:
     """Faults from outside the loop, fired by `tick(now, runtime)` (loop time s): attack
-    processes against telemetry and the zmq:// camera (`camera_endpoint`, where
-    the attacker binds), stalled subscribers, and a full disk under the recording.
+    processes against telemetry (stalled subscribers among them) and the zmq://
+    camera (`camera_endpoint`, where the attacker binds), and a full disk under the recording.
     One of a kind at a time (one camera publisher at a time), but stalled
     subscribers pile up (more than telemetry admits); nothing here waits."""
 
@@ -255,31 +255,21 @@ class ExternalFaults:
             return launch(kind, self.camera_endpoint, ATTACK_SECONDS, rate=2.0) if self.camera_endpoint else None
         if rt.telemetry is None:
             return None
-        if kind == "stalled-subscriber":
-            import zmq
-
-            s = zmq.Context.instance().socket(zmq.SUB)
-            s.setsockopt(zmq.RCVHWM, 1)
-            s.setsockopt(zmq.LINGER, 0)
-            s.connect(rt.telemetry.endpoint)
-            s.setsockopt(zmq.SUBSCRIBE, b"")
-            return s  # connected, never read
         port = rt.telemetry.endpoint.rsplit(":", 1)[1]
-        return launch(kind, f"tcp://127.0.0.2:0;127.0.0.1:{port}", ATTACK_SECONDS)  # from "another machine"
+        seconds = STALLED_SECONDS if kind == "stalled-subscriber" else ATTACK_SECONDS
+        return launch(kind, f"tcp://127.0.0.2:0;127.0.0.1:{port}", seconds)  # from "another machine"
 
     def _end(self, kind, what):
         """End a fault; False while an attack process is still running (never waited for)."""
         if kind == "disk-full":
             what.full = False
-        elif kind == "stalled-subscriber":
-            what.close(0)
         elif what.poll() is None:
             return False
         return True
 
     def close(self):
         for kind, what, _ in self.running:
-            if kind not in ("disk-full", "stalled-subscriber"):
+            if kind != "disk-full":
                 what.kill()
                 what.wait()
             else:

@@ -128,7 +128,7 @@ class Soak:
         if rt.rate is not None and rt.rate.overruns > self._overruns_seen:
             from onboard.runtime.loop import STAGES
 
-            stage = max(STAGES + ("gc",), key=lambda s: rt.timings[s][-1] if rt.timings[s] else 0.0)
+            stage = max(STAGES + ("gc",), key=lambda s: rt.timings[s].latest)
             self.overruns.append((now, rt.rate.overruns - self._overruns_seen, stage))
             self._overruns_seen = rt.rate.overruns
         if self.progress is not None and time.perf_counter() >= self._next_progress:
