@@ -2,8 +2,12 @@
 and stored as CSV.
 
 CSV columns: landmark, measured, actual, bearing, count, spread, time
-(m, m, rad, frames averaged, m, s). A sample from a log is one frame
-(count 1, spread 0).
+(m, m, rad, frames averaged, m, s), kind. A sample from a log is one frame
+(count 1, spread 0). `kind` is the landmark's kind on the field the sample was
+taken on (beacon, goal...: what `fit` fits a polynomial per), so that the
+samples carry what the fit needs whatever field they came from (a log's inline
+one); a file without the column (written before it) takes the kinds from
+`--field`.
 """
 
 import csv
@@ -18,7 +22,8 @@ from onboard.safe_files import read_regular
 from onboard.vision.detector import CameraReader
 
 MAX_SAMPLES_BYTES = 256 * 1024 * 1024  # a day of single-frame samples is a few MB
-COLUMNS = ("landmark", "measured", "actual", "bearing", "count", "spread", "time")
+COLUMNS = ("landmark", "measured", "actual", "bearing", "count", "spread", "time")  # required
+KIND = "kind"  # the optional last column
 
 
 class SamplesError(LeggedMclError):
@@ -34,6 +39,7 @@ class Sample:
     count: int = 1
     spread: float = 0.0
     time: float = 0.0
+    kind: str = ""  # the landmark's kind; "" when the file did not say
 
 
 def samples_from_steps(steps, field):
@@ -69,7 +75,7 @@ def _samples(t, truth, observations, field):
             continue
         lm = field.landmarks[i]
         out.append(Sample(lm.id, float(o["distance"]), math.hypot(lm.x - truth[0], lm.y - truth[1]),
-                          float(o["bearing"]), 1, 0.0, float(t)))
+                          float(o["bearing"]), 1, 0.0, float(t), lm.kind))
     return out
 
 
@@ -79,21 +85,25 @@ def as_arrays(samples):
 
 
 def write_samples(path, samples, append=False):
-    """Write (or append, header only for a new file) samples as CSV."""
-    new = not append
+    """Write (or append, header only for a new file) samples as CSV. Appended rows
+    follow the file's header: without a kind column when it has none."""
+    new, with_kind = not append, True
     try:
         if append:
             try:
-                new = open(path).read(1) == ""
+                with open(path, newline="") as f:
+                    first = f.readline()
+                new = first == ""
+                with_kind = new or KIND in [h.strip() for h in first.split(",")]
             except FileNotFoundError:
                 new = True
         with open(path, "a" if append else "w", newline="") as f:
             w = csv.writer(f)
             if new:
-                w.writerow(COLUMNS)
+                w.writerow(COLUMNS + (KIND,))
             for s in samples:
                 w.writerow([s.landmark, f"{s.measured:.6f}", f"{s.actual:.6f}", f"{s.bearing:.6f}", s.count,
-                            f"{s.spread:.6f}", f"{s.time:.3f}"])
+                            f"{s.spread:.6f}", f"{s.time:.3f}"] + ([s.kind] if with_kind else []))
     except OSError as e:
         raise SamplesError(f"{path}: cannot write: {e.strerror}") from None
 
@@ -112,12 +122,14 @@ def read_samples(path):
         header = next(reader, None)
         if header is None or [h.strip() for h in header[: len(COLUMNS)]] != list(COLUMNS):
             raise SamplesError(f"{path}: first row must be the header {','.join(COLUMNS)}")
+        with_kind = len(header) > len(COLUMNS) and header[len(COLUMNS)].strip() == KIND
+        width = len(COLUMNS) + with_kind
         out = []
         for row_no, row in enumerate(reader, start=2):
             if not row:
                 continue
-            if len(row) < len(COLUMNS):
-                raise SamplesError(f"{path}: row {row_no}: expected {len(COLUMNS)} columns, got {len(row)}")
+            if len(row) < width:
+                raise SamplesError(f"{path}: row {row_no}: expected {width} columns, got {len(row)}")
             values = {}
             for name, cell, kind in zip(COLUMNS, row, (str, float, float, float, int, float, float)):
                 try:
@@ -126,5 +138,7 @@ def read_samples(path):
                     raise SamplesError(f"{path}: row {row_no}: column '{name}': not a number: {cell!r}") from None
                 if kind is float and not math.isfinite(values[name]):
                     raise SamplesError(f"{path}: row {row_no}: column '{name}': not finite")
+            if with_kind:
+                values[KIND] = row[len(COLUMNS)].strip()
             out.append(Sample(**values))
     return out

@@ -10,10 +10,14 @@ from tools.cli import main
 
 
 def test_fit_recovers_a_known_polynomial_despite_outliers():
+    """The robot's measured distance is the noisy one (the tape is exact): samples of a
+    known correction, their noise in what was measured, 20 landmarks misread."""
     rng = np.random.default_rng(0)
-    x = rng.uniform(0.3, 4.5, 800)
     a = (0.05, 1.02, 0.03, 0.004)
-    y = a[0] + a[1] * x + a[2] * x**2 + a[3] * x**3 + rng.normal(0, 0.01, len(x))
+    grid = np.linspace(0.2, 5.0, 2000)
+    correct = a[0] + a[1] * grid + a[2] * grid**2 + a[3] * grid**3  # actual from measured: increasing
+    y = rng.uniform(0.4, 4.8, 800)  # actual
+    x = np.interp(y, correct, grid) * (1 + rng.normal(0, 0.005, y.size))  # measured: the inverse, noisy
     y[:20] += 2.0  # misread landmarks
     cal, kept = fit_polynomial(x, y)
     assert kept[:20].sum() == 0 and kept[20:].mean() > 0.98
@@ -37,10 +41,11 @@ def test_from_log_fit_replay(tmp_path, capsys):
     assert "before RMS" in out and "after  RMS" in out
     correction = load_calibration(cal)
     assert not correction.is_identity
-    # the fitted correction undoes the far-range underestimate. Samples are selected
-    # by what the robot measured (the fit's input), since selecting by the true
-    # distance biases the comparison by the measurement noise itself.
-    far = [r for r in rows if 3.0 < r.measured <= correction.valid_range[1]]
+    # the fitted correction undoes the far-range underestimate for a landmark at a given
+    # true distance (what the sensor model compares a particle's prediction with): the
+    # correction inverts the mean measurement curve, so samples are selected by their
+    # true distance, as `calib check` bands them
+    far = [r for r in rows if 3.0 < r.actual <= correction.correct([correction.valid_range[1]])[0][0]]
     raw = np.mean([(r.measured - r.actual) / r.actual for r in far])
     fixed = np.mean([(correction.correct([r.measured])[0][0] - r.actual) / r.actual for r in far])
     assert raw < -0.07 and abs(fixed) < 0.03  # the simulator underestimates 9-20 % beyond 3 m

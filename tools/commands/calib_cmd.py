@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from calib.fit import CalibrationError, calibration_tables, fit_by_kind, fit_statistics, judge, range_bins
+from calib.fit import CONFIDENCE, MIN_BAND, CalibrationError, calibration_tables, fit_by_kind, fit_statistics, judge, range_bins
 from calib.samples import as_arrays, read_samples, samples_from_steps, write_samples
 from onboard.landmarks.distance_correction import load_calibration
 from onboard.errors import LeggedMclError
@@ -41,7 +41,8 @@ def add_arguments(p):
     q.add_argument("--degree", default="3", choices=("1", "2", "3", "auto"), help="or auto: by cross-validation")
     q.add_argument("--out", metavar="CAL.toml", required=True)
     q.add_argument("--robot", default="unknown", help="robot id recorded in the file")
-    q.add_argument("--field", help="the field the samples were taken on (their landmarks' kinds; default: the paper's)")
+    q.add_argument("--field", help="for samples whose rows do not record their landmark's kind (files written before "
+                                   "the kind column): the field they were taken on (default: the paper's)")
     q.add_argument("--plot", metavar="FIT.png", help="samples, fit and residuals (needs the tools extra)")
     q.set_defaults(step=fit)
     q = sub.add_parser("check", help="does a calibration still hold on other samples?")
@@ -49,7 +50,8 @@ def add_arguments(p):
     q.add_argument("samples", metavar="SAMPLES.csv")
     q.add_argument("--tolerance-percent", type=float, default=5.0, metavar="PERCENT",
                    help="largest median error allowed in a 0.5 m band, in percent (default 5)")
-    q.add_argument("--field", help="the field the samples were taken on (default: the paper's)")
+    q.add_argument("--field", help="for samples whose rows do not record their landmark's kind: the field they were "
+                                   "taken on (default: the paper's)")
     q.set_defaults(step=check)
     q = sub.add_parser("odometry", help="odometry scale factors and turn-per-metre coupling: from logs with truth "
                                         "(calib odometry LOG...), or on the robot (calib odometry collect --robot URL)")
@@ -116,27 +118,33 @@ def from_log(args):
     print(f"wrote {len(samples)} samples to {args.out}")
 
 
-def _kinds(samples, field, path):
-    """The landmark kind of each sample (its landmark in the field); an unknown landmark names its row."""
+def _kinds(samples, field_name, path):
+    """The landmark kind of each sample: the one its row records, else its landmark's on
+    the field `field_name` (--field, default the paper's; loaded only when a row needs it);
+    an unknown landmark names its row. Returns (kinds, the field consulted or None)."""
     import numpy as np
 
-    out = []
+    out, field = [], None
     for row, sample in enumerate(samples, start=2):
+        if sample.kind:
+            out.append(sample.kind)
+            continue
+        field = field or load_field(field_name)
         i = field.index.get(sample.landmark)
         if i is None:
-            raise CalibrationError(f"{path}: row {row}: landmark '{sample.landmark}' is not on field {field.name} "
-                                   "(give the field the samples were taken on: --field)")
+            raise CalibrationError(f"{path}: row {row}: landmark '{sample.landmark}' is not on field {field.name}, "
+                                   "and the row does not say its kind (give the field the samples were taken on: "
+                                   "--field)")
         out.append(field.landmarks[i].kind)
-    return np.array(out)
+    return np.array(out), field
 
 
 def fit(args):
     from onboard.landmarks.distance_correction import calibration_from_dict
 
     samples = read_samples(args.samples)
-    field = load_field(args.field)
     measured, actual = as_arrays(samples)
-    kinds = _kinds(samples, field, args.samples)
+    kinds, field = _kinds(samples, args.field, args.samples)
     try:
         cal, fits, skipped = fit_by_kind(measured, actual, kinds, degree=args.degree)
     except CalibrationError as e:
@@ -151,8 +159,8 @@ def fit(args):
                             **{f"{k}_after": round(v, 6) for k, v in after.items()}}
         lo, hi = poly.valid_range
         label = "all kinds (the shared fallback)" if name == "shared" else f"kind {name}"
-        auto = (" (5-fold cross-validation: " + ", ".join(f"{d}: {100 * r:.2f} cm" for d, r in rms.items()) + ")") \
-            if rms else ""
+        auto = (" (5-fold cross-validation, held-out bias per 0.5 m band: "
+                + ", ".join(f"{d}: {100 * r:.2f} %" for d, r in rms.items()) + ")") if rms else ""
         print(f"{label}: actual = {' + '.join(f'{c:.5g} X^{k}' for k, c in enumerate(poly.coefficients))}, degree "
               f"{degree}{auto}; valid for measured {lo:.2f}..{hi:.2f} m; {int(kept.sum())} samples, "
               f"{int((~kept).sum())} outliers left out")
@@ -162,7 +170,7 @@ def fit(args):
     for kind, why in skipped.items():
         print(f"kind {kind}: no polynomial of its own ({why}): it takes the shared one")
     provenance = {"robot": args.robot, "date": datetime.date.today().isoformat(), "samples": len(samples),
-                  "field": field.name, "source": str(args.samples), "kinds": sorted(k for k in fits if k != "shared")}
+                  "field": field.name if field is not None else "as the samples record", "source": str(args.samples), "kinds": sorted(k for k in fits if k != "shared")}
     tables = calibration_tables(cal, statistics, provenance)
     calibration_from_dict(tables, str(args.out))  # what every loader will check, before writing
     holds, rows, worst = judge(cal, measured, actual, kinds, 100.0)
@@ -177,13 +185,22 @@ def fit(args):
 
 def print_judged(rows, measured, actual):
     """Per polynomial, per 0.5 m band of actual distance: n, median / max relative error before -> after
-    (the samples `check` judges: inside the valid range, outliers left out)."""
-    for name, poly, mine, inside, kept, bands in rows:
+    (the samples `check` judges: inside the valid range, outliers left out), then the bands judged:
+    each with MIN_BAND samples or more alone, thinner ones pooled with their neighbours (said)."""
+    for name, poly, mine, inside, kept, bands, judged in rows:
         print(f"  {name}: {int(kept.sum())} samples judged ({int((inside & ~kept).sum())} outliers, "
               f"{int((mine & ~inside).sum())} outside the valid range); per band: n, median / max error raw -> corrected")
-        for (lo, hi, n, med0, max0), (_, _, _, med1, max1) in zip(range_bins(measured[kept], actual[kept]), bands):
+        pooled_in = {k: j for j in judged if len(j[4]) > 1 for k in j[4]}
+        for k, ((lo, hi, n, med0, max0), (_, _, _, med1, max1)) in enumerate(
+                zip(range_bins(measured[kept], actual[kept]), bands)):
+            note = f"  (under {MIN_BAND}: judged in {pooled_in[k][0]:.1f}-{pooled_in[k][1]:.1f} m)" if k in pooled_in else ""
             print(f"    {lo:.1f}-{hi:.1f} m  {n:4d}  {100 * med0:+6.1f} % / {100 * max0:5.1f} %  ->  "
-                  f"{100 * med1:+6.1f} % / {100 * max1:5.1f} %")
+                  f"{100 * med1:+6.1f} % / {100 * max1:5.1f} %{note}")
+        if judged:
+            print("    judged: " + "; ".join(f"{lo:.1f}-{hi:.1f} m ({n} samples) {100 * med:+.1f} % +- {100 * se:.1f}"
+                                         for lo, hi, n, med, _, se in judged))
+        else:
+            print(f"    not judged: {int(kept.sum())} samples (a polynomial is judged on {MIN_BAND} or more)")
 
 
 def plot_fit(path, measured, actual, kept, cal):
@@ -222,17 +239,21 @@ def check(args):
         raise LeggedMclError(f"--tolerance-percent must be in (0, 100), got {args.tolerance_percent}")
     cal = load_calibration(args.calibration)
     samples = read_samples(args.samples)
-    field = load_field(args.field)
     measured, actual = as_arrays(samples)
-    kinds = _kinds(samples, field, args.samples)
+    kinds, _ = _kinds(samples, args.field, args.samples)
     holds, rows, worst = judge(cal, measured, actual, kinds, args.tolerance_percent)
-    if not any(kept.sum() >= 5 for _, _, _, _, kept, _ in rows):
-        raise CalibrationError(f"{args.samples}: fewer than 5 samples inside the valid range of any of "
-                               f"{args.calibration}'s polynomials")
+    if not any(judged for *_, judged in rows):
+        raise CalibrationError(f"{args.samples}: fewer than {MIN_BAND} samples inside the valid range of any of "
+                               f"{args.calibration}'s polynomials: nothing to judge")
     print(f"{args.calibration} on {args.samples} (the same outlier rule and bands as `calib fit`):")
     print_judged(rows, measured, actual)
-    print(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: worst band median error {worst:.1f} % "
-          f"(tolerance {args.tolerance_percent:g} %)")
+    thin = sum(1 for *_, judged in rows for j in judged if len(j[4]) > 1 for _ in j[4])
+    unjudged = [name for name, *_, judged in rows if not judged]
+    print(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: worst judged band median error {worst:.1f} % "
+          f"(tolerance {args.tolerance_percent:g} %; a band fails beyond it by over {CONFIDENCE:g} standard errors "
+          f"of its median)"
+          + (f"; {thin} band(s) with under {MIN_BAND} samples judged pooled with their neighbours" if thin else "")
+          + (f"; not judged (too few samples): {', '.join(unjudged)}" if unjudged else ""))
     return 0 if holds else 1
 
 
@@ -398,7 +419,7 @@ def collect(args):
             if m is None:
                 print(f"{args.landmark} is not in view (seen in too few frames): turn the robot towards it")
                 continue
-            sample = Sample(str(args.landmark), m.distance, actual, m.bearing, m.count, m.spread, time.time())
+            sample = Sample(str(args.landmark), m.distance, actual, m.bearing, m.count, m.spread, time.time(), lm.kind)
             write_samples(args.out, [sample], append=True)  # on disk before the next prompt
             taken.append(sample)
             print(f"measured {m.distance:.3f} m (spread {100 * m.spread:.1f} cm over {m.count} frames) for actual "
