@@ -34,13 +34,17 @@ def sightings(records, landmark, camera):
     return out
 
 
-def measure(backend, landmark, camera, frames=30, max_polls=300):
-    """A Measurement of `landmark`, or None when it was seen fewer than frames / 3 times."""
+def measure(backend, landmark, camera, frames=30, max_polls=300, pace=lambda: None):
+    """A Measurement of `landmark`, or None when it was seen fewer than frames / 3 times
+    in `max_polls` polls. `pace()` is called after each poll: a real robot's backend
+    returns at once with what has arrived, so the caller waits a frame's period there
+    (300 polls: 10 s at 30 Hz); a simulator steps once per poll and needs no wait."""
     seen = []
     for _ in range(max_polls):
         seen += sightings(backend.poll(), landmark, camera)
         if len(seen) >= frames:
             break
+        pace()
     if len(seen) < max(1, frames // 3):
         return None
     d = np.array([s[0] for s in seen[:frames]], float)

@@ -59,16 +59,34 @@ def _odometry(records):
     return out
 
 
+class Quit(CalibrationError):
+    """The user quit (q, or the end of input) before the runs were measured: nothing is written."""
+
+
+QUIT = ("q", "quit")
+
+
+def _answer(ask, prompt):
+    """One line from the user; Quit on q or on the end of input (Ctrl-D)."""
+    try:
+        line = ask(prompt).strip()
+    except EOFError:
+        raise Quit("input ended before the runs were measured: nothing written") from None
+    if line.lower() in QUIT:
+        raise Quit("quit before the runs were measured: nothing written")
+    return line
+
+
 def _number(ask, prompt, lo, hi):
     while True:
-        line = ask(prompt).strip()
+        line = _answer(ask, prompt)
         try:
             value = float(line)
             if lo <= value <= hi:
                 return value
         except ValueError:
             pass
-        print(f"not a number in {lo:g}..{hi:g}: {line!r}")
+        print(f"not a number in {lo:g}..{hi:g}: {line!r} (q quits)")
 
 
 def collect_odometry(backend, distance=1.0, turns=2, rate=30.0, ask=input, say=print):
@@ -78,7 +96,7 @@ def collect_odometry(backend, distance=1.0, turns=2, rate=30.0, ask=input, say=p
     simulated = backend.header.get("source") == "sim"  # it steps once per poll: no need to wait
     pace = (lambda: None) if simulated else (lambda: time.sleep(1.0 / rate))
     say(f"1/2 straight: put the robot on a mark, a tape along its heading, with {distance:g} m free ahead.")
-    ask("press Enter to walk> ")
+    _answer(ask, "press Enter to walk (q quits)> ")
     straight = _drive(backend, (SPEED, 0.0, 0.0), lambda r: r[0] >= distance, rate, pace,
                       max_seconds=4 * distance / SPEED + 10)
     say(f"the walk engine reports {straight[0]:.3f} m forward, {straight[1]:+.3f} m sideways, "
@@ -86,7 +104,7 @@ def collect_odometry(backend, distance=1.0, turns=2, rate=30.0, ask=input, say=p
     along = _number(ask, "measured distance along the tape (m)> ", 0.1, 20.0)
     side = _number(ask, "measured offset to the side of the tape (m, left positive)> ", -5.0, 5.0)
     say(f"2/2 turning: {turns} full turns in place, counter-clockwise; note the robot's heading.")
-    ask("press Enter to turn> ")
+    _answer(ask, "press Enter to turn (q quits)> ")
     turned = _drive(backend, (0.0, 0.0, TURN_RATE), lambda r: r[2] >= 2 * math.pi * turns, rate, pace,
                     max_seconds=4 * 2 * math.pi * turns / TURN_RATE + 10)
     say(f"the walk engine reports {math.degrees(turned[2]):.1f} deg")

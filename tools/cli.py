@@ -38,6 +38,8 @@ ROBOT_LIKE = {"soak"}  # commands whose process measures the loop as the robot r
 def build_parser(command=None):
     """The CLI's parser; only `command`'s module is imported and given its arguments
     (`legged-mcl --help` imports no simulator, scipy or matplotlib)."""
+    from tools.help_format import HelpFormatter
+
     parser = argparse.ArgumentParser(prog="legged-mcl", description="Vision-based Monte Carlo Localization for legged robots.")
     parser.add_argument("--version", action="version", version=f"legged-mcl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -47,7 +49,7 @@ def build_parser(command=None):
             sub.add_parser(name, help=help_text)
             continue
         module = importlib.import_module(module_name)
-        p = sub.add_parser(name, help=help_text, description=module.__doc__)
+        p = sub.add_parser(name, help=help_text, description=module.__doc__, formatter_class=HelpFormatter)
         module.add_arguments(p)
         p.set_defaults(run=module.run)
     return parser
@@ -60,6 +62,8 @@ def main(argv=None):
         from onboard import without_openssl
 
         without_openssl()
+    if command in COMMANDS:  # a command may spell one of its steps in two words (calib odometry collect)
+        argv = getattr(importlib.import_module(COMMANDS[command][0]), "canonical_argv", lambda a: a)(argv)
     args = build_parser(command if command in COMMANDS else None).parse_args(argv)
     try:
         return args.run(args) or 0

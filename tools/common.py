@@ -18,7 +18,7 @@ from onboard.errors import ConfigError, LeggedMclError
 def add_filter_options(p, seed_help="seed of the filter's random numbers", seed_default=0):
     p.add_argument("--config", metavar="CFG", help="robot config TOML ([filter] table; default: built-in defaults)")
     p.add_argument("--condition", choices=list(CONDITIONS), help="the paper's condition: sets history / distance_updates / distance_correction")
-    p.add_argument("--calibration", metavar="CAL", help="distance-correction TOML (eq. 11); identity when absent")
+    p.add_argument("--calibration", metavar="CAL", help="distance-correction TOML (eq. 11); without one, raw distances are not used (bearings and the landmark history: the paper's hst), unless the log says its distances are metric")
     p.add_argument("--seed", type=int, default=seed_default, help=seed_help)
     p.add_argument("--particles", type=int, help="override the particle count")
 

@@ -1,9 +1,11 @@
 """Distance calibration (eq. 11): samples from logs with ground truth, and a
 least-squares polynomial fit written as a calibration file."""
 
+import argparse
 import datetime
 import os
 import math
+import sys
 import time
 
 import numpy as np
@@ -17,25 +19,26 @@ from onboard.runtime.driver import sensor_steps
 from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
 from onboard.logs.log_format import LogReader
 from tools.common import atomic_output, atomic_path, warn_damage
+from tools.help_format import HelpFormatter
 
 
 
 def add_arguments(p):
     sub = p.add_subparsers(dest="calib_command", metavar="STEP")
     sub.required = True
-    q = sub.add_parser("from-log", help="(measured, actual) samples from logs with ground truth")
+    q = sub.add_parser("from-log", formatter_class=HelpFormatter, help="(measured, actual) samples from logs with ground truth")
     q.add_argument("logs", nargs="+", metavar="LOG")
     q.add_argument("--out", metavar="SAMPLES.csv", required=True)
     q.add_argument("--field", help="use this field instead of the logs'")
     q.set_defaults(step=from_log)
-    q = sub.add_parser("collect", help="on the robot: measure a landmark at tape-measured distances, sample by sample")
+    q = sub.add_parser("collect", formatter_class=HelpFormatter, help="on the robot: measure a landmark at tape-measured distances, sample by sample")
     q.add_argument("--robot", metavar="URL", required=True, help="HAL backend giving camera data, e.g. sim://?x=-1")
     q.add_argument("--landmark", metavar="ID", required=True)
     q.add_argument("--out", metavar="SAMPLES.csv", required=True, help="appended to, one sample at a time")
     q.add_argument("--frames", type=int, default=30, help="sightings averaged per sample")
     q.add_argument("--field", help="field name or TOML (default: the paper's)")
     q.set_defaults(step=collect)
-    q = sub.add_parser("fit", help="fit actual = a0 + a1 X + a2 X^2 + a3 X^3 to samples: one per landmark kind, "
+    q = sub.add_parser("fit", formatter_class=HelpFormatter, help="fit actual = a0 + a1 X + a2 X^2 + a3 X^3 to samples: one per landmark kind, "
                                    "and a shared one")
     q.add_argument("samples", metavar="SAMPLES.csv")
     q.add_argument("--degree", default="3", choices=("1", "2", "3", "auto"), help="or auto: by cross-validation")
@@ -45,7 +48,7 @@ def add_arguments(p):
                                    "the kind column): the field they were taken on (default: the paper's)")
     q.add_argument("--plot", metavar="FIT.png", help="samples, fit and residuals (needs the tools extra)")
     q.set_defaults(step=fit)
-    q = sub.add_parser("check", help="does a calibration still hold on other samples?")
+    q = sub.add_parser("check", formatter_class=HelpFormatter, help="does a calibration still hold on other samples?")
     q.add_argument("calibration", metavar="CAL.toml")
     q.add_argument("samples", metavar="SAMPLES.csv")
     q.add_argument("--tolerance-percent", type=float, default=5.0, metavar="PERCENT",
@@ -54,18 +57,28 @@ def add_arguments(p):
                                    "taken on (default: the paper's)")
     q.set_defaults(step=check)
     q = sub.add_parser("odometry", help="odometry scale factors and turn-per-metre coupling: from logs with truth "
-                                        "(calib odometry LOG...), or on the robot (calib odometry collect --robot URL)")
-    q.add_argument("logs", nargs="+", metavar="LOG", help="logs with ground truth; or the word collect")
+                                        "(calib odometry LOG...), or on the robot (calib odometry collect --robot URL)",
+                       formatter_class=HelpFormatter, epilog="on the robot, with a tape: legged-mcl calib odometry collect --help")
+    q.add_argument("logs", nargs="+", metavar="LOG", help="logs with ground truth")
     q.add_argument("--out", metavar="ODOM.toml", required=True,
                    help="written; a calibration file that exists gets its [odometry] table (the rest is kept)")
-    q.add_argument("--window", type=float, default=1.0, help="seconds of truth per fitted window (default 1)")
-    q.add_argument("--skip-after", type=float, default=6.0, help="seconds after a disturbance not used (default 6)")
-    q.add_argument("--robot", metavar="URL", help="collect: the HAL backend of the robot (it walks!)")
-    q.add_argument("--distance", type=float, default=1.0, help="collect: metres to walk straight (default 1)")
-    q.add_argument("--turns", type=int, default=2, help="collect: full turns in place (default 2)")
+    q.add_argument("--window", type=float, default=1.0, help="seconds of truth per fitted window")
+    q.add_argument("--skip-after", type=float, default=6.0, help="seconds after a disturbance not used")
+    q.add_argument("--robot", help=argparse.SUPPRESS)  # collect's: refused here with a pointer to it
     q.add_argument("--name", default="unknown", help="robot id recorded in the file")
     q.set_defaults(step=odometry)
-    q = sub.add_parser("noise", help="the filter's sensor and motion noise from logs with truth: a robot config "
+    q = sub.add_parser(ODOMETRY_COLLECT, prog="legged-mcl calib odometry collect", formatter_class=HelpFormatter,
+                       description="On the robot, with a tape and no truth: it walks straight, you measure how far "
+                                   "it went; it turns in place, you measure how far past its start it ended "
+                                   "(docs/calibration.md, section 5). q or Ctrl-D at any prompt quits, nothing written.")
+    q.add_argument("--robot", metavar="URL", required=True, help="the HAL backend of the robot (it walks!)")
+    q.add_argument("--out", metavar="ODOM.toml", required=True,
+                   help="written; a calibration file that exists gets its [odometry] table (the rest is kept)")
+    q.add_argument("--distance", type=float, default=1.0, help="metres to walk straight")
+    q.add_argument("--turns", type=int, default=2, help="full turns in place")
+    q.add_argument("--name", default="unknown", help="robot id recorded in the file")
+    q.set_defaults(step=odometry_collect)
+    q = sub.add_parser("noise", formatter_class=HelpFormatter, help="the filter's sensor and motion noise from logs with truth: a robot config "
                                      "fragment for --config")
     q.add_argument("logs", nargs="+", metavar="LOG", help="logs with ground truth (a simulator's, motion capture's)")
     q.add_argument("--out", metavar="NOISE.toml", required=True, help="the fragment (replaced only when the fit succeeds)")
@@ -73,7 +86,7 @@ def add_arguments(p):
                                                            "logs' recorded calibration)")
     q.add_argument("--name", default="unknown", help="robot id recorded in the file")
     q.set_defaults(step=noise)
-    q = sub.add_parser("colors", help="learn a colour table from labelled frames; confusion on held-out ones")
+    q = sub.add_parser("colors", formatter_class=HelpFormatter, help="learn a colour table from labelled frames; confusion on held-out ones")
     q.add_argument("samples", nargs="*", metavar="LABELLED",
                    help="frames with labels: .npz with 'frame' (HxWx3 uint8 YCbCr), 'labels' (HxW indices), "
                         "'names' (the label names); or a PNG/PPM frame (--pixels ycbcr|rgb) beside its label "
@@ -94,6 +107,20 @@ def add_arguments(p):
                                                             "(default: all, field-green as green)")
     q.add_argument("--out", metavar="TABLE.msgpack", required=True)
     q.set_defaults(step=colors)
+
+
+ODOMETRY_COLLECT = "odometry-collect"  # `calib odometry collect`, parsed by its own parser
+
+
+def canonical_argv(argv):
+    """`calib odometry collect ...` -> `calib odometry-collect ...`: the two spellings of
+    `calib odometry` (logs, or collect on the robot) each get their own options and help."""
+    words = [a for a in argv if not a.startswith("-")]
+    if words[:3] == ["calib", "odometry", "collect"]:
+        i = argv.index("odometry")
+        j = argv.index("collect", i)
+        return argv[:i] + [ODOMETRY_COLLECT] + argv[i + 1:j] + argv[j + 1:]
+    return argv
 
 
 def run(args):
@@ -258,50 +285,61 @@ def check(args):
 
 
 def odometry(args):
-    """Fit (logs) or measure (collect) the odometry calibration; write its [odometry] table."""
+    """Fit the odometry calibration from logs with truth; write its [odometry] table."""
     from calib.odometry import fit_logs, series_of
 
-    if args.logs[0] == "collect":
-        if len(args.logs) != 1 or not args.robot:
-            raise LeggedMclError("calib odometry collect takes --robot URL and no log")
-        from calib.odometry_collect import collect_odometry
-        from hal.registry import open_backend
+    if "collect" in args.logs:
+        raise LeggedMclError("calib odometry collect: give it first, right after `odometry`: "
+                             "legged-mcl calib odometry collect --robot URL --out ODOM.toml")
+    if args.robot:
+        raise LeggedMclError("--robot is for `calib odometry collect`; a fit reads logs with truth")
+    if not 0.2 <= args.window <= 30 or args.skip_after < 0:
+        raise LeggedMclError("--window must be in 0.2..30 s and --skip-after >= 0")
+    series = []
+    for path in args.logs:
+        reader = LogReader(path)
+        series.append(series_of(reader))
+        warn_damage(reader)
+        if not len(series[-1][0]):
+            raise CalibrationError(f"{path}: no truth records: odometry is fitted against ground truth "
+                                   "(a simulator's log, or one with motion capture)")
+    fit, lag = fit_logs(series, args.window, args.skip_after)
+    cal = fit.calibration
+    for note in fit.notes:
+        print(f"note: {note}")
+    print(f"{fit.windows} windows of {args.window:g} s used, {fit.rejected} left out as outliers, {fit.skipped} "
+          f"skipped (near a disturbance, or without odometry); command-to-motion lag {1000 * lag:.0f} ms")
+    print(f"  per window: translation error RMS {100 * fit.translation_rms_before:.1f} cm -> "
+          f"{100 * fit.translation_rms:.1f} cm, rotation {math.degrees(fit.rotation_rms_before):.2f} -> "
+          f"{math.degrees(fit.rotation_rms):.2f} deg")
+    statistics = {"windows": fit.windows, "outliers": fit.rejected, "skipped": fit.skipped, "lag_s": lag,
+                  "translation_rms_before": round(fit.translation_rms_before, 6),
+                  "translation_rms_after": round(fit.translation_rms, 6),
+                  "rotation_rms_before": round(fit.rotation_rms_before, 6),
+                  "rotation_rms_after": round(fit.rotation_rms, 6)}
+    source = ", ".join(args.logs)
+    _write_odometry(args, cal, statistics, source)
 
-        backend = open_backend(args.robot, field=load_field())
-        try:
-            cal, statistics = collect_odometry(backend, args.distance, args.turns)
-        finally:
-            backend.walk(0.0, 0.0, 0.0)
-            backend.close()
-        source = f"collect on {args.robot}"
-    else:
-        if args.robot:
-            raise LeggedMclError("--robot is for `calib odometry collect`; a fit reads logs with truth")
-        if not 0.2 <= args.window <= 30 or args.skip_after < 0:
-            raise LeggedMclError("--window must be in 0.2..30 s and --skip-after >= 0")
-        series = []
-        for path in args.logs:
-            reader = LogReader(path)
-            series.append(series_of(reader))
-            warn_damage(reader)
-            if not len(series[-1][0]):
-                raise CalibrationError(f"{path}: no truth records: odometry is fitted against ground truth "
-                                       "(a simulator's log, or one with motion capture)")
-        fit, lag = fit_logs(series, args.window, args.skip_after)
-        cal = fit.calibration
-        for note in fit.notes:
-            print(f"note: {note}")
-        print(f"{fit.windows} windows of {args.window:g} s used, {fit.rejected} left out as outliers, {fit.skipped} "
-              f"skipped (near a disturbance, or without odometry); command-to-motion lag {1000 * lag:.0f} ms")
-        print(f"  per window: translation error RMS {100 * fit.translation_rms_before:.1f} cm -> "
-              f"{100 * fit.translation_rms:.1f} cm, rotation {math.degrees(fit.rotation_rms_before):.2f} -> "
-              f"{math.degrees(fit.rotation_rms):.2f} deg")
-        statistics = {"windows": fit.windows, "outliers": fit.rejected, "skipped": fit.skipped, "lag_s": lag,
-                      "translation_rms_before": round(fit.translation_rms_before, 6),
-                      "translation_rms_after": round(fit.translation_rms, 6),
-                      "rotation_rms_before": round(fit.rotation_rms_before, 6),
-                      "rotation_rms_after": round(fit.rotation_rms, 6)}
-        source = ", ".join(args.logs)
+
+def odometry_collect(args):
+    """`calib odometry collect`: measure the odometry calibration on the robot with a tape."""
+    from calib.odometry_collect import Quit, collect_odometry
+    from hal.registry import open_backend
+
+    backend = open_backend(args.robot, field=load_field())
+    try:
+        cal, statistics = collect_odometry(backend, args.distance, args.turns)
+    except Quit as e:
+        print(f"calib odometry collect: {e}", file=sys.stderr)
+        return 1
+    finally:
+        backend.walk(0.0, 0.0, 0.0)
+        backend.close()
+    _write_odometry(args, cal, statistics, f"collect on {args.robot}")
+    return 0
+
+
+def _write_odometry(args, cal, statistics, source):
     print(f"forward_scale {cal.forward_scale:.4f}, sideways_scale {cal.sideways_scale:.4f}, turn_scale "
           f"{cal.turn_scale:.4f}, turn_per_metre {cal.turn_per_metre:+.4f} rad/m")
     from onboard.runtime.odometry_calibration import odometry_from_dict
@@ -347,6 +385,7 @@ def _distance_part(data):
 
 
 NEAREST_SAMPLE = 0.3  # m: the nearest distance `collect` asks for
+COLLECT_RATE = 30.0  # Hz: how often `collect` polls a robot for frames
 BAND = 0.5  # m: the bands of actual distance `fit` and `check` judge
 
 
@@ -379,6 +418,8 @@ def collect(args):
         raise LeggedMclError(f"unknown landmark '{args.landmark}' (known: {', '.join(map(str, field.index))})")
     backend = open_backend(args.robot, field=field)
     camera = CameraReader(field)
+    simulated = backend.header.get("source") == "sim"  # it steps once per poll; a robot's frames come in real time
+    pace = (lambda: None) if simulated else (lambda: time.sleep(1.0 / COLLECT_RATE))
     taken = []
     lm = field.landmarks[field.index[args.landmark]]
     far = max(math.hypot(lm.x - cx, lm.y - cy) for cx in field.carpet[:2] for cy in field.carpet[2:])
@@ -415,7 +456,7 @@ def collect(args):
                 print(f"{actual:g} m is outside {NEAREST_SAMPLE:g}..{far:.1f} m (this landmark on this field): "
                       "not taken")
                 continue
-            m = measure(backend, args.landmark, camera, frames=args.frames)
+            m = measure(backend, args.landmark, camera, frames=args.frames, pace=pace)
             if m is None:
                 print(f"{args.landmark} is not in view (seen in too few frames): turn the robot towards it")
                 continue

@@ -17,10 +17,25 @@ follows it, as udev's by-id links do for a re-plugged adapter), `flood(seconds)`
 observations and zero-motion odometry: a controller gone wrong).
 
 `legged-mcl fake-controller` runs one until Ctrl-C and prints the device path.
+`--pose X,Y,THETA` puts the robot there at the start (m, m, rad, field frame), and
+its console (standard input) moves it while it runs, for rehearsing the calibration
+procedures (docs/calibration.md) as they are done on a real robot: a person places
+it, a tape measures it.
+
+  pose X Y THETA           pick it up and put it down there (m, m, rad)
+  face LANDMARK D [B]      put it D m from LANDMARK, facing it (B: with the landmark
+                           B degrees to the left of straight ahead; default 0)
+  mark                     remember where it is now (a mark on the floor)
+  where                    where it is, and since the mark: how far ahead along the
+                           mark's heading, how far to its left, how far it turned
+                           (what a tape and a protractor would say)
+  help                     these commands
 """
 
+import math
 import os
 import signal
+import sys
 import threading
 import time
 import tty
@@ -189,6 +204,19 @@ class FakeController:
             del b[k:k + 1 + int(self.rng.integers(5))]
         return bytes(b)
 
+    # -- moving it by hand ------------------------------------------------------------
+    def place(self, pose):
+        """Pick the robot up and put it down at `pose` (x, y, theta: m, m, rad), standing still."""
+        with self._lock:
+            self.sim.place(pose)
+
+    @property
+    def pose(self):
+        """The robot's true pose (x, y, theta: m, m, rad)."""
+        with self._lock:
+            x, y, th = self.sim.pose
+        return float(x), float(y), float(th)
+
     # -- running ---------------------------------------------------------------------
     def start(self):
         """Run in a background thread at `rate` frames per second of wall time."""
@@ -225,8 +253,88 @@ class FakeController:
         self.stop()
 
 
+def parse_pose(text, what="--pose"):
+    """"X,Y,THETA" (m, m, rad) -> a tuple; ValueError naming `what` otherwise."""
+    try:
+        pose = tuple(float(v) for v in text.replace(",", " ").split())
+    except ValueError:
+        pose = ()
+    if len(pose) != 3 or not all(map(math.isfinite, pose)):
+        raise ValueError(f"{what} must be X,Y,THETA (m, m, rad), got {text!r}")
+    return pose
+
+
+def facing(field, landmark, distance, bearing_deg=0.0):
+    """The pose `distance` m from `landmark` (an id on `field`) with it `bearing_deg`
+    degrees left of straight ahead; ValueError when the landmark is unknown."""
+    i = field.index.get(landmark)
+    if i is None:
+        raise ValueError(f"unknown landmark {landmark!r} (known: {', '.join(map(str, field.index))})")
+    lm = field.landmarks[i]
+    # from the landmark back towards the field's centre, so the robot stands on the carpet
+    away = math.atan2(-lm.y, -lm.x) if (lm.x, lm.y) != (0.0, 0.0) else 0.0
+    x, y = lm.x + distance * math.cos(away), lm.y + distance * math.sin(away)
+    return x, y, math.atan2(lm.y - y, lm.x - x) - math.radians(bearing_deg)
+
+
+def relative(mark, pose):
+    """(ahead, left, turned) of `pose` from `mark`: m along the mark's heading, m to its
+    left, rad turned (wrapped to (-pi, pi])."""
+    dx, dy = pose[0] - mark[0], pose[1] - mark[1]
+    c, s = math.cos(mark[2]), math.sin(mark[2])
+    turned = math.atan2(math.sin(pose[2] - mark[2]), math.cos(pose[2] - mark[2]))
+    return c * dx + s * dy, -s * dx + c * dy, turned
+
+
+def console_command(fake, field, line, state):
+    """One console line -> the reply to print (state: {"mark": pose})."""
+    words = line.split()
+    if not words:
+        return ""
+    cmd, rest = words[0].lower(), words[1:]
+    try:
+        if cmd == "pose":
+            fake.place(parse_pose(" ".join(rest), "pose"))
+        elif cmd == "face":
+            if len(rest) not in (2, 3):
+                raise ValueError("face LANDMARK DISTANCE [BEARING_DEG]")
+            d, b = float(rest[1]), float(rest[2]) if len(rest) == 3 else 0.0
+            if not (0.0 < d < 20.0 and math.isfinite(b)):
+                raise ValueError(f"distance must be in (0, 20) m, got {rest[1]}")
+            fake.place(facing(field, rest[0], d, b))
+        elif cmd == "mark":
+            state["mark"] = fake.pose
+        elif cmd == "where":
+            pass
+        elif cmd in ("help", "?"):
+            return __doc__.split("rehearsing", 1)[1].split("\n\n", 1)[1].rstrip()
+        else:
+            return f"unknown command {cmd!r} (pose, face, mark, where, help)"
+    except ValueError as e:
+        return f"not done: {e}"
+    x, y, th = fake.pose
+    out = f"at x {x:+.3f} m, y {y:+.3f} m, heading {math.degrees(th):+.1f} deg"
+    if "mark" in state:
+        ahead, left, turned = relative(state["mark"], (x, y, th))
+        out += f"; since the mark: {ahead:+.3f} m ahead, {left:+.3f} m left, turned {math.degrees(turned):+.1f} deg"
+    return out
+
+
+def _console(fake, field, done):
+    """Read console commands from standard input until it ends (the controller runs on)."""
+    state = {}
+    for line in sys.stdin:
+        reply = console_command(fake, field, line, state)
+        if reply:
+            print(reply, flush=True)
+        if done.is_set():
+            return
+
+
 def add_arguments(p):
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pose", metavar="X,Y,THETA", help="where the robot starts (m, m, rad; default the field's centre, "
+                   "facing +x; a negative X as --pose=-1,0,0); then move it by typing commands (help)")
     p.add_argument("--field", default="paper", help="field name or TOML")
     p.add_argument("--sim-config", metavar="TOML", help="simulator noise settings ([sim] table)")
     p.add_argument("--link", metavar="PATH", help="also make PATH a symlink to the device")
@@ -234,15 +342,22 @@ def add_arguments(p):
 
 
 def run(args):
-    if not 0 <= args.corrupt <= 1:
-        from onboard.errors import LeggedMclError
+    from onboard.errors import LeggedMclError
 
+    if not 0 <= args.corrupt <= 1:
         raise LeggedMclError(f"--corrupt must be in [0, 1], got {args.corrupt}")
-    fake = FakeController(load_field(args.field), seed=args.seed, sim_cfg=load_sim_config(args.sim_config),
+    try:
+        pose = parse_pose(args.pose) if args.pose else (0.0, 0.0, 0.0)
+    except ValueError as e:
+        raise LeggedMclError(str(e)) from None
+    field = load_field(args.field)
+    fake = FakeController(field, seed=args.seed, sim_cfg=load_sim_config(args.sim_config), pose=pose,
                           corrupt=args.corrupt, link=args.link)
     print(f"fake controller on {fake.device}: try  legged-mcl run --hal serial://{fake.device}", flush=True)
+    print("move the robot by typing here: pose X Y THETA, face LANDMARK D, mark, where, help", flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())  # a clean stop (the link removed) on SIGTERM too
+    threading.Thread(target=_console, args=(fake, field, done), name="console", daemon=True).start()
     with fake:
         try:
             while not done.wait(0.5):
