@@ -4,9 +4,11 @@ replay`, `replay --verify`, and the timeline that `view`, `export` and `plot`
 draw from), gives the robot's estimates at every frame, bit for bit."""
 
 import json
+import re
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from conftest import record_run, replay_estimates
@@ -160,7 +162,12 @@ def test_replay_options_override_the_recording(tmp_path, capsys):
     assert main(["replay", str(log), "--verify", "--seed", "5"]) == 2  # verify checks the recorded run only
 
 
-def test_a_robots_log_verifies_where_numpy_and_blas_take_other_simd_paths(tmp_path):
+@pytest.mark.parametrize("hal, seconds, extra", [
+    ("sim://?seed=3", 6, ()),  # the legged robot, landmark observations
+    ("sim://?seed=3&camera=frames", 2, ()),  # camera frames through vision
+    ("sim://?map=corridor&seed=2", 6, ("--task", "patrol")),  # the laser robot
+], ids=["landmarks", "frames", "laser"])
+def test_a_robots_log_verifies_where_numpy_and_blas_take_other_simd_paths(tmp_path, hal, seconds, extra):
     """The robot's process and the replay's pin numpy and BLAS to their baseline kernels
     (onboard.pinned_kernels): a log recorded as the robot runs verifies bit for bit in a
     process told to take other paths, as on another machine of the architecture. (Without
@@ -174,9 +181,78 @@ def test_a_robots_log_verifies_where_numpy_and_blas_take_other_simd_paths(tmp_pa
 
     log = tmp_path / "robot.log"
     robot_env = {k: v for k, v in os.environ.items() if not k.startswith(("NPY_", "OPENBLAS_CORETYPE"))}
-    subprocess.run([sys.executable, "-m", "onboard", "--hal", "sim://?seed=3", "--fast", "--quiet", "--seconds", "6",
-                    "--record", str(log)], env=robot_env, check=True, capture_output=True)
-    other = dict(robot_env, NPY_DISABLE_CPU_FEATURES=" ".join(umath.__cpu_dispatch__), OPENBLAS_CORETYPE="Haswell")
-    res = subprocess.run([sys.executable, "-m", "tools.cli", "replay", str(log), "--verify"], env=other,
+    res = subprocess.run([sys.executable, "-m", "onboard", "--hal", hal, "--fast", "--quiet", "--seconds",
+                          str(seconds), "--telemetry", "none", "--record", str(log), *extra], env=robot_env,
                          capture_output=True, text=True)
-    assert res.returncode == 0 and "verified: all 180 estimates match" in res.stdout, res.stdout + res.stderr
+    assert res.returncode == 0, res.stderr
+    for switch in ("X86_V3", " ".join(umath.__cpu_dispatch__)):  # the issue's switch, and every target off
+        other = dict(robot_env, NPY_DISABLE_CPU_FEATURES=switch, OPENBLAS_CORETYPE="Haswell")
+        res = subprocess.run([sys.executable, "-m", "tools.cli", "replay", str(log), "--verify"], env=other,
+                             capture_output=True, text=True)
+        assert res.returncode == 0 and re.search(r"verified: all \d\d+ estimates match", res.stdout), \
+            res.stdout + res.stderr
+
+
+def _other_libm(monkeypatch):
+    """Another machine's arithmetic, emulated: numpy's exp rounds one ulp up (as another
+    libm or SIMD kernel may), everywhere the filter calls it."""
+    exp = np.exp
+
+    def other_exp(x, *args, **kwargs):
+        return np.nextafter(exp(x, *args, **kwargs), np.inf)
+
+    monkeypatch.setattr(np, "exp", other_exp)
+
+
+@pytest.mark.parametrize("hal, extra", [("sim://?seed=3", ()), ("sim://?map=corridor&seed=2", ("--task", "patrol"))],
+                         ids=["landmarks", "laser"])
+def test_a_replay_on_other_arithmetic_resynchronizes_from_the_snapshots(tmp_path, capsys, monkeypatch, hal, extra):
+    """Bit for bit cannot hold on other arithmetic (an ARM robot's log on a laptop): the
+    replay parts at once. Re-synchronized from the robot's particle snapshots every second,
+    every estimate stays within the tolerance, and the report gives the largest deviation."""
+    log = tmp_path / "robot.log"
+    record_run(["--hal", hal, *extra], 450, log)
+    assert main(["replay", str(log), "--verify"]) == 0  # the same arithmetic: bit for bit
+    capsys.readouterr()
+    _other_libm(monkeypatch)
+    assert main(["replay", str(log), "--verify"]) == 1  # the header says the same machine: held to bit for bit
+    assert "parts from the robot" in capsys.readouterr().out
+    assert main(["replay", str(log), "--verify", "--resync"]) == 0
+    out = capsys.readouterr().out
+    m = re.search(r"re-synchronized from (\d+) particle snapshots; largest deviation ([\d.]+) cm", out)
+    assert m and int(m.group(1)) >= 14 and float(m.group(2)) < 5.0 and "verified within the tolerance" in out, out
+    assert main(["replay", str(log), "--verify", "--resync", "--tolerance", "1e-9,1e-9"]) in (0, 1)
+    # a header from another machine chooses the re-synchronized check by itself, and says why
+    import onboard.runtime.machine as machine
+
+    real = machine.fingerprint
+    monkeypatch.setattr(machine, "fingerprint", lambda: dict(real(), arch="aarch64"))
+    assert main(["replay", str(log), "--verify"]) == 0
+    assert "other arithmetic than the robot's (arch: 'x86_64' -> 'aarch64')" in capsys.readouterr().out.replace(
+        real()["arch"], "x86_64")
+
+
+def test_snapshots_cost_what_the_docs_say_and_bad_ones_are_refused(tmp_path):
+    """About 13 kB a second at 400 particles (docs/log-format.md); a snapshot that is not one
+    is refused naming its field, and the set is left as it was."""
+    import msgpack
+
+    log = tmp_path / "robot.log"
+    record_run(["--hal", "sim://?seed=3"], 300, log)
+    snaps = [r for r in read_log(log) if r["type"] == "particles"]
+    assert len(snaps) == 10
+    size = np.mean([len(msgpack.packb(r, use_bin_type=True)) for r in snaps])
+    assert 12_000 < size < 14_000
+    from onboard.landmarks.field import load_field
+    from onboard.landmarks.config import FilterConfig
+    from onboard.landmarks.localizer import Localizer
+
+    loc = Localizer(load_field(), FilterConfig(particles=400))
+    before = loc.pf.pose.copy()
+    for bad in ({**snaps[0]["state"], "n": 401}, {**snaps[0]["state"], "pose": b"\x00" * 8},
+                {**snaps[0]["state"], "rng": {"bit_generator": "MT19937"}}, {**snaps[0]["state"], "fit": "x"}):
+        with pytest.raises(ValueError, match="'(n|pose|rng|fit)"):
+            loc.restore(bad)
+        assert np.array_equal(loc.pf.pose, before)
+    loc.restore(snaps[-1]["state"])
+    assert loc.pf.n == 400 and not np.array_equal(loc.pf.pose, before)

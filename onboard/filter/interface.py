@@ -44,3 +44,11 @@ class Localizer(Protocol):
 
     def counters(self) -> dict:
         """Counters for the runtime's stats (numbers only)."""
+
+    def state(self) -> dict:
+        """A snapshot of what the next cycles depend on (the particle set, its random
+        generator, the smoothed fits), as a log record holds it: the robot records one
+        every [runtime] particle_snapshots s, and a replay on other arithmetic takes it."""
+
+    def restore(self, state: dict) -> None:
+        """Take a `state()` snapshot (ValueError naming the field when it is not one)."""

@@ -123,6 +123,41 @@ class ParticleFilter:
     def n(self):
         return self.p.shape[0]
 
+    # -- snapshots (docs/log-format.md, `particles`) -------------------------------
+    def state(self) -> dict:
+        """The set and its random generator's state, as a log record can hold them:
+        `pose` (3 x n) and `p` (n) as little-endian float64 bytes, `rng` the PCG64 state
+        (its 128-bit words as hex strings)."""
+        bits = self.rng.bit_generator.state
+        return {"n": self.n, "pose": self.pose.astype("<f8").tobytes(), "p": self.p.astype("<f8").tobytes(),
+                "rng": {"bit_generator": bits["bit_generator"], "state": format(bits["state"]["state"], "x"),
+                        "inc": format(bits["state"]["inc"], "x"), "has_uint32": int(bits["has_uint32"]),
+                        "uinteger": int(bits["uinteger"])}}
+
+    def restore(self, state):
+        """The set and generator `state` (from `state()`) says; ValueError naming the field
+        when it is not one this set can take."""
+        n = state.get("n")
+        if not isinstance(n, int) or isinstance(n, bool) or not 0 < n <= self.max_particles:
+            raise ValueError(f"'n' must be a particle count in 1..{self.max_particles}, got {n!r}")
+        pose, p, rng = state.get("pose"), state.get("p"), state.get("rng")
+        if not isinstance(pose, bytes) or len(pose) != 24 * n or not isinstance(p, bytes) or len(p) != 8 * n:
+            raise ValueError(f"'pose' and 'p' must be {24 * n} and {8 * n} bytes of float64")
+        pose, p = np.frombuffer(pose, "<f8").reshape(3, n), np.frombuffer(p, "<f8")
+        if not (np.isfinite(pose).all() and np.isfinite(p).all() and (p >= 0).all()):
+            raise ValueError("'pose' and 'p' must be finite, 'p' not negative")
+        try:
+            if rng.get("bit_generator") != type(self.rng.bit_generator).__name__:
+                raise ValueError(f"'rng' is a {rng.get('bit_generator')!r} state, this set draws from "
+                                 f"{type(self.rng.bit_generator).__name__}")
+            bits = {"bit_generator": rng["bit_generator"],
+                    "state": {"state": int(rng["state"], 16), "inc": int(rng["inc"], 16)},
+                    "has_uint32": int(rng["has_uint32"]), "uinteger": int(rng["uinteger"])}
+            self.rng.bit_generator.state = bits
+        except (AttributeError, KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"'rng' is not a generator state ({e})") from None
+        self.pose, self.p = pose.astype(float), p.astype(float)
+
     def _full_size(self):
         """A reset starts from the full set (KLD-sampling may have shrunk it)."""
         if self.n != self.max_particles:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from onboard.filter.estimate import carried_estimate
+from onboard.filter.estimate import Estimate, carried_estimate
 from onboard.filter.motion_model import motion_sigmas
 from onboard.landmarks.distance_correction import IDENTITY
 from onboard.logs.records import LANDMARKS, is_landmark_id
@@ -233,6 +233,31 @@ class Localizer:
     def bounds(self):
         """Where the robot can be (xmin, xmax, ymin, ymax), m: the carpet."""
         return self.field.carpet
+
+    def state(self) -> dict:
+        """A snapshot a replay on other arithmetic re-synchronizes from (onboard.filter.interface)."""
+        aug = self.augmented
+        e = self._estimate
+        return {**self.pf.state(), "fit": float(self.fit), "agreement": float(self.agreement),
+                "quiet_frames": int(self._quiet_frames),
+                "w": [aug.w_slow, aug.w_fast] if aug is not None and aug.w_slow is not None else None,
+                "estimate": None if e is None else [e.x, e.y, e.theta, e.confidence, e.weight,
+                                                    *np.asarray(e.cov, float).ravel().tolist()]}
+
+    def restore(self, state):
+        """Take a `state()` snapshot; ValueError naming the field when it is not one."""
+        scalars = [state.get(k) for k in ("fit", "agreement")]
+        if not all(isinstance(v, float) and math.isfinite(v) for v in scalars):
+            raise ValueError("'fit' and 'agreement' must be finite numbers")
+        self.pf.restore(state)
+        self.fit, self.agreement = scalars
+        self._quiet_frames = int(state.get("quiet_frames") or 0)
+        w = state.get("w")
+        if self.augmented is not None and isinstance(w, list) and len(w) == 2:
+            self.augmented.w_slow, self.augmented.w_fast = (float(v) for v in w)
+        e = state.get("estimate")  # the estimate carried since the last frame (recomputed when absent)
+        ok = isinstance(e, list) and len(e) == 14 and all(isinstance(v, float) and math.isfinite(v) for v in e)
+        self._estimate = Estimate(*e[:3], np.array(e[5:]).reshape(3, 3), e[3], e[4]) if ok else None
 
     def counters(self):
         """Counters for the runtime's stats."""

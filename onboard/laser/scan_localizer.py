@@ -146,6 +146,24 @@ class ScanLocalizer:
         """Where the robot can stand (xmin, xmax, ymin, ymax), m: the free cells' extent."""
         return self.grid.free_bounds(self.cfg.clearance)
 
+    def state(self) -> dict:
+        """A snapshot a replay on other arithmetic re-synchronizes from (onboard.filter.interface)."""
+        aug = self.augmented
+        return {**self.pf.state(), "marker_fit": float(self.marker_fit), "travel": float(self._travel),
+                "turn": float(self._turn), "w": [aug.w_slow, aug.w_fast] if aug.w_slow is not None else None}
+
+    def restore(self, state):
+        """Take a `state()` snapshot; ValueError naming the field when it is not one."""
+        scalars = [state.get(k) for k in ("marker_fit", "travel", "turn")]
+        if not all(isinstance(v, float) and math.isfinite(v) for v in scalars):
+            raise ValueError("'marker_fit', 'travel' and 'turn' must be finite numbers")
+        self.pf.restore(state)
+        self.marker_fit, self._travel, self._turn = scalars
+        w = state.get("w")
+        if isinstance(w, list) and len(w) == 2:
+            self.augmented.w_slow, self.augmented.w_fast = (float(v) for v in w)
+        self._estimate = self.estimate()
+
     def counters(self):
         """Counters for the runtime's stats."""
         return {"scans_used": self.updates, "scans_skipped": self.skipped, "injected": self.injected,

@@ -224,6 +224,9 @@ def _check(rec, kind, index):
     elif kind == "stats":
         if not isinstance(rec.get("stats"), dict):
             raise _Invalid("field 'stats' must be a map")
+    elif kind == "particles":  # its contents are checked by the localizer that takes it (Localizer.restore)
+        if not isinstance(rec.get("state"), dict):
+            raise _Invalid("field 'state' must be a map")
     elif kind == "joints":
         joints = rec.get("joints")
         if not isinstance(joints, dict):

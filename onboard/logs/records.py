@@ -18,13 +18,14 @@ CONTROL = "control"  # cmd: set_pose (x, y, theta), relocalize, set_condition (c
 # outputs: the runtime's own
 ESTIMATE = "estimate"  # the estimate after a sensor record: x, y, theta, confidence
 STATS = "stats"  # the loop's timing and counters
+PARTICLES = "particles"  # state: a snapshot of the localizer (its particle set, generator, fits): Localizer.state()
 ERROR = "error"  # a bug caught by the last-resort handler: where, traceback
 INVALID = "invalid"  # a record that would not read back, kept as evidence (reason)
 RECORDING = "recording"  # the trailer: written, dropped, invalid
 GAP = "gap"  # recording resumed after a write error (a full disk): dropped (records missing here), reason
 
 SENSOR_RECORDS = (LANDMARKS, FRAME, SCAN)  # one camera frame or scan: each can give an estimate
-OUTPUT_RECORDS = (ESTIMATE, STATS, ERROR)  # the runtime writes these itself; it never re-records a log's
+OUTPUT_RECORDS = (ESTIMATE, STATS, ERROR, PARTICLES)  # the runtime writes these itself; it never re-records a log's
 RECORDER_RECORDS = (RECORDING, GAP)  # a recorder's words about its own file: a replay's recording has its own
 CONTROL_COMMANDS = ("set_pose", "relocalize", "set_condition")  # the control requests that change the filter
 

@@ -4,6 +4,7 @@ onboard/data/configs/), its tables the packages' own dataclasses
 and the loop's [runtime]; validated on load.
 """
 
+import math
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +63,7 @@ class RuntimeConfig:
     camera: str = ""  # a separate camera backend URL (v4l2:///dev/video0, zmq://host:5557); "": the hal's own
     scanner: str = ""  # a separate range scanner URL (sicks300:///dev/ttyUSB1); "": none
     record_runs: bool = False  # every start records to recordings/run-<UTC time>.log (a service's black box)
+    particle_snapshots: float = 1.0  # s between a recording's `particles` snapshots (what a replay on other arithmetic re-synchronizes from); 0: none
     recordings_budget_mb: float = 1024.0  # MB the recordings directory may hold; beyond, the oldest finished go; 0: no limit
     watchdog: float = 2.0  # s: systemd's WatchdogSec in the unit `deploy install` writes (the loop pings at half)
     nice: int = 0  # the service's nice level (-20..19), written into its unit
@@ -87,6 +89,8 @@ class RuntimeConfig:
         if self.recordings_budget_mb < 0 or not self.recordings:
             raise ValueError("recordings must name a directory and recordings_budget_mb be >= 0")
         check_positive(self, "watchdog")
+        if not (self.particle_snapshots >= 0 and math.isfinite(self.particle_snapshots)):
+            raise ValueError(f"particle_snapshots must be >= 0 s (0: none), got {self.particle_snapshots}")
         if not -20 <= self.nice <= 19:
             raise ValueError(f"nice must be in -20..19, got {self.nice}")
         if not 0 < self.cycle_budget <= 1:

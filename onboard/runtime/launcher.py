@@ -219,6 +219,7 @@ def odometry_calibration(rt):
 def _runtime(launch, s, rt, backend, opened):
     """The Runtime for settings `s`; appends what it opens to `opened`."""
     from onboard.runtime.loop import Outputs, Runtime, apply_scheduling
+    from onboard.runtime.machine import fingerprint
 
     warnings = []
     if s.kind == "laser":
@@ -235,7 +236,7 @@ def _runtime(launch, s, rt, backend, opened):
     settings = settings_header(s)
     static = static_settings(settings)
     rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": backend.header.get("source", "robot"),
-                  "hal": rt.hal, **settings,
+                  "hal": rt.hal, "machine": fingerprint(), **settings,
                   **{k: v for k, v in backend.header.items() if k in COPIED_HEADER_KEYS}}
     outputs = Outputs(static=static, record_header=rec_header)
     outputs.telemetry = _open_telemetry(rt)

@@ -117,6 +117,7 @@ class Runtime:
         self.silences = 0
         self._record_errors_reported = 0
         self.timings = {s: TimingWindow() for s in STAGES + ("total", "gc")}
+        self._next_snapshot = -math.inf  # sensor time of the next `particles` snapshot in the recording
         self.rate = None  # the FixedRate of `run`
         self._stop = False
         self.trim_heap = None  # a function giving freed heap pages back (launcher.heap_trimmer), or None
@@ -213,6 +214,12 @@ class Runtime:
                 self.recorder.put(rec, validated=valid)  # the driver checked it: the writer need not again
             if step is not None:
                 self.recorder.put(estimate_record(step), validated=True)
+        every = self.cfg.particle_snapshots
+        if every and any(step is not None for _, step, _ in fed) and self.sensor_t >= self._next_snapshot:
+            # after all of this cycle's records: the state a replay takes at this point of the log
+            self.recorder.put({"type": R.PARTICLES, "t": self.sensor_t, "state": self.driver.loc.state()},
+                              validated=True)
+            self._next_snapshot = self.sensor_t + every
         for rec in controls:
             self.recorder.put(rec)
         if stats is not None:  # the loop's own timing, for viewers and plots of the log

@@ -4,8 +4,13 @@ print a summary.
 With no options the filter is the one the log's header records (a runtime
 recording carries its robot config, calibration, colour table and seed), so
 the estimates are the robot's own; `--verify` checks them against the
-`estimate` records the robot wrote: exit 0 when every one matches bit for bit,
-else exit 1 naming the first record where they part, with both estimates.
+`estimate` records the robot wrote. On the robot's arithmetic (the header's
+`machine`: architecture, Python, numpy and its kernels, BLAS, C library) every
+one must match bit for bit: exit 0, else exit 1 naming the first record where
+they part, with both estimates. On other arithmetic (an ARM robot's log on an
+x86 laptop) bit-for-bit is not to be had: the replay re-synchronizes from the
+robot's `particles` snapshots (docs/log-format.md) and checks every estimate
+within `--tolerance` (default 5 cm, 0.05 rad), reporting the largest deviation.
 Options override what was recorded (and then the run is no longer the robot's)."""
 
 import contextlib
@@ -32,8 +37,12 @@ from tools.metrics import format_errors, pose_errors, time_to_localize
 def add_arguments(p):
     p.add_argument("log", metavar="LOG")
     p.add_argument("--out", metavar="EST.jsonl", help="estimates, one JSON line per camera frame or scan ('-' for stdout)")
-    p.add_argument("--verify", action="store_true", help="check the estimates against the ones the robot recorded; "
-                                                         "exit 1 at the first that differs")
+    p.add_argument("--verify", action="store_true", help="check the estimates against the ones the robot recorded: bit "
+                   "for bit on the robot's arithmetic, within --tolerance on other arithmetic; exit 1 if not")
+    p.add_argument("--tolerance", metavar="M,RAD", default="0.05,0.05",
+                   help="--verify on other arithmetic: the largest position and heading deviation allowed")
+    p.add_argument("--resync", action="store_true",
+                   help="--verify re-synchronizing from the snapshots even on the robot's arithmetic")
     p.add_argument("--field", help="use this field instead of the log's")
     p.add_argument("--map", metavar="YAML", help="a laser robot's log: use this map instead of the log's")
     p.add_argument("--initial-pose", metavar="X,Y,THETA[,SXY,STHETA]",
@@ -77,6 +86,7 @@ def run(args):
     reader = LogReader(args.log)
     settings = settings_of(reader.header, args)
     driver = build_driver(settings)
+    verify = _verification(args, reader.header) if args.verify else None
     with contextlib.ExitStack() as stack:
         if args.out == "-":
             out = sys.stdout
@@ -84,14 +94,14 @@ def run(args):
             out = stack.enter_context(atomic_output(args.out))
         else:
             out = None
-        steps, verify = [], Verification() if args.verify else None
+        steps = []
         for rec, step in replay(driver, reader):
             if step is not None:
                 steps.append(step)
                 if out is not None:
                     out.write(estimate_line(step) + "\n")
             if verify is not None:
-                verify.check(rec, step)
+                verify.check(rec, step, driver)
                 if verify.parted:
                     break
     info = sys.stderr if out is sys.stdout else sys.stdout
@@ -102,26 +112,75 @@ def run(args):
     return 0
 
 
-class Verification:
-    """Each recorded `estimate` record against the replayed step it follows."""
+def _verification(args, header):
+    """Bit for bit on the robot's arithmetic, else (or with --resync) within the tolerance."""
+    from onboard.runtime.machine import differences, fingerprint, same_arithmetic
 
-    def __init__(self):
+    try:
+        xy, theta = (float(v) for v in args.tolerance.split(","))
+        if not (xy > 0 and theta > 0):
+            raise ValueError
+    except ValueError:
+        raise LeggedMclError(f"--tolerance must be M,RAD, two positive numbers, got {args.tolerance!r}") from None
+    recorded, mine = header.get("machine"), fingerprint()
+    if recorded is None and not args.resync:
+        return Verification()  # a log from before `machine` was recorded: as it always was, bit for bit
+    if same_arithmetic(recorded, mine) and not args.resync:
+        return Verification()
+    why = "; ".join(differences(recorded, mine)) or "--resync"
+    return Verification(tolerance=(xy, theta), why=why)
+
+
+class Verification:
+    """Each recorded `estimate` record against the replayed step it follows: bit for bit,
+    or, given a `tolerance` (m, rad), within it, the replay re-synchronized from each
+    `particles` snapshot (the robot's state after the records before it)."""
+
+    def __init__(self, tolerance=None, why=""):
         self.last = None  # the latest replayed step not yet checked
         self.checked = 0
         self.index = 0  # records after the header
         self.parted = None  # (record index, recorded, replayed or None)
+        self.tolerance, self.why = tolerance, why
+        self.worst = (0.0, 0.0)  # the largest deviation in position (m) and heading (rad)
+        self.beyond = None  # the first (record index, recorded, replayed) beyond the tolerance
+        self.synced = self.bad_snapshots = 0
 
-    def check(self, rec, step):
+    def check(self, rec, step, driver):
         self.index += 1
         if step is not None:
             self.last = step
+        elif isinstance(rec, dict) and rec.get("type") == R.PARTICLES and self.tolerance is not None:
+            try:
+                driver.loc.restore(rec["state"])
+                self.synced += 1
+            except ValueError:
+                self.bad_snapshots += 1
         elif isinstance(rec, dict) and rec.get("type") == R.ESTIMATE:
-            if self.last is None or not same_estimate(self.last, rec):
-                self.parted = (self.index, rec, self.last)
             self.checked += 1
+            if self.tolerance is None:
+                if self.last is None or not same_estimate(self.last, rec):
+                    self.parted = (self.index, rec, self.last)
+            else:
+                self._deviation(rec)
             self.last = None
 
+    def _deviation(self, rec):
+        import math
+
+        if self.last is None:
+            d = (math.inf, math.inf)
+        else:
+            e = self.last.estimate
+            d = (math.hypot(e.x - rec["x"], e.y - rec["y"]),
+                 abs(math.atan2(math.sin(e.theta - rec["theta"]), math.cos(e.theta - rec["theta"]))))
+        self.worst = tuple(max(a, b) for a, b in zip(self.worst, d))
+        if self.beyond is None and (d[0] > self.tolerance[0] or d[1] > self.tolerance[1]):
+            self.beyond = (self.index, rec, self.last)
+
     def report(self, log, info):
+        if self.tolerance is not None:
+            return self._report_within(log, info)
         if self.parted is not None:
             index, rec, step = self.parted
             mine = "no estimate" if step is None else _pose(estimate_record(step))
@@ -131,6 +190,25 @@ class Verification:
         if self.checked == 0:
             raise LogError(f"{log}: no estimate records to verify against (not a runtime recording)")
         print(f"{log}: verified: all {self.checked} estimates match the robot's bit for bit", file=info)
+        return 0
+
+    def _report_within(self, log, info):
+        if self.checked == 0:
+            raise LogError(f"{log}: no estimate records to verify against (not a runtime recording)")
+        print(f"{log}: other arithmetic than the robot's ({self.why}): re-synchronized from {self.synced} "
+              f"particle snapshots" + (f" ({self.bad_snapshots} unusable)" if self.bad_snapshots else "")
+              + f"; largest deviation {100 * self.worst[0]:.2f} cm, {self.worst[1]:.4f} rad over {self.checked} "
+              f"estimates (tolerance {100 * self.tolerance[0]:g} cm, {self.tolerance[1]:g} rad)", file=info)
+        if self.synced == 0:
+            print(f"{log}: the log has no particle snapshots ([runtime] particle_snapshots): the replay could not "
+                  "re-synchronize", file=info)
+        if self.beyond is not None:
+            index, rec, step = self.beyond
+            mine = "no estimate" if step is None else _pose(estimate_record(step))
+            print(f"{log}: NOT within the tolerance: first at record {index} (t={rec.get('t')}): robot {_pose(rec)}, "
+                  f"replay {mine}", file=info)
+            return 1
+        print(f"{log}: verified within the tolerance", file=info)
         return 0
 
 
