@@ -242,3 +242,30 @@ def test_a_calibration_that_decreases_or_goes_negative_is_refused(tmp_path, coef
     with pytest.raises(ConfigError, match=message) as e:
         load_calibration(path)
     assert str(e.value).startswith(f"{path}: [calibration]: ")
+
+
+def test_the_ers7_config_lists_every_key_a_legged_robot_reads_at_its_default():
+    """configs/ers7.toml says it lists every key, each at its built-in default."""
+    import dataclasses
+    import tomllib
+    from pathlib import Path
+
+    import onboard
+    from onboard.runtime.config import RobotConfig, load_robot_config
+
+    path = Path(onboard.__file__).parent / "data" / "configs" / "ers7.toml"
+    data = tomllib.loads(path.read_text())
+
+    def missing(cls, table, where):
+        out = []
+        for f in dataclasses.fields(cls):
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            if dataclasses.is_dataclass(default):
+                out += missing(type(default), table.get(f.name, {}), f"{where}{f.name}.")
+            elif f.name not in table:
+                out.append(where + f.name)
+        return out
+
+    laser = ("scan.", "scanner.")  # a laser robot's tables: configs/pma0.toml
+    assert [k for k in missing(RobotConfig, data, "") if not k.startswith(laser)] == []
+    assert load_robot_config(str(path)) == RobotConfig()
