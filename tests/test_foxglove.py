@@ -10,6 +10,7 @@ import math
 import re
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 import msgpack
@@ -255,3 +256,17 @@ def test_safety_state_changes_and_disturbances_reach_the_log_panel(tmp_path):
     lines = [(m[3], m[4]["level"], m[4]["message"]) for m in read_mcap(tmp_path / "s.mcap") if m[0] == "/foxglove/log"]
     assert lines == [(1_000_000_000, 3, "safety: fallen"), (4_000_000_000, 3, "safety: lifted"),
                      (5_000_000_000, 2, "safety: ok"), (6_000_000_000, 3, "disturbance: kidnap")]
+
+
+def test_a_runtime_recording_is_stamped_with_the_wall_clock_of_its_start(logs, exported):
+    """The header records the wall clock at loop time 0, and the export stamps every
+    message with it: Foxglove shows the day the run happened, and runs line up."""
+    header = next(read_log(logs["runtime"]))
+    start = header["wall_clock"]["unix"]
+    assert abs(start - time.time()) < 24 * 3600 and header["wall_clock"]["utc"].endswith("Z")
+    times = [m[3] for m in read_mcap(exported["runtime", "json"])]
+    assert min(times) >= int(start * 1e9) and max(times) <= int((start + 8.0 + 1) * 1e9)
+    stamped = [m[4]["timestamp"]["sec"] for m in read_mcap(exported["runtime", "json"]) if m[0] == "/foxglove/estimate"]
+    assert stamped and all(abs(s - start) < 10 for s in stamped)
+    # a simulator's log without a runtime's header stays in loop seconds (said in docs/log-format.md)
+    assert "wall_clock" not in next(read_log(logs["legged"]))

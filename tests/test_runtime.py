@@ -395,3 +395,33 @@ def test_the_robots_process_never_loads_openssl():
         robot.terminate()
         robot.wait(timeout=10)
     assert "_multiarray_umath" in maps and "libcrypto" not in maps and "_hashlib" not in maps
+
+
+class LaterOdometry(Backend):
+    """A robot whose controller stamps odometry after the camera frame it rides with
+    (a serial link: joints and odometry at 100 Hz, frames at 30)."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def poll(self):
+        self.t += 1 / 30
+        return [{"type": "landmarks", "t": self.t, "observations": [{"landmark": "goal-yellow", "bearing": 0.1}]},
+                {"type": "odometry", "t": self.t + 0.02, "dx": 0.001, "dy": 0.0, "dtheta": 0.0}]
+
+
+def test_the_loops_own_records_are_never_stamped_before_the_records_before_them(field, tmp_path):
+    """Export warned "1 messages were older than one before them" on every robot recording:
+    stats were stamped with the last frame's time, after odometry stamped later."""
+    log = tmp_path / "r.log"
+    rt = RuntimeConfig(task="scan", telemetry="", stats_rate=5.0)
+    recorder = Recorder(str(log), {"type": "header", "t": 0.0, "version": 1, "field": "paper"})
+    clock = FakeClock()
+    runtime = Runtime(LaterOdometry(), driver_of(Localizer(field, FilterConfig(), IDENTITY, seed=1)), rt,
+                      BehaviourConfig(), Outputs(recorder=recorder), clock=clock, sleep=clock.sleep)
+    runtime.run(cycles=90)
+    runtime.close()
+    records = list(read_log(log))[1:]
+    kinds = {r["type"] for r in records}
+    assert {"stats", "particles", "recording"} <= kinds
+    assert all(b["t"] >= a["t"] for a, b in zip(records, records[1:]))

@@ -227,7 +227,8 @@ def test_export_to_mcap_reads_back(run_log, tmp_path, encoding):
         mine = [r for r in records if r["type"] == kind]
         assert len(got[f"/{kind}"]) == len(mine) > 0
         t, body = got[f"/{kind}"][5]
-        assert t == round(mine[5]["t"] * 1e9)
+        epoch = next(read_log(run_log))["wall_clock"]["unix"]  # stamped with the run's wall clock
+        assert abs(t - round((epoch + mine[5]["t"]) * 1e9)) < 1000  # ns: the float sum's rounding
         if kind == "odometry":
             assert body["dx"] == pytest.approx(mine[5]["dx"])
     assert len(got["/estimate"]) == 600

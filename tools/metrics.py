@@ -8,6 +8,21 @@ import numpy as np
 from onboard.angles import wrap_angle
 
 
+def paired_by_time(steps, truths):
+    """`steps` each given the truth of its own time: the truth record at the step's time
+    when the log has one (a runtime recording writes it after the estimate), else the
+    latest before it. `truths`: (t, x, y, theta) in time order."""
+    import bisect
+    import dataclasses
+
+    times = [t for t, *_ in truths]
+    out = []
+    for s in steps:
+        k = bisect.bisect_right(times, s.t) - 1
+        out.append(dataclasses.replace(s, truth=tuple(truths[k][1:])) if k >= 0 else s)
+    return out
+
+
 def pose_errors(steps):
     """Position (m) and absolute angle (rad) errors of ReplaySteps that have truth."""
     pairs = [(s.estimate, s.truth) for s in steps if s.truth is not None]

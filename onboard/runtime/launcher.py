@@ -236,7 +236,7 @@ def _runtime(launch, s, rt, backend, opened):
     settings = settings_header(s)
     static = static_settings(settings)
     rec_header = {"type": "header", "t": 0.0, "version": LOG_VERSION, "source": backend.header.get("source", "robot"),
-                  "hal": rt.hal, "machine": fingerprint(), **settings,
+                  "hal": rt.hal, "machine": fingerprint(), "wall_clock": _wall_clock(backend), **settings,
                   **{k: v for k, v in backend.header.items() if k in COPIED_HEADER_KEYS}}
     outputs = Outputs(static=static, record_header=rec_header)
     outputs.telemetry = _open_telemetry(rt)
@@ -271,6 +271,16 @@ def run_recording_path(directory, now=None):
         n += 1
         path = os.path.join(directory, f"run-{stamp}-{n}.log")
     return path
+
+
+def _wall_clock(backend):
+    """The wall clock at loop time 0: now (the run starts), or, replaying a log, the one
+    its header records (the records keep that run's times)."""
+    recorded = backend.header.get("wall_clock")
+    if backend.replays_a_log and isinstance(recorded, dict):
+        return recorded
+    now = time.time()
+    return {"unix": round(now, 6), "utc": time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(now)) + f".{int(now % 1 * 1e6):06d}Z"}
 
 
 COPIED_HEADER_KEYS = ("seed", "rate", "disturbance", "scanner_max_range", "scenario", "camera")  # the source's own

@@ -118,6 +118,7 @@ class Runtime:
         self._record_errors_reported = 0
         self.timings = {s: TimingWindow() for s in STAGES + ("total", "gc")}
         self._next_snapshot = -math.inf  # sensor time of the next `particles` snapshot in the recording
+        self._recorded_t = -math.inf  # the latest time of a record in the recording (the loop's own are stamped so)
         self.rate = None  # the FixedRate of `run`
         self._stop = False
         self.trim_heap = None  # a function giving freed heap pages back (launcher.heap_trimmer), or None
@@ -214,16 +215,18 @@ class Runtime:
                 self.recorder.put(rec, validated=valid)  # the driver checked it: the writer need not again
             if step is not None:
                 self.recorder.put(estimate_record(step), validated=True)
+        # the loop's own records are stamped with the latest time recorded, never before a record before them
+        self._recorded_t = max([self._recorded_t, self.sensor_t] + [rec["t"] for rec, _, valid in fed if valid])
         every = self.cfg.particle_snapshots
         if every and any(step is not None for _, step, _ in fed) and self.sensor_t >= self._next_snapshot:
             # after all of this cycle's records: the state a replay takes at this point of the log
-            self.recorder.put({"type": R.PARTICLES, "t": self.sensor_t, "state": self.driver.loc.state()},
+            self.recorder.put({"type": R.PARTICLES, "t": self._recorded_t, "state": self.driver.loc.state()},
                               validated=True)
             self._next_snapshot = self.sensor_t + every
         for rec in controls:
             self.recorder.put(rec)
         if stats is not None:  # the loop's own timing, for viewers and plots of the log
-            self.recorder.put({"type": R.STATS, "t": self.sensor_t, "stats": stats})
+            self.recorder.put({"type": R.STATS, "t": self._recorded_t, "stats": stats})
 
     def _housekeeping(self, fed):
         """The service manager told once the HAL delivered and the filter estimated
@@ -396,7 +399,7 @@ class Runtime:
             self.service.send_stopping()
         self.backend.close()
         if self.recorder is not None:
-            self.recorder.close(t=self.sensor_t)  # never raises, a full disk or not
+            self.recorder.close(t=max(self.sensor_t, self._recorded_t))  # never raises, a full disk or not
         for rec in self._closing:
             rec.join()
         for out in (self.telemetry, self.control, self.out.budget, self.service):

@@ -108,12 +108,13 @@ def own_topic(rec):
     return "/estimate/recorded" if rec["type"] == ESTIMATE else f"/{rec['type']}"
 
 
-def record_messages(reader, settings, world):
+def record_messages(reader, settings, world, epoch=0.0):
     """(t, kind, topic, schema or None, message) for each record: the record itself, and
-    the Foxglove messages it makes. The world first, at the first record's time."""
+    the Foxglove messages it makes. The world first, at the first record's time. `epoch`
+    (s since 1970): the wall clock at loop time 0, added to every message's time."""
     first, safety = True, 0  # the loop starts ok
     for rec in reader:
-        t = rec["t"]
+        t = epoch + rec["t"]
         if first:
             first = False
             yield t, FOXGLOVE, "/foxglove/scene", "foxglove.SceneUpdate", fx.world_scene(t, world)
@@ -146,11 +147,11 @@ def estimate_body(f):
     return {k: f[k] for k in ("x", "y", "theta", "confidence", "n", "ellipse", "error", "truth")}
 
 
-def estimate_messages(frames):
+def estimate_messages(frames, epoch=0.0):
     """(t, kind, topic, schema, message) for each replayed frame: our /estimate, the
-    pose, particles, observation rays and the field -> robot transform."""
+    pose, particles, observation rays and the field -> robot transform (times + `epoch`)."""
     for f in frames:
-        t = f["t"]
+        t = epoch + f["t"]
         yield t, OWN, "/estimate", None, estimate_body(f)
         yield t, FOXGLOVE, "/tf", "foxglove.FrameTransforms", fx.frame_transforms(
             [fx.planar_transform(t, "field", "robot", f["x"], f["y"], f["theta"])])
@@ -160,10 +161,18 @@ def estimate_messages(frames):
         yield t, FOXGLOVE, "/foxglove/observations", "foxglove.SceneUpdate", fx.observation_scene(t, f["observations"])
 
 
-def messages(reader, settings, world, frames):
+def messages(reader, settings, world, frames, epoch=0.0):
     """Every message of the export in time order (records and the replay merged: both
-    are in time order, and a record comes before the estimate it gave)."""
-    return heapq.merge(record_messages(reader, settings, world), estimate_messages(frames), key=lambda m: m[0])
+    are in time order, and a record comes before the estimate it gave), stamped `epoch` + loop time."""
+    return heapq.merge(record_messages(reader, settings, world, epoch), estimate_messages(frames, epoch),
+                       key=lambda m: m[0])
+
+
+def wall_clock_epoch(header):
+    """The wall clock at loop time 0 (s since 1970) the header records (`wall_clock`), or 0."""
+    wall = header.get("wall_clock")
+    unix = wall.get("unix") if isinstance(wall, dict) else None
+    return float(unix) if isinstance(unix, (int, float)) and not isinstance(unix, bool) and 0 < unix < 1e11 else 0.0
 
 
 class McapOut:
@@ -240,7 +249,7 @@ def export(log, out_path, encoding="json", estimate=True):
         out = McapOut(stream, encoding, schemas)
         out.writer.add_metadata("legged-mcl header", {k: v if isinstance(v, str) else json.dumps(v)
                                                       for k, v in for_json(reader.header).items()})
-        for m in messages(reader, settings, world, frames):
+        for m in messages(reader, settings, world, frames, wall_clock_epoch(reader.header)):
             out.write(*m)
         out.finish()
     return out.counts, reader, out

@@ -30,7 +30,7 @@ from onboard.runtime.settings import (build_driver, settings_from_header, with_o
                                       without_uncorrected_distances)
 
 from tools.common import add_filter_options, atomic_output, for_json, warn_damage
-from tools.metrics import format_errors, pose_errors, time_to_localize
+from tools.metrics import format_errors, paired_by_time, pose_errors, time_to_localize
 
 
 
@@ -94,8 +94,10 @@ def run(args):
             out = stack.enter_context(atomic_output(args.out))
         else:
             out = None
-        steps = []
+        steps, truths = [], []
         for rec, step in replay(driver, reader):
+            if isinstance(rec, dict) and rec.get("type") == R.TRUTH:
+                truths.append((rec["t"], rec["x"], rec["y"], rec["theta"]))
             if step is not None:
                 steps.append(step)
                 if out is not None:
@@ -105,7 +107,7 @@ def run(args):
                 if verify.parted:
                     break
     info = sys.stderr if out is sys.stdout else sys.stdout
-    summary(args.log, settings, driver, steps, info)
+    summary(args.log, settings, driver, paired_by_time(steps, sorted(truths)), info)
     warn_damage(reader)
     if verify is not None:
         return verify.report(args.log, info)
