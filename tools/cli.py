@@ -19,6 +19,7 @@ COMMANDS = {  # name: (module, one-line help); a command's module is imported on
     "listen": ("tools.commands.listen_cmd", "print a live summary of a robot's telemetry"),
     "fake-controller": ("tools.commands.fake_controller", "emulate a joint controller on a pseudo-terminal (for trying the serial backend)"),
     "view": ("tools.viewer.view_cmd", "view a log or a live robot in the browser (particles, estimate, observations, strip charts)"),
+    "info": ("tools.commands.info_cmd", "what a log holds: duration, robot, field or map, records per type and rate, gaps, bad records, whether it verifies"),
     "export": ("tools.commands.export_cmd", "convert a log to MCAP (Foxglove's schemas; own records json or msgpack)"),
     "bridge": ("tools.commands.bridge_cmd", "serve a robot's telemetry to Foxglove (its WebSocket protocol), live"),
     "plot": ("tools.commands.plot_cmd", "PNG plots of a run: trajectory vs truth, error, particle count, cycle time"),

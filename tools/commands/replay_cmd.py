@@ -180,6 +180,18 @@ class Verification:
         if self.beyond is None and (d[0] > self.tolerance[0] or d[1] > self.tolerance[1]):
             self.beyond = (self.index, rec, self.last)
 
+    def result(self) -> dict:
+        """The verdict as data (legged-mcl info)."""
+        if self.checked == 0:
+            return {"verified": None, "why": "no estimate records to verify against"}
+        if self.tolerance is None:
+            return {"verified": self.parted is None, "mode": "bit for bit", "estimates": self.checked,
+                    "first_failure": self.parted[0] if self.parted else None}
+        return {"verified": self.beyond is None, "mode": "within tolerance", "estimates": self.checked,
+                "why": self.why, "tolerance": f"{100 * self.tolerance[0]:g} cm, {self.tolerance[1]:g} rad",
+                "largest_deviation_m": self.worst[0], "largest_deviation_rad": self.worst[1], "snapshots": self.synced,
+                "first_failure": self.beyond[0] if self.beyond else None}
+
     def report(self, log, info):
         if self.tolerance is not None:
             return self._report_within(log, info)
