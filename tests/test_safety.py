@@ -109,3 +109,14 @@ def test_the_runtime_pauses_through_falls_and_pick_ups(disturbance, counter, mos
         with_safety.append(e)
         without.append(_run(disturbance, False, seed)[0])
     assert np.mean(np.concatenate(with_safety)) < most * np.mean(np.concatenate(without))
+
+
+def test_falls_pick_ups_and_put_downs_are_said_as_they_happen(capsys):
+    """The console said only "no camera frame or scan for 2.0 s (the filter runs on
+    odometry)" through a pick-up, which was wrong: the filter is paused."""
+    _, stats = _run("pickup", True, 3, cycles=1200)
+    err = capsys.readouterr().err
+    assert stats["pickups"] == 2
+    assert err.count("the robot was picked up: the filter pauses") == 2
+    assert err.count("the robot was put down: global localization") >= 1
+    assert "(the filter runs on odometry)" not in err

@@ -166,3 +166,17 @@ def test_a_second_process_on_one_controller_is_refused_not_split():
         first.close()
         os.close(master)
         os.close(slave)
+
+
+def test_a_clean_stop_says_it_stopped_not_that_the_link_is_down(field, capsys):
+    """The last console line of a run came after its devices were closed, and read
+    `serial link DOWN (outages 0...)` in a journal, like a fault."""
+    from tools.cli import main
+    from tools.commands.fake_controller import FakeController
+
+    with FakeController(field, seed=1) as fake:
+        assert main(["run", "--hal", f"serial://{fake.device}", "--cycles", "30", "--telemetry", "none",
+                     "--quiet"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()[-1]
+    assert out.startswith("stopped after cycle 30:") and "serial link closed (stopped; outages 0" in out
+    assert "DOWN" not in out

@@ -33,6 +33,7 @@ traceback for the log and telemetry, and the records after it go on.
 import math
 import time
 import traceback
+from collections import deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -44,6 +45,7 @@ from onboard.logs import records as R
 from onboard.logs.log_format import ANGLE_LIMIT, LENGTH_LIMIT, validate_record
 from onboard.vision.detector import FrameError
 
+SAFETY_EVENTS_KEPT = 16  # safety events the loop has not said yet (a replay never says them: the oldest go)
 ERRORS_KEPT = 32  # kinds of internal error whose tracebacks are written out; more are only counted
 GETUP_SPREAD_XY = 0.05  # m: a get-up moves the body a little, and turns it (SafetyConfig.getup_heading_sigma)
 
@@ -87,6 +89,7 @@ class Driver:
         self.nonfinite_resets = 0  # particle sets that were no longer finite, reset
         self.vision_seconds = 0.0  # spent in vision, in total (the loop times its stages)
         self.errors = LastResort()  # bugs caught by feed_safely
+        self.safety_events = deque(maxlen=SAFETY_EVENTS_KEPT)  # fell, lifted, got-up, put-down, lost: not yet said
         self.last_valid = False  # whether the latest record fed passed validation (the recorder need not check it again)
         self._index = 1  # records seen (validate_record's index: the header is 0, and never fed)
 
@@ -194,7 +197,10 @@ class Driver:
 
     # -- resets ---------------------------------------------------------------------
     def _safety_event(self, event):
-        """Act on a safety state change (onboard.runtime.safety)."""
+        """Act on a safety state change (onboard.runtime.safety), kept in `safety_events`
+        for the loop to say (the latest SAFETY_EVENTS_KEPT)."""
+        if event is not None:
+            self.safety_events.append(event)
         if event == "got-up":
             self.loc.spread(GETUP_SPREAD_XY, self.safety.cfg.getup_heading_sigma)  # getting up turns the body
         elif event in ("put-down", "lost"):

@@ -387,7 +387,7 @@ def run(args):
         print(f"warning: {runtime.backend.warning}", file=sys.stderr)
     if runtime.recorder is not None and runtime.recorder.error:
         print(f"warning: {runtime.recorder.error}", file=sys.stderr)
-    print(summary_line(stats, runtime))
+    print(summary_line(stats, runtime, stopped=True))
     if args.stats_json:
         try:
             with open(args.stats_json, "w") as f:
@@ -397,9 +397,10 @@ def run(args):
     return 0
 
 
-def summary_line(stats, runtime):
+def summary_line(stats, runtime, stopped=False):
+    """The console's line about the run; `stopped`: the last one, after the run ended and closed its devices."""
     e = runtime.estimate
-    line = (f"cycle {stats['cycles']}: pose {e.x:+.3f} {e.y:+.3f} m {e.theta:+.3f} rad (conf {e.confidence:.2f}); "
+    line = (f"{'stopped after ' if stopped else ''}cycle {stats['cycles']}: pose {e.x:+.3f} {e.y:+.3f} m {e.theta:+.3f} rad (conf {e.confidence:.2f}); "
             f"cycle {stats.get('total_ms_median', 0):.2f} ms median, {stats.get('total_ms_p99', 0):.2f} p99; "
             f"overruns {stats.get('overruns', 0)}; bad records {stats['bad_records']}")
     if runtime.truth is not None:
@@ -409,8 +410,8 @@ def summary_line(stats, runtime):
         r = runtime.recorder
         line += f"; recorded {max(r.written - 1, 0)} ({max(r.on_disk - 1, 0)} on disk, dropped {r.dropped})"
     if "serial_link_alive" in stats:
-        state = "up" if stats["serial_link_alive"] else "DOWN"
-        line += (f"; serial link {state} (outages {stats['serial_outages']}, "
+        state = "closed (stopped; " if stopped else ("up (" if stats["serial_link_alive"] else "DOWN (")
+        line += (f"; serial link {state}outages {stats['serial_outages']}, "
                  f"{stats['serial_outage_seconds']:.1f} s down, bad frames {stats['serial_bad_crc'] + stats['serial_bad_cobs']})")
     return line
 

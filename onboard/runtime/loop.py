@@ -40,6 +40,13 @@ from onboard.runtime.telemetry import (observations_payload, particles_payload, 
                                        thumbnail_payload)
 from onboard.vision.detector import frame_from_record
 
+SAFETY_MESSAGES = {  # what the console and the `error` topic say when the safety monitor changes state
+    "fell": "the robot fell: the filter pauses (odometry and sensors not used) until it is up",
+    "lifted": "the robot was picked up: the filter pauses until it is put down",
+    "got-up": "the robot is up again: the filter goes on, its particles spread (getting up turns the body)",
+    "put-down": "the robot was put down: global localization (it may be anywhere)",
+    "lost": "what the robot sees contradicts a confident estimate: global localization",
+}
 STAGES = ("hal", "vision", "filter", "behaviour", "telemetry", "recording")
 NOT_RECORDED_AGAIN = R.OUTPUT_RECORDS + R.RECORDER_RECORDS  # a replayed log's outputs and trailer are not this run's
 TIMING_WINDOW = 1024  # cycles of per-stage timings kept for percentiles
@@ -155,6 +162,9 @@ class Runtime:
             step = s or step
             if s is not None and self.estimates is not None:
                 self.estimates.append((s.t, s.estimate.x, s.estimate.y, s.estimate.theta))
+        while self.driver.safety_events:  # said as they happen: a fall or a pick-up pauses the filter
+            event = self.driver.safety_events.popleft()
+            self._announce("safety", SAFETY_MESSAGES.get(event, event))
         marks.append(marks[-1] + self.driver.vision_seconds - vision_before)  # vision ran inside the driver
         marks.append(time.perf_counter())
         self._report_errors("filter", self.driver.errors)
@@ -259,8 +269,10 @@ class Runtime:
             return
         if not self.sensor_silent and now - self._last_sensor >= self.cfg.sensor_silence:
             self.sensor_silent, self.silences = True, self.silences + 1
-            self._announce("hal", f"no camera frame or scan for {now - self._last_sensor:.1f} s "
-                                  "(the filter runs on odometry)")
+            paused = self.driver.safety is not None and self.driver.safety.paused
+            self._announce("hal", f"no camera frame or scan for {now - self._last_sensor:.1f} s " +
+                           ("(the filter is paused: the robot is fallen or lifted)" if paused else
+                            "(the filter runs on odometry)"))
 
     def _report_recording(self, rec):
         self._announce("recording", f"{rec.error}; {max(rec.on_disk - 1, 0)} records are on disk; until the disk "
