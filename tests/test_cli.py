@@ -1,6 +1,8 @@
 """The CLI end to end: sim -> record -> replay, determinism, bad logs, bench, demo."""
 
 import json
+
+import numpy as np
 import subprocess
 import sys
 
@@ -39,8 +41,11 @@ def test_replay_round_trip_and_determinism(sim_log, tmp_path, capsys):
     assert a.read_bytes() == b.read_bytes()
     assert a.read_bytes() != c.read_bytes()
     lines = [json.loads(x) for x in a.read_text().splitlines()]
-    assert len(lines) == 600 and set(lines[0]) == {"t", "x", "y", "theta", "confidence"}
+    assert len(lines) == 600 and set(lines[0]) == {"t", "x", "y", "theta", "confidence", "covariance"}
     assert all(0.0 <= x["confidence"] <= 1.0 for x in lines)
+    cov = np.array([x["covariance"] for x in lines]).reshape(-1, 3, 3)  # AMCL's PoseWithCovariance, planar
+    assert np.allclose(cov, cov.transpose(0, 2, 1)) and (np.linalg.eigvalsh(cov) >= -1e-12).all()
+    assert np.median(np.sqrt(cov[:, 0, 0])) < 0.5  # metres: a localized robot's spread
 
 
 def test_replay_with_calibration_and_config(sim_log, tmp_path, calibration, capsys):

@@ -17,6 +17,8 @@ import contextlib
 import json
 import sys
 
+import numpy as np
+
 from onboard.errors import LeggedMclError, LogError
 from onboard.landmarks.config import RAW
 from onboard.landmarks.distance_correction import load_calibration
@@ -53,9 +55,13 @@ def add_arguments(p):
 
 
 def estimate_line(step) -> str:
-    """One estimate as a JSON line, at full precision (the robot's own numbers)."""
+    """One estimate as a JSON line, at full precision (the robot's own numbers), with its
+    covariance as AMCL's PoseWithCovarianceStamped carries it: `covariance`, the 3 x 3 of
+    (x, y, theta) row by row (m^2, m rad, rad^2)."""
     rec = estimate_record(step)
-    return json.dumps(for_json({k: rec[k] for k in ("t", *ESTIMATE_KEYS)}), allow_nan=False)  # NaN: null
+    line = {k: rec[k] for k in ("t", *ESTIMATE_KEYS)}
+    line["covariance"] = [float(v) for v in np.asarray(step.estimate.cov, float).ravel()]
+    return json.dumps(for_json(line), allow_nan=False)  # NaN: null
 
 
 def _odometry(args):
