@@ -58,10 +58,13 @@ def for_json(value):
 
 
 @contextlib.contextmanager
-def atomic_path(path, force=True):
-    """A temporary path beside `path` to write to; renamed over `path` when the block
-    ends without an exception, removed otherwise. An existing file is therefore
-    never destroyed by a failed run; with `force=False` it is never replaced at all."""
+def atomic_path(path, force=False):
+    """A temporary path beside `path` to write to, moved to `path` when the block ends
+    without an exception, removed otherwise: a failed run never destroys a file the user
+    had. The one overwrite rule of every command (docs/log-format.md, "Writing files"):
+    an existing `path` is refused unless `force` (--force); without it the file is put
+    in place by a hard link, which fails if another command put one there meanwhile,
+    so of two commands writing one new file at once one wins and the other says so."""
     path = Path(path)
     if not force and os.path.lexists(path):
         raise LeggedMclError(f"{path}: exists; give --force to replace it")
@@ -75,18 +78,36 @@ def atomic_path(path, force=True):
         raise LeggedMclError(f"{path}: cannot write: {e.strerror}") from None
     try:
         yield tmp
-        if not force and os.path.lexists(path):
-            raise LeggedMclError(f"{path}: appeared meanwhile; give --force to replace it")
-        os.replace(tmp, path)
+        if force:
+            os.replace(tmp, path)
+        else:
+            try:
+                os.link(tmp, path)  # atomic: EEXIST when another command got there first
+            except FileExistsError:
+                raise LeggedMclError(f"{path}: written by another command meanwhile; give --force to replace it") \
+                    from None
+            except OSError:  # a filesystem without hard links (FAT on a robot's card): check, then rename
+                if os.path.lexists(path):
+                    raise LeggedMclError(f"{path}: appeared meanwhile; give --force to replace it") from None
+                os.replace(tmp, path)
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
 
 
+def refuse_existing(path, force=False):
+    """The overwrite rule's check, before a command does its work: LeggedMclError when
+    `path` exists and not `force` (atomic_path checks again when it puts the file in place)."""
+    if path and not force and os.path.lexists(path):
+        raise LeggedMclError(f"{path}: exists; give --force to replace it")
+
+
 @contextlib.contextmanager
-def atomic_output(path, mode="w", force=True):
-    """A file object for writing `path` that replaces it only on success (atomic_path)."""
+def atomic_output(path, mode="w", force=False):
+    """A file object for writing `path` that puts it in place only on success (atomic_path)."""
     with atomic_path(path, force) as tmp, open(tmp, mode) as f:
         yield f
 

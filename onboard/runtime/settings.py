@@ -219,6 +219,9 @@ def with_overrides(s: RunSettings, robot=None, condition=None, calibration=None,
     if field is not None and s.kind == "landmarks":
         out = dataclasses.replace(out, field=field)
     if map is not None:
+        if s.kind != "laser":
+            raise ConfigError(f"a map ({map}) is for a laser robot's log; this one is a legged robot's (field "
+                              f"{s.field.name if s.field is not None else '?'}): give --field to change its field")
         out = dataclasses.replace(out, map=str(map), map_sha256=None, field=None)
     if initial_pose is not None:
         out = dataclasses.replace(out, initial_pose=parse_initial_pose(initial_pose))

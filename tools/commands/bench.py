@@ -79,6 +79,7 @@ def add_arguments(p):
                    "defaults and with the noise calib noise fits on the dataset, over --seeds seeds, beside a plain EKF "
                    "started at the true pose")
     p.add_argument("--markdown", metavar="FILE", help="--landmark-logs: also write the tables as markdown")
+    p.add_argument("--force", action="store_true", help="replace --markdown's FILE if it exists")
     p.add_argument("--seeds", type=int, default=10, help="--laser-logs, --landmark-logs: seeds per log (default 10)")
     p.add_argument("--spread", action="store_true", help="--laser-logs: instead of localizing, how sharply each "
                    "fifth odd scan's likelihood picks out its corrected pose (log10 of max/min over a grid around it)")
@@ -700,7 +701,7 @@ def bench_landmark_logs(args):
     if args.markdown:
         from tools.common import atomic_output
 
-        with atomic_output(args.markdown) as f:
+        with atomic_output(args.markdown, force=args.force) as f:
             f.write("\n".join(lines) + "\n")
         print(f"wrote {args.markdown}")
     return 0

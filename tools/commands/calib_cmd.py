@@ -18,7 +18,7 @@ from onboard.landmarks.field import load_field
 from onboard.runtime.driver import sensor_steps
 from onboard.runtime.settings import build_driver, settings_from_header, with_overrides
 from onboard.logs.log_format import LogReader
-from tools.common import atomic_output, atomic_path, warn_damage
+from tools.common import atomic_output, atomic_path, refuse_existing, warn_damage
 from tools.help_format import HelpFormatter
 
 
@@ -29,6 +29,7 @@ def add_arguments(p):
     q = sub.add_parser("from-log", formatter_class=HelpFormatter, help="(measured, actual) samples from logs with ground truth")
     q.add_argument("logs", nargs="+", metavar="LOG")
     q.add_argument("--out", metavar="SAMPLES.csv", required=True)
+    q.add_argument("--force", action="store_true", help="replace SAMPLES.csv if it exists")
     q.add_argument("--field", help="use this field instead of the logs'")
     q.set_defaults(step=from_log)
     q = sub.add_parser("collect", formatter_class=HelpFormatter, help="on the robot: measure a landmark at tape-measured distances, sample by sample")
@@ -81,7 +82,8 @@ def add_arguments(p):
     q = sub.add_parser("noise", formatter_class=HelpFormatter, help="the filter's sensor and motion noise from logs with truth: a robot config "
                                      "fragment for --config")
     q.add_argument("logs", nargs="+", metavar="LOG", help="logs with ground truth (a simulator's, motion capture's)")
-    q.add_argument("--out", metavar="NOISE.toml", required=True, help="the fragment (replaced only when the fit succeeds)")
+    q.add_argument("--out", metavar="NOISE.toml", required=True, help="the fragment (written only when the fit succeeds)")
+    q.add_argument("--force", action="store_true", help="replace NOISE.toml if it exists")
     q.add_argument("--calibration", metavar="CAL.toml", help="correct raw distances with this first (default: the "
                                                            "logs' recorded calibration)")
     q.add_argument("--name", default="unknown", help="robot id recorded in the file")
@@ -106,6 +108,7 @@ def add_arguments(p):
     q.add_argument("--map", metavar="THEIRS=OURS,...", help="with --import-runswift: which of its classes, named how "
                                                             "(default: all, field-green as green)")
     q.add_argument("--out", metavar="TABLE.msgpack", required=True)
+    q.add_argument("--force", action="store_true", help="replace TABLE.msgpack if it exists")
     q.set_defaults(step=colors)
 
 
@@ -129,6 +132,7 @@ def run(args):
 
 def from_log(args):
     """Samples of every log, written once all are read: a bad log leaves an existing CSV as it was."""
+    refuse_existing(args.out, args.force)
     fixed = load_field(args.field) if args.field else None
     samples = []
     for path in args.logs:
@@ -140,7 +144,7 @@ def from_log(args):
         warn_damage(records)
         samples += found
         print(f"{path}: {len(found)} samples")
-    with atomic_path(args.out) as tmp:  # an existing CSV is replaced only by a whole new one
+    with atomic_path(args.out, force=args.force) as tmp:  # an existing CSV is replaced only by a whole new one
         write_samples(tmp, samples)
     print(f"wrote {len(samples)} samples to {args.out}")
 
@@ -512,8 +516,8 @@ def _labelled_npz(path):
     return frame, labels, names
 
 
-def _save_table(table, path):
-    with atomic_output(path, "wb", force=True) as f:
+def _save_table(table, path, force=False):
+    with atomic_output(path, "wb", force=force) as f:
         f.write(table.to_bytes())
 
 
@@ -533,7 +537,7 @@ def _colors_from_pixels_or_cal(args):
             source = f"learned from {len(labels)} pixels of {args.pixels}"
     except ColourSamplesError as e:
         raise LeggedMclError(str(e)) from None
-    _save_table(table, args.out)
+    _save_table(table, args.out, args.force)
     counts = np.bincount(table.lut.reshape(-1), minlength=len(table.classes))
     print(f"wrote {args.out}: a {1 << table.bits}^3 lookup table ({table.lut.size / 2**20:.1f} MB in memory), "
           f"{source}; cells per class: " + ", ".join(f"{n} {c}" for n, c in zip(table.classes, counts)))
@@ -584,6 +588,7 @@ def colors(args):
 
     from calib.colours import ColourSamplesError, confusion, frame_pixels, learn_lookup, learn_table
 
+    refuse_existing(args.out, args.force)  # before the learning, not after it
     sources = sum(x is not None and x != [] for x in (args.from_sim, args.samples or None, args.pixels,
                                                           args.import_runswift))
     if sources != 1:
@@ -619,7 +624,7 @@ def colors(args):
             table = learn_lookup(*frame_pixels(train, names), names, bits=args.bits)
     except ColourSamplesError as e:
         raise LeggedMclError(str(e)) from None
-    _save_table(table, args.out)
+    _save_table(table, args.out, args.force)
     print(f"wrote {args.out}: classes {', '.join(table.classes[1:])} from {len(train)} frames; "
           f"confusion on {len(test)} held-out frames (interior pixels):")
     for true, row in confusion(table, test, names).items():
@@ -639,6 +644,7 @@ def noise(args):
     from onboard.landmarks.config import METRIC, RAW
     from onboard.landmarks.sensor_model import BEARING_SPAN, LOG_DISTANCE_SPAN
 
+    refuse_existing(args.out, args.force)  # before the fit, not after it
     given = load_calibration(args.calibration) if args.calibration else None
     residuals, series, kinds, uncorrected = Residuals(), [], set(), []
     for k, path in enumerate(args.logs):
@@ -709,7 +715,7 @@ def noise(args):
     provenance = {"robot": args.name, "date": datetime.date.today().isoformat(), "source": ", ".join(args.logs),
                   "command": "legged-mcl calib noise"}
     fragment.update(statistics={"noise": statistics}, provenance={"noise": provenance})
-    write_fragment(args.out, fragment)
+    write_fragment(args.out, fragment, args.force)
 
 
 MIN_SIGHTINGS = 30
@@ -751,12 +757,12 @@ fit threshold and constant reseeding off, candidates jittered by the fitted nois
 where the odometry's heading noise reaches the bearing's. [statistics] and [provenance] are for people."""
 
 
-def write_fragment(path, tables):
-    """The fragment, checked as --config will read it, then renamed over `path`."""
+def write_fragment(path, tables, force=False):
+    """The fragment, checked as --config will read it, then put at `path`."""
     from onboard.runtime.config import load_robot_config
     from onboard.tomlconf import dumps
 
-    with atomic_path(path) as tmp:
+    with atomic_path(path, force=force) as tmp:
         with open(tmp, "w") as f:
             f.write(dumps(tables, comment=FRAGMENT_COMMENT))
         load_robot_config(tmp)  # a fragment --config refuses is never written

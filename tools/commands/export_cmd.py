@@ -30,7 +30,7 @@ from onboard.errors import LeggedMclError
 from onboard.logs.log_format import LogReader
 from onboard.logs.records import ESTIMATE, FRAME, SCAN, STATS, TRUTH
 
-from tools.common import atomic_output, for_json, warn_damage
+from tools.common import atomic_output, for_json, refuse_existing, warn_damage
 from tools.foxglove import messages as fx
 from tools.foxglove.schemas import channel_schema
 
@@ -43,6 +43,9 @@ def add_arguments(p):
     p.add_argument("--encoding", choices=ENCODINGS, default="json",
                    help="our own records' encoding (default json; Foxglove's channels are always json)")
     p.add_argument("--no-estimate", action="store_true", help="do not replay the filter (no /estimate, robot frame)")
+    p.add_argument("--force", action="store_true", help="replace OUT.mcap if it exists")
+    p.add_argument("--map", metavar="YAML", help="a laser robot's log: use this map instead of the log's (moved, "
+                                                "or recorded on another machine)")
 
 
 # -- JSON Schemas of our own records: the union of every message's shape ---------------------
@@ -230,22 +233,22 @@ def own_schemas(log, frames, encoding):
     return {topic: finish(s) for topic, s in schemas.items()}
 
 
-def export(log, out_path, encoding="json", estimate=True):
+def export(log, out_path, encoding="json", estimate=True, map_path=None, force=False):
     """Write the MCAP (replacing `out_path` only once it is complete); returns
     (message counts per topic, the LogReader: its `warning`, McapOut: its `held`).
     A log whose header cannot be read is an error before anything is written."""
-    from onboard.runtime.settings import settings_from_header
+    from onboard.runtime.settings import settings_from_header, with_overrides
     from tools.viewer.timeline import log_timeline, world_of_settings
 
     reader = LogReader(log)
     if estimate:
-        timeline = log_timeline(log)
+        timeline = log_timeline(log, map_path=map_path)
         settings, world, frames = timeline.settings, timeline.world, timeline.frames
     else:
-        settings = settings_from_header(reader.header, where=f"{log}: header")
+        settings = with_overrides(settings_from_header(reader.header, where=f"{log}: header"), map=map_path)
         world, frames = world_of_settings(settings), []
     schemas = own_schemas(log, frames, encoding)
-    with atomic_output(out_path, "wb") as stream:
+    with atomic_output(out_path, "wb", force=force) as stream:
         out = McapOut(stream, encoding, schemas)
         out.writer.add_metadata("legged-mcl header", {k: v if isinstance(v, str) else json.dumps(v)
                                                       for k, v in for_json(reader.header).items()})
@@ -260,7 +263,8 @@ def run(args):
 
     if importlib.util.find_spec("mcap") is None:
         raise LeggedMclError("export needs the mcap package: pip install -e '.[tools]'")
-    counts, reader, out = export(args.log, args.mcap, args.encoding, not args.no_estimate)
+    refuse_existing(args.mcap, args.force)  # before the replay, not after it
+    counts, reader, out = export(args.log, args.mcap, args.encoding, not args.no_estimate, args.map, args.force)
     summary = ", ".join(f"{topic} {n}" for topic, n in sorted(counts.items()))
     size = os.path.getsize(args.mcap) / 1e6
     print(f"wrote {args.mcap} ({size:.1f} MB; own records {args.encoding}, Foxglove's channels json): {summary}")

@@ -9,9 +9,7 @@ that replay).
 """
 
 import json
-import math
 import os
-import sys
 import time
 
 from onboard.errors import LeggedMclError

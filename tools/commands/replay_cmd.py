@@ -31,7 +31,7 @@ from onboard.runtime.odometry_calibration import load_odometry_calibration
 from onboard.runtime.settings import (build_driver, settings_from_header, with_overrides,
                                       without_uncorrected_distances)
 
-from tools.common import add_filter_options, atomic_output, for_json, warn_damage
+from tools.common import add_filter_options, atomic_output, for_json, refuse_existing, warn_damage
 from tools.metrics import format_errors, paired_by_time, pose_errors, time_to_localize
 
 
@@ -39,6 +39,7 @@ from tools.metrics import format_errors, paired_by_time, pose_errors, time_to_lo
 def add_arguments(p):
     p.add_argument("log", metavar="LOG")
     p.add_argument("--out", metavar="EST.jsonl", help="estimates, one JSON line per camera frame or scan ('-' for stdout)")
+    p.add_argument("--force", action="store_true", help="replace --out's file if it exists")
     p.add_argument("--verify", action="store_true", help="check the estimates against the ones the robot recorded: bit "
                    "for bit on the robot's arithmetic, within --tolerance on other arithmetic; exit 1 if not")
     p.add_argument("--tolerance", metavar="M,RAD", default="0.05,0.05",
@@ -89,6 +90,8 @@ def run(args):
                                                      args.particles, args.field, args.map, args.odometry_calibration,
                                                      args.initial_pose)):
         raise LeggedMclError("--verify checks the recorded run: it takes no option that changes the filter")
+    if args.out != "-":
+        refuse_existing(args.out, args.force)  # before the replay, not after it
     reader = LogReader(args.log)
     settings = settings_of(reader.header, args)
     driver = build_driver(settings)
@@ -97,7 +100,7 @@ def run(args):
         if args.out == "-":
             out = sys.stdout
         elif args.out:  # written beside, renamed on success: a failed replay never destroys an existing file
-            out = stack.enter_context(atomic_output(args.out))
+            out = stack.enter_context(atomic_output(args.out, force=args.force))
         else:
             out = None
         steps, truths = [], []
