@@ -45,12 +45,8 @@ def fit_polynomial(measured, actual, degree=3, min_samples=10, reject_sigma=3.0)
         kept = now
     g = Polynomial.fit(y[kept], x[kept], degree, w=1.0 / y[kept])
     lo, hi = float(x[kept].min()), float(x[kept].max())
-    true = np.linspace(0.5 * y[kept].min(), 1.5 * y[kept].max(), 2 * INVERSE_GRID)
-    seen = g(true)
-    over = (seen >= lo) & (seen <= hi)  # g over the measured range eq. 11 is valid for
-    if over.sum() < INVERSE_GRID // 4:
-        over = np.ones(true.size, bool)  # a curve that folds over: its inverse is refused by check_monotonic
-    coeffs = Polynomial.fit(seen[over], true[over], degree, w=1.0 / true[over]).convert().coef
+    true = np.linspace(y[kept].min(), y[kept].max(), INVERSE_GRID)  # where the samples support g
+    coeffs = Polynomial.fit(g(true), true, degree, w=1.0 / true).convert().coef  # a g that folds: refused later
     coeffs = np.pad(coeffs, (0, max(0, degree + 1 - len(coeffs))))
     return DistanceCorrection(tuple(float(c) for c in coeffs), (lo, hi)), kept
 

@@ -12,6 +12,9 @@ log-format records (docs/log-format.md) and takes the loop's commands.
 - `header`: the log header describing the source (field, seed, rate...).
 - `replays_a_log`: True when `header` is a recording's (replay://): the run then
   takes the recorded settings (onboard.runtime.settings) so that it is the recorded run.
+- `simulated`: True for a simulator: its `poll()` is the simulation's work (stepping
+  the world, rendering frames), which the loop times as its `sim` stage, apart
+  from the robot's own cycle.
 - `validated`: True when every record `poll()` returns has already passed the log
   format's checks (onboard.logs.log_format.validate_record, as a log's reader checks
   each record): the driver does not check them a second time.
@@ -31,6 +34,7 @@ class Backend:
     header: dict = {}
     replays_a_log: bool = False
     validated: bool = False
+    simulated: bool = False
     finished: bool = False
     warning: str | None = None
 

@@ -18,6 +18,10 @@ class CombinedBackend(Backend):
         return self.joints.replays_a_log or self.camera.replays_a_log
 
     @property
+    def simulated(self):
+        return self.joints.simulated and self.camera.simulated
+
+    @property
     def validated(self):
         return self.joints.validated and self.camera.validated
 

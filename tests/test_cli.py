@@ -99,13 +99,13 @@ def test_bad_log_one_line_error_keeps_estimates(sim_log, tmp_path, capsys, damag
     out = tmp_path / "est.jsonl"
     out.write_text("a user's file\n")
     if damage == "unknown-field":  # no usable header: an error, and the existing output untouched
-        assert main(["replay", str(bad), "--out", str(out)]) == 2
+        assert main(["replay", str(bad), "--out", str(out), "--force"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
         assert out.read_text() == "a user's file\n"
         return
     # damage after the header: every complete valid record used, one warning line, exit 0
-    assert main(["replay", str(bad), "--out", str(out)]) == 0
+    assert main(["replay", str(bad), "--out", str(out), "--force"]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("warning: ") and message in err[0] and "Traceback" not in err[0]
     kept = out.read_text().splitlines()

@@ -123,7 +123,7 @@ def test_install_check_and_ten_seconds_of_the_service(installed, controller, tmp
     imported = set(audit.read_text().split())
     assert "onboard.runtime.loop" in imported and "hal.devices.serial_backend" in imported
     assert not [m for m in imported if m.split(".")[0] in OFF_BOARD or m.startswith(OFF_BOARD)]
-    assert "bad records 0" in out and "(outages 0," in out, out
+    assert "bad records 0" in out and "outages 0," in out, out
     logs = list((installed / "recordings").glob("run-*.log"))
     assert len(logs) == 1
     records = list(LogReader(str(logs[0])))
@@ -264,3 +264,15 @@ def test_the_unit_carries_the_robot_configs_scheduling_and_verifies(tmp_path):
         (tmp_path / "legged-mcl.service").write_text(unit.replace("User=robot\n", ""))
         res = subprocess.run([analyze, "verify", str(tmp_path / "legged-mcl.service")], capture_output=True, text=True)
         assert res.returncode == 0, res.stderr
+
+
+def test_the_bundle_warns_when_its_own_self_benchmark_is_over_the_budget(tmp_path, bundle, robot_files):
+    """12.5 ms against 8.33 passed silently: the laptop is rarely slower than the robot."""
+    folder, robot, cal, _ = robot_files
+    tight = folder / "tight.toml"
+    tight.write_text(robot.read_text().replace("[runtime]\n", "[runtime]\ncycle_budget = 0.001\n"))
+    res = _cli("deploy", "bundle", "--robot", tight, "--calibration", cal, "--out", tmp_path / "b", "--no-index",
+               "--find-links", bundle / "wheels", "--bench-seconds", 0.5)
+    assert res.returncode == 0, res.stderr + res.stdout
+    out = res.stdout + res.stderr
+    assert "warning: the self-benchmark is WARN here, over the robot's cycle budget (0.001 of the frame)" in out, out

@@ -192,7 +192,7 @@ def test_sim_fitted_calibration_removes_the_bias(field, calibration):
     inside = (measured > calibration.valid_range[0]) & (measured < calibration.valid_range[1])
     raw_rel = (measured - actual) / actual
     fixed_rel = (calibration.correct(measured)[0] - actual) / actual
-    far = measured > 3.0  # selected by the fit's input, not the truth (see test_calib)
+    far = actual > 3.0  # selected by the true distance: the correction inverts the mean measurement curve (test_calib)
     assert np.mean(raw_rel[far]) < -0.08  # the simulator underestimates far away (~10 % here)
     assert abs(np.mean(fixed_rel[inside & far])) < 0.03  # unbiased after correction
     assert np.sqrt(np.mean(fixed_rel[inside] ** 2)) < np.sqrt(np.mean(raw_rel[inside] ** 2))

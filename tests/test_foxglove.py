@@ -10,6 +10,7 @@ import math
 import re
 import shutil
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -270,3 +271,35 @@ def test_a_runtime_recording_is_stamped_with_the_wall_clock_of_its_start(logs, e
     assert stamped and all(abs(s - start) < 10 for s in stamped)
     # a simulator's log without a runtime's header stays in loop seconds (said in docs/log-format.md)
     assert "wall_clock" not in next(read_log(logs["legged"]))
+
+
+def test_export_of_an_import_without_a_map_and_the_overwrite_rule(tmp_path, logs, capsys):
+    """`--no-estimate` on an imported laser log that names no map failed with `.: cannot
+    read: is a directory`; `--map` was asked for and refused; a second export over a file,
+    or two at once, both said "wrote"."""
+    from tools.common import shared_data
+
+    carmen = shared_data("carmen")
+    if carmen is not None:
+        log = tmp_path / "aces.log"
+        assert main(["import", "carmen", str(carmen / "aces-corrected.log.gz"), "--out", str(log)]) == 0
+        assert main(["export", str(log), "--mcap", str(tmp_path / "a.mcap"), "--no-estimate"]) == 0
+        assert main(["export", str(log), "--mcap", str(tmp_path / "b.mcap")]) == 2
+        assert "give --map" in capsys.readouterr().err
+    out = tmp_path / "legged.mcap"
+    assert main(["export", str(logs["legged"]), "--mcap", str(out), "--map", "corridor"]) == 2
+    assert "is for a laser robot's log" in capsys.readouterr().err and not out.exists()
+    assert main(["export", str(logs["legged"]), "--mcap", str(out), "--no-estimate"]) == 0
+    before = out.read_bytes()
+    assert main(["export", str(logs["legged"]), "--mcap", str(out), "--no-estimate"]) == 2
+    assert "exists; give --force" in capsys.readouterr().err and out.read_bytes() == before
+    assert main(["export", str(logs["legged"]), "--mcap", str(out), "--no-estimate", "--force"]) == 0
+    # two at once onto one new file: one writes it, the other says so
+    new = tmp_path / "race.mcap"
+    procs = [subprocess.Popen([sys.executable, "-m", "tools.cli", "export", str(logs["legged"]), "--mcap", str(new),
+                               "--no-estimate"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    results = [(p.wait(timeout=120), p.stdout.read(), p.stderr.read()) for p in procs]
+    assert sorted(code for code, _, _ in results) == [0, 2], results
+    assert sum("wrote" in o for _, o, _ in results) == 1
+    assert any("meanwhile" in e or "exists" in e for _, _, e in results)

@@ -211,7 +211,7 @@ def test_calib_noise_refuses_what_it_cannot_fit(imported, tmp_path, capsys):
         w.write(header)
         for r in records[:200]:
             w.write(r)
-    assert main(["calib", "noise", str(short), "--out", str(out)]) == 2
+    assert main(["calib", "noise", str(short), "--out", str(out), "--force"]) == 2
     err = capsys.readouterr().err
     assert "sightings with truth" in err or "windows" in err
     no_truth = tmp_path / "no_truth.log"
@@ -220,7 +220,7 @@ def test_calib_noise_refuses_what_it_cannot_fit(imported, tmp_path, capsys):
         for r in records:
             if r["type"] != "truth":
                 w.write(r)
-    assert main(["calib", "noise", str(no_truth), "--out", str(out)]) == 2
+    assert main(["calib", "noise", str(no_truth), "--out", str(out), "--force"]) == 2
     assert out.read_text() == "# kept\n"
 
 

@@ -316,5 +316,5 @@ def test_calib_colors_learns_from_png_frames_and_their_label_images(field, tmp_p
     assert "right" in capsys.readouterr().out  # the confusion on held-out frames
     table = load_colour_table(out)
     assert {"pink", "yellow", "blue", "green"} <= set(table.classes)
-    assert main(["calib", "colors", paths[0], "--out", str(out)]) == 2
+    assert main(["calib", "colors", paths[0], "--out", str(out), "--force"]) == 2
     assert "need --names" in capsys.readouterr().err

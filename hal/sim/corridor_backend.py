@@ -24,6 +24,7 @@ from onboard.tomlconf import from_table, read_toml
 
 
 class CorridorBackend(Backend):
+    simulated = True  # poll() steps the simulated world (and renders its frames)
     def __init__(self, map_path, seed=0, pose=None, cfg=CorridorSimConfig()):
         self.grid = load_map(map_path)
         if pose is None:

@@ -28,6 +28,7 @@ from onboard.logs.log_format import LOG_VERSION
 
 
 class SimBackend(Backend):
+    simulated = True  # poll() steps the simulated world (and renders its frames)
     def __init__(self, field, seed=0, pose=(0.0, 0.0, 0.0), sim_cfg=None, disturbance="none", every=30.0, hold=5.0,
                  scenario=None, camera="landmarks"):
         self.sim = Simulator(field, sim_cfg or load_sim_config(None), seed=seed, pose=pose)

@@ -403,6 +403,9 @@ def summary_line(stats, runtime, stopped=False):
     line = (f"{'stopped after ' if stopped else ''}cycle {stats['cycles']}: pose {e.x:+.3f} {e.y:+.3f} m {e.theta:+.3f} rad (conf {e.confidence:.2f}); "
             f"cycle {stats.get('total_ms_median', 0):.2f} ms median, {stats.get('total_ms_p99', 0):.2f} p99; "
             f"overruns {stats.get('overruns', 0)}; bad records {stats['bad_records']}")
+    if stats.get("sim_ms_median", 0) > 0:  # the simulator's work is not the robot's: said apart
+        line += (f" (the simulator took {stats['sim_ms_median']:.2f} ms median a cycle besides, not in the cycle"
+                 + ("; overruns are the simulator's" if stats.get("overruns") else "") + ")")
     if runtime.truth is not None:
         tx, ty, _ = runtime.truth
         line += f"; error {100 * math.hypot(e.x - tx, e.y - ty):.1f} cm"

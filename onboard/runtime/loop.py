@@ -123,7 +123,7 @@ class Runtime:
         self.sensor_silent = False  # no camera frame or scan for [runtime] sensor_silence s
         self.silences = 0
         self._record_errors_reported = 0
-        self.timings = {s: TimingWindow() for s in STAGES + ("total", "gc")}
+        self.timings = {s: TimingWindow() for s in STAGES + ("sim", "total", "gc")}
         self._next_snapshot = -math.inf  # sensor time of the next `particles` snapshot in the recording
         self._recorded_t = -math.inf  # the latest time of a record in the recording (the loop's own are stamped so)
         self.rate = None  # the FixedRate of `run`
@@ -205,9 +205,12 @@ class Runtime:
         self._housekeeping(fed)
         marks.append(time.perf_counter())
 
+        # a simulator's poll is its own work (stepping, rendering): kept apart from the robot's cycle
+        simulated = marks[1] - marks[0] if self.backend.simulated else 0.0
         for stage, a, b in zip(STAGES, marks, marks[1:]):
-            self.timings[stage].append(b - a)
-        self.timings["total"].append(marks[-1] - t_start)
+            self.timings[stage].append(b - a - (simulated if stage == "hal" else 0.0))
+        self.timings["sim"].append(simulated)
+        self.timings["total"].append(marks[-1] - t_start - simulated)
         self.cycles += 1
 
     def _record(self, fed, stats):

@@ -17,6 +17,7 @@ from tools.common import add_filter_options, calibration, filter_config
 from tools.metrics import format_errors, pose_errors
 from tools.experiments.sim_calibration import simulated_calibration
 
+VISION_CALIBRATION_SECONDS = 20.0  # s of rendered frames the vision demo fits its distance calibration on
 
 
 def add_arguments(p):
@@ -25,7 +26,10 @@ def add_arguments(p):
     p.add_argument("--field", help="field name or TOML path (default: the paper's field)")
     p.add_argument("--progress", type=float, default=5.0, help="simulated seconds between progress lines")
     p.add_argument("--vision", action="store_true", help="render camera frames and localize through vision "
-                                                         "(image-level simulator; about 10 ms per frame)")
+                                                         "(image-level simulator: rendering costs 20-40 ms a frame, more than the "
+                                                         f"robot's whole cycle; the distance calibration is first fitted on "
+                                                         f"{VISION_CALIBRATION_SECONDS:g} s of rendered frames, about "
+                                                         f"{VISION_CALIBRATION_SECONDS:g} s more)")
     add_filter_options(p, seed_help="seed of the simulated run (the filter uses it too)")
 
 
@@ -44,7 +48,7 @@ def run(args):
     if args.vision:
         print("camera frames rendered at 208x160 and segmented by vision (the simulator's colour table)")
     if cfg.distance_correction and not args.calibration:
-        cal = simulated_calibration(field, camera=camera, seconds=60.0 if args.vision else 120.0)
+        cal = simulated_calibration(field, camera=camera, seconds=VISION_CALIBRATION_SECONDS if args.vision else 120.0)
         lo, hi = cal.valid_range
         print(f"fitted the distance correction on a separate simulated calibration run: "
               f"actual = {' + '.join(f'{c:.4g} X^{k}' for k, c in enumerate(cal.coefficients))} "

@@ -120,7 +120,8 @@ def record_messages(reader, settings, world, epoch=0.0):
         t = epoch + rec["t"]
         if first:
             first = False
-            yield t, FOXGLOVE, "/foxglove/scene", "foxglove.SceneUpdate", fx.world_scene(t, world)
+            if world is not None:
+                yield t, FOXGLOVE, "/foxglove/scene", "foxglove.SceneUpdate", fx.world_scene(t, world)
             if settings.kind == "laser":
                 lx, ly, lth = settings.robot.scan.model.laser_pose
                 yield t, FOXGLOVE, "/tf", "foxglove.FrameTransforms", fx.frame_transforms(
@@ -246,7 +247,9 @@ def export(log, out_path, encoding="json", estimate=True, map_path=None, force=F
         settings, world, frames = timeline.settings, timeline.world, timeline.frames
     else:
         settings = with_overrides(settings_from_header(reader.header, where=f"{log}: header"), map=map_path)
-        world, frames = world_of_settings(settings), []
+        # no replay, so no map is needed: an imported log that names none is exported without its scene
+        world = world_of_settings(settings) if settings.kind != "laser" or settings.map else None
+        frames = []
     schemas = own_schemas(log, frames, encoding)
     with atomic_output(out_path, "wb", force=force) as stream:
         out = McapOut(stream, encoding, schemas)

@@ -31,7 +31,7 @@ from importlib import metadata
 from pathlib import Path
 
 from onboard import __version__
-from onboard.deploy.benchmark import bench_robot, self_benchmark
+from onboard.deploy.benchmark import bench_robot, self_benchmark, verdict
 from onboard.deploy.manifest import FORMAT, FORMAT_VERSION, MANIFEST, describe_files, file_sha256, verify_files
 from onboard.deploy.robot_files import load_files
 from onboard.errors import DeployError
@@ -138,8 +138,11 @@ def _build(robot_path, folder, calibration, field, colours, map_yaml, platforms,
                   bench_seconds)
     budget = self_benchmark(robot_dir / "robot.toml", bench_dir / "bench.log",
                             str(folder / map_rel) if map_rel else None)
-    report(f"self-benchmark here ({budget['cpu']}): whole cycle {budget['total_ms_median']:.2f} ms median, "
-           f"{budget['total_ms_p99']:.2f} ms p99 of a {budget['period_ms']:.1f} ms frame")
+    level, detail = verdict(budget)
+    report(f"self-benchmark here ({budget['cpu']}): {detail}")
+    if level != "PASS":  # a laptop is rarely slower than the robot: there it will not be better
+        report(f"warning: the self-benchmark is {level} here, over the robot's cycle budget "
+               f"({budget['cycle_budget']:g} of the frame): `deploy check` on the robot will say the same or worse")
 
     (folder / "install.py").write_text(INSTALLER.format(wheel=wheel.name))
     code = _code_version()
