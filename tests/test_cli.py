@@ -1,6 +1,7 @@
 """The CLI end to end: sim -> record -> replay, determinism, bad logs, bench, demo."""
 
 import json
+import re
 
 import numpy as np
 import subprocess
@@ -340,3 +341,27 @@ def test_bench_scan(capsys):
     assert main(["bench", "--scan"]) == 0
     out = capsys.readouterr().out
     assert "10000 x 60:" in out and "ns per particle-beam" in out
+
+
+def test_replay_scores_each_estimate_against_the_truth_of_its_own_time(tmp_path, field, capsys):
+    """A joint controller sends the truth after the frame's observations (the fake one does,
+    as a motion-capture bridge may): the printed errors used the previous cycle's truth,
+    several times too large against a score by time."""
+    import math
+
+    from onboard.logs.log_format import read_log
+    from tools.commands.fake_controller import FakeController
+
+    log = tmp_path / "run.log"
+    with FakeController(field, seed=2, pose=(-1.0, 0.3, 0.2)) as fake:
+        assert main(["run", "--hal", f"serial://{fake.device}", "--cycles", "150", "--telemetry", "none",
+                     "--task", "figure-8", "--quiet", "--record", str(log)]) == 0
+    records = list(read_log(log))
+    truth = {r["t"]: (r["x"], r["y"]) for r in records if r["type"] == "truth"}
+    by_time = [math.hypot(r["x"] - truth[r["t"]][0], r["y"] - truth[r["t"]][1])
+               for r in records if r["type"] == "estimate" and r["t"] in truth]
+    assert len(by_time) > 100
+    capsys.readouterr()
+    assert main(["replay", str(log)]) == 0
+    m = re.search(r"position error mean ([\d.]+) cm", capsys.readouterr().out)
+    assert m and abs(float(m.group(1)) - 100 * np.mean(by_time)) < 0.051, (m and m.group(1), 100 * np.mean(by_time))

@@ -204,14 +204,16 @@ def _other_libm(monkeypatch):
     monkeypatch.setattr(np, "exp", other_exp)
 
 
-@pytest.mark.parametrize("hal, extra", [("sim://?seed=3", ()), ("sim://?map=corridor&seed=2", ("--task", "patrol"))],
-                         ids=["landmarks", "laser"])
-def test_a_replay_on_other_arithmetic_resynchronizes_from_the_snapshots(tmp_path, capsys, monkeypatch, hal, extra):
+@pytest.mark.parametrize("hal, extra, cycles", [("sim://?seed=3", (), 450), ("sim://?seed=3&camera=frames", (), 150),
+                                                ("sim://?map=corridor&seed=2", ("--task", "patrol"), 450)],
+                         ids=["landmarks", "frames", "laser"])
+def test_a_replay_on_other_arithmetic_resynchronizes_from_the_snapshots(tmp_path, capsys, monkeypatch, hal, extra,
+                                                                        cycles):
     """Bit for bit cannot hold on other arithmetic (an ARM robot's log on a laptop): the
     replay parts at once. Re-synchronized from the robot's particle snapshots every second,
     every estimate stays within the tolerance, and the report gives the largest deviation."""
     log = tmp_path / "robot.log"
-    record_run(["--hal", hal, *extra], 450, log)
+    record_run(["--hal", hal, *extra], cycles, log)
     assert main(["replay", str(log), "--verify"]) == 0  # the same arithmetic: bit for bit
     capsys.readouterr()
     _other_libm(monkeypatch)
@@ -220,7 +222,8 @@ def test_a_replay_on_other_arithmetic_resynchronizes_from_the_snapshots(tmp_path
     assert main(["replay", str(log), "--verify", "--resync"]) == 0
     out = capsys.readouterr().out
     m = re.search(r"re-synchronized from (\d+) particle snapshots; largest deviation ([\d.]+) cm", out)
-    assert m and int(m.group(1)) >= 14 and float(m.group(2)) < 5.0 and "verified within the tolerance" in out, out
+    assert m and int(m.group(1)) >= cycles // 30 - 1 and float(m.group(2)) < 5.0, out
+    assert "verified within the tolerance" in out, out
     assert main(["replay", str(log), "--verify", "--resync", "--tolerance", "1e-9,1e-9"]) in (0, 1)
     # a header from another machine chooses the re-synchronized check by itself, and says why
     import onboard.runtime.machine as machine

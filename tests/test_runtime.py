@@ -5,6 +5,7 @@ import signal
 import threading
 import time
 
+import numpy as np
 import pytest
 from conftest import driver_of, FakeClock
 
@@ -425,3 +426,17 @@ def test_the_loops_own_records_are_never_stamped_before_the_records_before_them(
     kinds = {r["type"] for r in records}
     assert {"stats", "particles", "recording"} <= kinds
     assert all(b["t"] >= a["t"] for a, b in zip(records, records[1:]))
+
+
+def test_a_simulators_work_is_timed_apart_from_the_robots_cycle(field):
+    """With rendered frames the console reported the simulator's rendering as the robot's
+    cycle time: the `sim` stage holds a simulator's poll, `hal` and `total` the robot's own."""
+    backend = open_backend("sim://?seed=5&camera=frames", field=field)
+    assert backend.simulated
+    runtime = _runtime(field, backend, task="scan")
+    stats = runtime.run(cycles=20)
+    assert stats["sim_ms_median"] > 0 and stats["hal_ms_max"] == 0.0
+    sim = runtime.timings["sim"].values()
+    total = runtime.timings["total"].values()
+    assert (sim > 0).all() and np.median(total) < np.median(total + sim)  # the robot's cycle leaves the rendering out
+    assert not GarbageBackend().simulated  # a device's poll is the robot's own work

@@ -202,22 +202,19 @@ class Verification:
                 "first_failure": self.beyond[0] if self.beyond else None}
 
     def report(self, log, info):
+        if self.checked == 0:
+            raise LogError(f"{log}: no estimate records to verify against (not a runtime recording)")
         if self.tolerance is not None:
             return self._report_within(log, info)
         if self.parted is not None:
-            index, rec, step = self.parted
-            mine = "no estimate" if step is None else _pose(estimate_record(step))
+            index, rec, both = _both(self.parted)
             print(f"{log}: record {index} (t={rec.get('t')}): the replay parts from the robot after "
-                  f"{self.checked - 1} matching estimates: robot {_pose(rec)}, replay {mine}", file=info)
+                  f"{self.checked - 1} matching estimates: {both}", file=info)
             return 1
-        if self.checked == 0:
-            raise LogError(f"{log}: no estimate records to verify against (not a runtime recording)")
         print(f"{log}: verified: all {self.checked} estimates match the robot's bit for bit", file=info)
         return 0
 
     def _report_within(self, log, info):
-        if self.checked == 0:
-            raise LogError(f"{log}: no estimate records to verify against (not a runtime recording)")
         print(f"{log}: other arithmetic than the robot's ({self.why}): re-synchronized from {self.synced} "
               f"particle snapshots" + (f" ({self.bad_snapshots} unusable)" if self.bad_snapshots else "")
               + f"; largest deviation {100 * self.worst[0]:.2f} cm, {self.worst[1]:.4f} rad over {self.checked} "
@@ -226,13 +223,18 @@ class Verification:
             print(f"{log}: the log has no particle snapshots ([runtime] particle_snapshots): the replay could not "
                   "re-synchronize", file=info)
         if self.beyond is not None:
-            index, rec, step = self.beyond
-            mine = "no estimate" if step is None else _pose(estimate_record(step))
-            print(f"{log}: NOT within the tolerance: first at record {index} (t={rec.get('t')}): robot {_pose(rec)}, "
-                  f"replay {mine}", file=info)
+            index, rec, both = _both(self.beyond)
+            print(f"{log}: NOT within the tolerance: first at record {index} (t={rec.get('t')}): {both}", file=info)
             return 1
         print(f"{log}: verified within the tolerance", file=info)
         return 0
+
+
+def _both(found):
+    """(record index, the robot's estimate record, "robot (...), replay (...)") of a difference found."""
+    index, rec, step = found
+    mine = "no estimate" if step is None else _pose(estimate_record(step))
+    return index, rec, f"robot {_pose(rec)}, replay {mine}"
 
 
 def _pose(rec):
