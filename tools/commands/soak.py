@@ -61,7 +61,6 @@ class Soak:
         from onboard.landmarks.field import load_field
         from onboard.runtime.launcher import build, parse_launch
         from tools.commands.faults import CAMERA_FAULTS, ExternalFaults, FaultLog, FaultyBackend, SerialFaults
-        from tools.experiments.sim_calibration import simulated_calibration
 
         self.minutes, self.rates, self.serial, self.fast = minutes, rates, serial, fast
         self.progress = progress  # a file to print a progress line to every PROGRESS_SECONDS, or None
@@ -86,6 +85,9 @@ class Soak:
         launch = parse_launch(argv)
         if not hal.startswith("replay://"):  # a replay takes the recording's settings, its calibration among them
             # the distance correction fitted on a separate simulated run, as the demo does; recorded in the log's header
+            # (imported here: a replay's soak measures the loop's memory, and the fit brings the simulator in)
+            from tools.experiments.sim_calibration import simulated_calibration
+
             launch = dataclasses.replace(launch, calibration=simulated_calibration(load_field()))
         rate = launch.robot.runtime.rate
         self.faulty = FaultyBackend(open_backend(hal, field=load_field()), rates, self.rng, self.log, rate)
