@@ -398,3 +398,57 @@ def test_random_frame_files_are_one_line_errors(data, suffix):
         assert frame.dtype.name == "uint8" and frame.ndim == 3
     finally:
         shutil.rmtree(folder)
+
+
+_STATE_VALUES = st.one_of(st.none(), st.booleans(), st.integers(-2**70, 2**70), st.floats(allow_nan=True),
+                          st.text(max_size=8), st.binary(max_size=64), st.lists(st.floats(), max_size=16),
+                          st.dictionaries(st.text(max_size=8), st.integers() | st.text(max_size=40), max_size=6))
+
+
+_RNG_CHANGES = st.dictionaries(st.sampled_from(["bit_generator", "state", "inc", "has_uint32", "uinteger"]),
+                               _STATE_VALUES | st.just("PCG64") | st.just("f" * 40), max_size=5)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.dictionaries(st.sampled_from(["n", "pose", "p", "rng", "fit", "agreement", "quiet_frames", "w",
+                                        "estimate", "marker_fit", "travel", "turn"]), _STATE_VALUES, max_size=9),
+       _RNG_CHANGES, st.booleans())
+def test_a_particle_snapshot_from_a_file_never_crashes_the_localizer(changes, rng_changes, laser):
+    """`particles` records come from log files: a replay restores them. Garbage is refused
+    with a ValueError naming the field, and the set stays as it was and finite."""
+    import numpy as np
+
+    from onboard.landmarks.config import FilterConfig
+    from onboard.landmarks.field import load_field
+    from onboard.landmarks.localizer import Localizer
+
+    if laser:
+        loc = _corridor_localizer()
+    else:
+        loc = Localizer(load_field(), FilterConfig(particles=50), seed=1)
+    state = {**loc.state(), **changes}
+    if rng_changes and isinstance(state.get("rng"), dict):
+        state["rng"] = {**state["rng"], **rng_changes}
+    before = loc.pf.pose.copy()
+    try:
+        loc.restore(state)
+    except ValueError:
+        assert np.array_equal(loc.pf.pose, before)
+    assert np.isfinite(loc.pf.pose).all() and np.isfinite(loc.pf.p).all()
+    e = loc.estimate()
+    assert all(np.isfinite([e.x, e.y, e.theta]))
+
+
+_CORRIDOR = []
+
+
+def _corridor_localizer():
+    """A laser localizer on the shipped corridor map (the map loaded once)."""
+    from onboard.laser.config import ScanFilterConfig
+    from onboard.laser.occupancy_map import load_map
+    from onboard.laser.scan_localizer import ScanLocalizer
+    from onboard.resources import shipped_path
+
+    if not _CORRIDOR:
+        _CORRIDOR.append(load_map(shipped_path("maps", "corridor.yaml")))
+    return ScanLocalizer(_CORRIDOR[0], ScanFilterConfig(particles=60), seed=1)

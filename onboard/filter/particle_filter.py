@@ -154,7 +154,7 @@ class ParticleFilter:
                     "state": {"state": int(rng["state"], 16), "inc": int(rng["inc"], 16)},
                     "has_uint32": int(rng["has_uint32"]), "uinteger": int(rng["uinteger"])}
             self.rng.bit_generator.state = bits
-        except (AttributeError, KeyError, TypeError, ValueError) as e:
+        except (AttributeError, KeyError, TypeError, ValueError, OverflowError) as e:
             raise ValueError(f"'rng' is not a generator state ({e})") from None
         self.pose, self.p = pose.astype(float), p.astype(float)
 

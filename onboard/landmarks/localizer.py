@@ -245,19 +245,26 @@ class Localizer:
                                                     *np.asarray(e.cov, float).ravel().tolist()]}
 
     def restore(self, state):
-        """Take a `state()` snapshot; ValueError naming the field when it is not one."""
+        """Take a `state()` snapshot; ValueError naming the field when it is not one (and
+        then nothing is changed)."""
         scalars = [state.get(k) for k in ("fit", "agreement")]
-        if not all(isinstance(v, float) and math.isfinite(v) for v in scalars):
+        if not all(_finite(v) for v in scalars):
             raise ValueError("'fit' and 'agreement' must be finite numbers")
-        self.pf.restore(state)
-        self.fit, self.agreement = scalars
-        self._quiet_frames = int(state.get("quiet_frames") or 0)
-        w = state.get("w")
-        if self.augmented is not None and isinstance(w, list) and len(w) == 2:
+        quiet = state.get("quiet_frames", 0)
+        if not isinstance(quiet, int) or isinstance(quiet, bool) or quiet < 0:
+            raise ValueError("'quiet_frames' must be a count")
+        w, e = state.get("w"), state.get("estimate")
+        if w is not None and not (isinstance(w, list) and len(w) == 2 and all(_finite(v) for v in w)):
+            raise ValueError("'w' must be null or two finite numbers")
+        if e is not None and not (isinstance(e, list) and len(e) == 14 and all(_finite(v) for v in e)):
+            raise ValueError("'estimate' must be null or 14 finite numbers")
+        self.pf.restore(state)  # checks its own fields before it changes anything
+        self.fit, self.agreement = (float(v) for v in scalars)
+        self._quiet_frames = quiet
+        if self.augmented is not None and w is not None:
             self.augmented.w_slow, self.augmented.w_fast = (float(v) for v in w)
-        e = state.get("estimate")  # the estimate carried since the last frame (recomputed when absent)
-        ok = isinstance(e, list) and len(e) == 14 and all(isinstance(v, float) and math.isfinite(v) for v in e)
-        self._estimate = Estimate(*e[:3], np.array(e[5:]).reshape(3, 3), e[3], e[4]) if ok else None
+        # the estimate carried since the last frame (recomputed from the set when absent)
+        self._estimate = None if e is None else Estimate(*e[:3], np.array(e[5:], float).reshape(3, 3), e[3], e[4])
 
     def counters(self):
         """Counters for the runtime's stats."""
@@ -401,6 +408,11 @@ def reseed_jitter(cfg):
     r, sensor = cfg.reseed, cfg.sensor
     return dataclasses.replace(r, bearing_sigma=min(r.bearing_sigma, bearing_sigma(sensor)),
                                distance_sigma=min(r.distance_sigma, sensor.distance_sigma))
+
+
+def _finite(v):
+    """Whether `v` is a finite float or int (not a bool)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def normal_quantile(p):

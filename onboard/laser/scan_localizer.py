@@ -153,14 +153,20 @@ class ScanLocalizer:
                 "turn": float(self._turn), "w": [aug.w_slow, aug.w_fast] if aug.w_slow is not None else None}
 
     def restore(self, state):
-        """Take a `state()` snapshot; ValueError naming the field when it is not one."""
+        """Take a `state()` snapshot; ValueError naming the field when it is not one (and
+        then nothing is changed)."""
+        def finite(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
         scalars = [state.get(k) for k in ("marker_fit", "travel", "turn")]
-        if not all(isinstance(v, float) and math.isfinite(v) for v in scalars):
+        if not all(finite(v) for v in scalars):
             raise ValueError("'marker_fit', 'travel' and 'turn' must be finite numbers")
-        self.pf.restore(state)
-        self.marker_fit, self._travel, self._turn = scalars
         w = state.get("w")
-        if isinstance(w, list) and len(w) == 2:
+        if w is not None and not (isinstance(w, list) and len(w) == 2 and all(finite(v) for v in w)):
+            raise ValueError("'w' must be null or two finite numbers")
+        self.pf.restore(state)  # checks its own fields before it changes anything
+        self.marker_fit, self._travel, self._turn = (float(v) for v in scalars)
+        if w is not None:
             self.augmented.w_slow, self.augmented.w_fast = (float(v) for v in w)
         self._estimate = self.estimate()
 
