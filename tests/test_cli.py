@@ -157,6 +157,7 @@ def test_bench_runs_a_written_input_and_refuses_a_bad_one(tmp_path, capsys):
     assert len(err) == 1 and "not a bench input" in err[0]
 
 
+@pytest.mark.slow  # 200 s of callgrind and a soak: a third of the default suite's time on one worker
 def test_bench_budget_quick_prints_a_table_that_parses(capsys):
     """`bench --budget --quick` (short inputs): every budget row, counted where valgrind is
     installed, with its budget, margin, wall clock and a result."""
