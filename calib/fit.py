@@ -104,18 +104,17 @@ def choose_degree(measured, actual, degrees=(1, 2, 3), folds=5, seed=0):
             test, train = order[fold == k], order[fold != k]
             cal, _ = fit_polynomial(x[train], y[train], degree=d)
             rel[test] = cal.correct(x[test])[0] / y[test] - 1.0
-        bands = np.floor(y / 0.5)
-        med, n = [], []
-        for b in np.unique(bands):
-            m = bands == b
-            med.append(np.median(rel[m]))
-            n.append(m.sum())
+        bands = range_bins((1.0 + rel) * y, y)  # the held-out corrections' bands, as `check` bands them
+        med, n = np.array([b[3] for b in bands]), np.array([b[2] for b in bands])
         bias[d] = float(np.sqrt(np.average(np.square(med), weights=n)))
     best = min(bias.values())
     return next(d for d in degrees if bias[d] <= best + DEGREE_SLACK), bias
 
 
-def range_bins(measured, actual, cal=None, width=0.5):
+BAND = 0.5  # m: the bands of actual distance `fit`, `check` and `collect` judge and cover
+
+
+def range_bins(measured, actual, cal=None, width=BAND):
     """Per actual-distance bin of `width` m: (lo, hi, n, median relative error, max relative error),
     of the raw distances, or of the corrected ones when `cal` is given."""
     x, y = np.asarray(measured, float), np.asarray(actual, float)

@@ -387,9 +387,8 @@ def test_every_band_is_judged_once_in_pools_of_enough_samples(counts):
     assert sorted(k for g in groups for k in g) == list(range(len(bands)))  # each band in one pool
     assert all(g == list(range(g[0], g[-1] + 1)) for g in groups)  # of neighbours
     assert all(sum(bands[k][2] for k in g) >= MIN_BAND for g in groups)
-    # a band with enough samples on its own is judged alone unless a thin neighbour had nowhere else to go
-    alone = [g for g in groups if len(g) == 1]
-    assert all(bands[g[0]][2] >= MIN_BAND for g in alone)
+    # a band with enough samples on its own is never pooled with another such band: only thin ones join it
+    assert all(sum(bands[k][2] >= MIN_BAND for k in g) <= 1 for g in groups)
 
 
 def test_samples_carry_their_landmarks_kind_so_a_log_with_its_own_field_fits(tmp_path, capsys):

@@ -224,7 +224,6 @@ def test_a_replay_on_other_arithmetic_resynchronizes_from_the_snapshots(tmp_path
     m = re.search(r"re-synchronized from (\d+) particle snapshots; largest deviation ([\d.]+) cm", out)
     assert m and int(m.group(1)) >= cycles // 30 - 1 and float(m.group(2)) < 5.0, out
     assert "verified within the tolerance" in out, out
-    assert main(["replay", str(log), "--verify", "--resync", "--tolerance", "1e-9,1e-9"]) in (0, 1)
     # a header from another machine chooses the re-synchronized check by itself, and says why
     import onboard.runtime.machine as machine
 

@@ -130,7 +130,7 @@ def test_reseed_distances_setting_is_validated():
 def test_the_agreement_quantile_is_the_normal_distributions(p):
     from statistics import NormalDist
 
-    from onboard.landmarks.localizer import normal_quantile
+    from onboard.filter.particle_filter import normal_quantile
 
     assume(0.0 < p < 1.0)
     z = normal_quantile(p)

@@ -21,7 +21,7 @@ from onboard.runtime.launcher import build, parse_launch
 from onboard.landmarks.localizer import Localizer
 from onboard.logs.log_format import read_log
 from onboard.runtime.recorder import Recorder
-from onboard.runtime.loop import Outputs, Runtime
+from onboard.runtime.loop import STAGES, Outputs, Runtime
 
 
 
@@ -437,6 +437,8 @@ def test_a_simulators_work_is_timed_apart_from_the_robots_cycle(field):
     stats = runtime.run(cycles=20)
     assert stats["sim_ms_median"] > 0 and stats["hal_ms_max"] == 0.0
     sim = runtime.timings["sim"].values()
-    total = runtime.timings["total"].values()
-    assert (sim > 0).all() and np.median(total) < np.median(total + sim)  # the robot's cycle leaves the rendering out
+    stages = sum(runtime.timings[s].values() for s in STAGES)
+    assert (sim > 0).all()
+    # the robot's cycle is its stages, the rendering not among them (the windows fill in step, one a cycle)
+    assert np.allclose(runtime.timings["total"].values(), stages, rtol=0, atol=1e-9)
     assert not GarbageBackend().simulated  # a device's poll is the robot's own work

@@ -24,6 +24,7 @@ import tempfile
 import numpy as np
 
 from onboard import pinned_kernels
+from onboard.runtime.machine import cpu_name
 from onboard.errors import LeggedMclError
 
 
@@ -44,19 +45,6 @@ def pinned_env():
     return dict(pinned_kernels(os.environ), PYTHONHASHSEED="0")
 
 
-def cpu_model():
-    try:
-        with open("/proc/cpuinfo") as f:
-            text = f.read()
-    except OSError:
-        return platform.processor() or platform.machine()
-    for key in ("model name", "Hardware", "Model", "cpu model"):
-        m = re.search(rf"^{key}\s*:\s*(.+)$", text, re.M)
-        if m:
-            return m.group(1).strip()
-    return platform.machine()
-
-
 def valgrind_version():
     try:
         return subprocess.run(["valgrind", "--version"], capture_output=True, text=True).stdout.strip()
@@ -71,7 +59,7 @@ def host_lines():
     config = sysconfig.get_config_var("CONFIG_ARGS") or ""
     flags = [f for f in ("--enable-optimizations", "--with-lto", "--enable-shared") if f in config]
     offered = [f for f in dispatch if f in enabled]
-    return [f"host: {cpu_model()} ({platform.machine()}), {os.cpu_count()} cores",
+    return [f"host: {cpu_name()} ({platform.machine()}), {os.cpu_count()} cores",
             f"python {platform.python_version()} {platform.python_implementation()} {sys.executable} "
             f"({platform.python_compiler()}, {platform.python_build()[1]}; configure {' '.join(flags) or 'defaults'}); "
             f"numpy {np.__version__}, SIMD baseline {' '.join(baseline) or 'none'}; dispatch "

@@ -16,24 +16,14 @@ import tempfile
 
 from onboard.runtime.config import load_robot_config
 from onboard.runtime.launcher import Launch, build
+from onboard.runtime.machine import cpu_name
 
 STAGES = ("vision", "filter", "total")
 
 
 def cpu_model() -> str:
-    """This CPU as /proc/cpuinfo names it (x86 'model name'; ARM 'Hardware' or the CPU part), and its architecture."""
-    fields = {}
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                key, _, value = line.partition(":")
-                fields.setdefault(key.strip(), value.strip())
-    except OSError:
-        pass
-    name = fields.get("model name") or fields.get("Model") or fields.get("Hardware") or \
-        (f"CPU implementer {fields['CPU implementer']} part {fields.get('CPU part', '?')}" if "CPU implementer" in fields
-         else "unknown CPU")
-    return f"{name} ({platform.machine()}, {os.cpu_count()} cores)"
+    """This CPU's name (onboard.runtime.machine.cpu_name), its architecture and cores."""
+    return f"{cpu_name()} ({platform.machine()}, {os.cpu_count()} cores)"
 
 
 def bench_robot(robot):

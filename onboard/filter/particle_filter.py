@@ -46,6 +46,23 @@ def log_mean_exp(log_values):
     return top + float(np.log(np.exp(log_values - top).mean()))
 
 
+def normal_quantile(p):
+    """The standard normal distribution's p-quantile (0 < p < 1), by bisection on
+    math.erfc to the float's last bit (statistics.NormalDist().inv_cdf gives the same;
+    importing statistics, and with it fractions and decimal, costs the robot 0.5 MB)."""
+    lo, hi = -40.0, 40.0
+    while True:
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            return mid
+        below = (0.5 * math.erfc(-mid / math.sqrt(2.0)) < p if mid <= 0.0  # each tail where erfc is exact
+                 else 0.5 * math.erfc(mid / math.sqrt(2.0)) > 1.0 - p)
+        if below:
+            lo = mid
+        else:
+            hi = mid
+
+
 def chi2_quantile(dof, z):
     """The chi-square quantile with `dof` degrees of freedom at the standard normal quantile `z`
     (Wilson-Hilferty): dof (1 - 2 / (9 dof) + sqrt(2 / (9 dof)) z)^3; floats or arrays, dof > 0."""
@@ -103,6 +120,21 @@ class AugmentedMcl:
         self.w_slow += self.cfg.alpha_slow * (log_w - self.w_slow)
         self.w_fast += self.cfg.alpha_fast * (log_w - self.w_fast)
         return max(0.0, 1.0 - math.exp(min(self.w_fast - self.w_slow, 0.0)))
+
+    def state(self):
+        """[w_slow, w_fast], or None before the first update (a localizer's snapshot)."""
+        return None if self.w_slow is None else [self.w_slow, self.w_fast]
+
+    @staticmethod
+    def check(state):
+        """ValueError unless `state` is one `state()` gives."""
+        if state is not None and not (isinstance(state, list) and len(state) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in state)):
+            raise ValueError("'w' must be null or two finite numbers")
+
+    def restore(self, state):
+        """Take a checked `state()` (AugmentedMcl.check)."""
+        self.w_slow, self.w_fast = (None, None) if state is None else (float(v) for v in state)
 
 
 class ParticleFilter:

@@ -18,12 +18,12 @@ import numpy as np
 from onboard.filter.estimate import Estimate, carried_estimate
 from onboard.filter.motion_model import motion_sigmas
 from onboard.landmarks.distance_correction import IDENTITY
-from onboard.logs.records import LANDMARKS, is_landmark_id
+from onboard.logs.records import LANDMARKS, is_finite_number, is_landmark_id
 from onboard.landmarks.landmark_history import LandmarkHistory
 from onboard.landmarks.config import IMPORTANCE, METRIC, RAW
 from onboard.landmarks.sensor_model import (bearing_sigma, observation_rows, reading_counts, rows_likelihood,
                                             rows_log_likelihood, rows_terms, weighted_terms)
-from onboard.filter.particle_filter import AugmentedMcl, ParticleFilter, chi2_quantile
+from onboard.filter.particle_filter import AugmentedMcl, ParticleFilter, chi2_quantile, normal_quantile
 from onboard.filter.particle_filter import reseed_fraction
 from onboard.landmarks.reseeding import triangulate
 
@@ -236,11 +236,10 @@ class Localizer:
 
     def state(self) -> dict:
         """A snapshot a replay on other arithmetic re-synchronizes from (onboard.filter.interface)."""
-        aug = self.augmented
         e = self._estimate
         return {**self.pf.state(), "fit": float(self.fit), "agreement": float(self.agreement),
                 "quiet_frames": int(self._quiet_frames),
-                "w": [aug.w_slow, aug.w_fast] if aug is not None and aug.w_slow is not None else None,
+                "w": self.augmented.state() if self.augmented is not None else None,
                 "estimate": None if e is None else [e.x, e.y, e.theta, e.confidence, e.weight,
                                                     *np.asarray(e.cov, float).ravel().tolist()]}
 
@@ -248,21 +247,20 @@ class Localizer:
         """Take a `state()` snapshot; ValueError naming the field when it is not one (and
         then nothing is changed)."""
         scalars = [state.get(k) for k in ("fit", "agreement")]
-        if not all(_finite(v) for v in scalars):
+        if not all(is_finite_number(v) for v in scalars):
             raise ValueError("'fit' and 'agreement' must be finite numbers")
         quiet = state.get("quiet_frames", 0)
         if not isinstance(quiet, int) or isinstance(quiet, bool) or quiet < 0:
             raise ValueError("'quiet_frames' must be a count")
         w, e = state.get("w"), state.get("estimate")
-        if w is not None and not (isinstance(w, list) and len(w) == 2 and all(_finite(v) for v in w)):
-            raise ValueError("'w' must be null or two finite numbers")
-        if e is not None and not (isinstance(e, list) and len(e) == 14 and all(_finite(v) for v in e)):
+        AugmentedMcl.check(w)
+        if e is not None and not (isinstance(e, list) and len(e) == 14 and all(is_finite_number(v) for v in e)):
             raise ValueError("'estimate' must be null or 14 finite numbers")
         self.pf.restore(state)  # checks its own fields before it changes anything
         self.fit, self.agreement = (float(v) for v in scalars)
         self._quiet_frames = quiet
-        if self.augmented is not None and w is not None:
-            self.augmented.w_slow, self.augmented.w_fast = (float(v) for v in w)
+        if self.augmented is not None:
+            self.augmented.restore(w)
         # the estimate carried since the last frame (recomputed from the set when absent)
         self._estimate = None if e is None else Estimate(*e[:3], np.array(e[5:], float).reshape(3, 3), e[3], e[4])
 
@@ -408,28 +406,6 @@ def reseed_jitter(cfg):
     r, sensor = cfg.reseed, cfg.sensor
     return dataclasses.replace(r, bearing_sigma=min(r.bearing_sigma, bearing_sigma(sensor)),
                                distance_sigma=min(r.distance_sigma, sensor.distance_sigma))
-
-
-def _finite(v):
-    """Whether `v` is a finite float or int (not a bool)."""
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def normal_quantile(p):
-    """The standard normal distribution's p-quantile (0 < p < 1), by bisection on
-    math.erfc to the float's last bit (statistics.NormalDist().inv_cdf gives the same;
-    importing statistics, and with it fractions and decimal, costs the robot 0.5 MB)."""
-    lo, hi = -40.0, 40.0
-    while True:
-        mid = 0.5 * (lo + hi)
-        if mid in (lo, hi):
-            return mid
-        below = (0.5 * math.erfc(-mid / math.sqrt(2.0)) < p if mid <= 0.0  # each tail where erfc is exact
-                 else 0.5 * math.erfc(mid / math.sqrt(2.0)) > 1.0 - p)
-        if below:
-            lo = mid
-        else:
-            hi = mid
 
 
 def frame_agreement(best_log_likelihood, n_factors, z):

@@ -26,7 +26,7 @@ from onboard.angles import wrap_angle
 from onboard.errors import ConfigError, LogError
 from onboard.laser.challengers import Challengers
 from onboard.laser.config import ScanFilterConfig
-from onboard.logs.records import SCAN
+from onboard.logs.records import SCAN, is_finite_number
 from onboard.filter.estimate import best_cluster_estimate
 from onboard.filter.motion_model import compose
 from onboard.filter.particle_filter import AugmentedMcl, ParticleFilter, log_mean_exp
@@ -148,26 +148,19 @@ class ScanLocalizer:
 
     def state(self) -> dict:
         """A snapshot a replay on other arithmetic re-synchronizes from (onboard.filter.interface)."""
-        aug = self.augmented
         return {**self.pf.state(), "marker_fit": float(self.marker_fit), "travel": float(self._travel),
-                "turn": float(self._turn), "w": [aug.w_slow, aug.w_fast] if aug.w_slow is not None else None}
+                "turn": float(self._turn), "w": self.augmented.state()}
 
     def restore(self, state):
         """Take a `state()` snapshot; ValueError naming the field when it is not one (and
         then nothing is changed)."""
-        def finite(v):
-            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
         scalars = [state.get(k) for k in ("marker_fit", "travel", "turn")]
-        if not all(finite(v) for v in scalars):
+        if not all(is_finite_number(v) for v in scalars):
             raise ValueError("'marker_fit', 'travel' and 'turn' must be finite numbers")
-        w = state.get("w")
-        if w is not None and not (isinstance(w, list) and len(w) == 2 and all(finite(v) for v in w)):
-            raise ValueError("'w' must be null or two finite numbers")
+        AugmentedMcl.check(state.get("w"))
         self.pf.restore(state)  # checks its own fields before it changes anything
         self.marker_fit, self._travel, self._turn = (float(v) for v in scalars)
-        if w is not None:
-            self.augmented.w_slow, self.augmented.w_fast = (float(v) for v in w)
+        self.augmented.restore(state.get("w"))
         self._estimate = self.estimate()
 
     def counters(self):

@@ -10,11 +10,12 @@ types are passed through unvalidated for the caller to skip.
 
 import math
 import os
+import time
 
 import msgpack
 
 from onboard.errors import LogError
-from onboard.logs.records import is_landmark_id
+from onboard.logs.records import is_finite_number, is_landmark_id
 from onboard.safe_files import open_regular
 
 LOG_VERSION = 1
@@ -240,6 +241,24 @@ def _check(rec, kind, index):
                 raise _Invalid(f"joints: {e}") from None
     for key, limit in _REQUIRED.get(kind, {}).items():
         _num(rec, key, limit=limit)
+
+
+def utc_text(unix) -> str:
+    """A time in s since 1970 as ISO 8601 UTC, to the millisecond."""
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(unix)) + f".{int(unix % 1 * 1e3):03d}Z"
+
+
+def wall_clock_now() -> dict:
+    """A header's `wall_clock` for a run starting now: `unix` (s since 1970) and `utc`."""
+    now = time.time()
+    return {"unix": round(now, 6), "utc": utc_text(now)}
+
+
+def wall_clock_start(header):
+    """The wall clock at loop time 0 a header records (s since 1970), or None."""
+    wall = header.get("wall_clock")
+    unix = wall.get("unix") if isinstance(wall, dict) else None
+    return float(unix) if is_finite_number(unix) and 0 < unix < 1e11 else None
 
 
 def _entries(path):

@@ -4,6 +4,8 @@ Inputs are what a HAL backend delivers and the filter reads; outputs are what
 the runtime writes about its own run, which a replay reads to check itself.
 """
 
+import math
+
 HEADER = "header"
 # inputs: from the HAL
 ODOMETRY = "odometry"  # dx, dy, dtheta: the walk engine's body-frame increment
@@ -28,6 +30,11 @@ SENSOR_RECORDS = (LANDMARKS, FRAME, SCAN)  # one camera frame or scan: each can 
 OUTPUT_RECORDS = (ESTIMATE, STATS, ERROR, PARTICLES)  # the runtime writes these itself; it never re-records a log's
 RECORDER_RECORDS = (RECORDING, GAP)  # a recorder's words about its own file: a replay's recording has its own
 CONTROL_COMMANDS = ("set_pose", "relocalize", "set_condition")  # the control requests that change the filter
+
+
+def is_finite_number(value) -> bool:
+    """A finite int or float, not a boolean (what a record's numeric fields must be)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def is_landmark_id(value) -> bool:

@@ -27,7 +27,7 @@ from hal.registry import open_backend
 from onboard.errors import ConfigError, LeggedMclError
 from onboard.landmarks.distance_correction import DistanceCorrection, load_calibration
 from onboard.landmarks.field import load_field
-from onboard.logs.log_format import LOG_VERSION
+from onboard.logs.log_format import LOG_VERSION, wall_clock_now
 from onboard.resources import portable
 from onboard.safe_files import read_regular
 from onboard.runtime.config import TASKS, RobotConfig, load_robot_config
@@ -279,8 +279,7 @@ def _wall_clock(backend):
     recorded = backend.header.get("wall_clock")
     if backend.replays_a_log and isinstance(recorded, dict):
         return recorded
-    now = time.time()
-    return {"unix": round(now, 6), "utc": time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(now)) + f".{int(now % 1 * 1e6):06d}Z"}
+    return wall_clock_now()
 
 
 COPIED_HEADER_KEYS = ("seed", "rate", "disturbance", "scanner_max_range", "scenario", "camera")  # the source's own

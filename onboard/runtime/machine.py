@@ -26,7 +26,7 @@ def fingerprint() -> dict:
         from numpy.core import _multiarray_umath as umath
     features = umath.__cpu_features__
     libc = " ".join(platform.libc_ver()) or "unknown"
-    return {"arch": platform.machine(), "cpu": _cpu_model(), "python": sys.version.split()[0],
+    return {"arch": platform.machine(), "cpu": cpu_name(), "python": sys.version.split()[0],
             "numpy": np.__version__, "numpy_baseline": list(umath.__cpu_baseline__),
             "numpy_dispatch": [t for t in umath.__cpu_dispatch__ if features.get(t)],
             "blas_core": os.environ.get("OPENBLAS_CORETYPE", "native"), "libc": libc}
@@ -43,13 +43,20 @@ def differences(recorded, mine) -> list:
     return [f"{k}: {recorded.get(k)!r} -> {mine.get(k)!r}" for k in COMPARED if recorded.get(k) != mine.get(k)]
 
 
-def _cpu_model():
+def cpu_name() -> str:
+    """This CPU as /proc/cpuinfo names it (x86 'model name'; ARM 'Model', 'Hardware' or its
+    implementer and part), else what `platform` says."""
+    fields = {}
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
                 key, _, value = line.partition(":")
-                if key.strip() in ("model name", "Hardware", "Model", "cpu model"):
-                    return value.strip()
+                fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    if "CPU implementer" in fields:
+        arm = f"CPU implementer {fields['CPU implementer']} part {fields.get('CPU part', '?')}"
+    else:
+        arm = None
+    return (fields.get("model name") or fields.get("Model") or fields.get("Hardware") or fields.get("cpu model")
+            or arm or platform.processor() or platform.machine())

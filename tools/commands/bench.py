@@ -28,6 +28,7 @@ import time
 import numpy as np
 
 from hal.sim.scenarios import simulate
+from onboard.angles import wrap_one
 from onboard.errors import LeggedMclError
 from onboard.landmarks.field import load_field
 from onboard.landmarks.localizer import Localizer
@@ -37,6 +38,7 @@ from tools.commands.bench_inputs import (FILTER_BUDGET, INPUT_SECONDS, INPUT_SEE
                                 bench_input, count_instructions, count_vision_per_frame, file_input,
                                 count_loop_instructions, loop_runs, read_bench_input, run_cycles, vision_input)
 from tools.common import add_filter_options, filter_config, shared_data
+from tools.importers.poses import relative
 from tools.instruction_counts import differenced
 from tools.experiments.sim_calibration import simulated_calibration
 
@@ -256,8 +258,7 @@ def print_cap_cost(n, seed=INPUT_SEED + 3):
             continue
         th = float(np.arctan2(lm.y - y, lm.x - x) + rng.uniform(-0.3, 0.3))
         frame = renderer.frame((x, y, th), 0.0, 0.0, rng)
-        c, s = np.cos(th), np.sin(th)
-        bx, by = c * (lm.x - x) + s * (lm.y - y), -s * (lm.x - x) + c * (lm.y - y)
+        bx, by, _ = relative((x, y, th), (lm.x, lm.y, 0.0))  # the beacon in the robot's frame
         u_beacon = float(project(cam, np.array([[bx], [by], [lm.base]]), 0.0, 0.0)[0][0])
         frames += 1
         for k in CLUTTER_PAIRS:
@@ -302,8 +303,7 @@ def print_reach(n, seed=INPUT_SEED + 2):
         frame = renderer.frame((x, y, th), pan, 0.0, rng)
         found = {m: {o["landmark"]: o for o in v.observe(frame, pan, 0.0)} for m, v in modes.items()}
         for lm in field.landmarks:
-            c, s = np.cos(th), np.sin(th)
-            bx, by = c * (lm.x - x) + s * (lm.y - y), -s * (lm.x - x) + c * (lm.y - y)
+            bx, by, _ = relative((x, y, th), (lm.x, lm.y, 0.0))  # the landmark in the robot's frame
             d = float(np.hypot(bx, by))
             z0 = (lm.base or POLE_HEIGHT) if lm.kind == "beacon" else 0.0
             side = np.array([-by, bx]) / d * lm.width / 2
@@ -316,7 +316,7 @@ def print_reach(n, seed=INPUT_SEED + 2):
                 o = found[m].get(lm.id)
                 if o is None:
                     continue
-                if abs(np.remainder(o["bearing"] - np.arctan2(by, bx) + np.pi, 2 * np.pi) - np.pi) > np.radians(10):
+                if abs(wrap_one(o["bearing"] - np.arctan2(by, bx))) > np.radians(10):
                     false[m] += 1
                 elif whole:
                     seen[m][band] = seen[m].get(band, 0) + 1

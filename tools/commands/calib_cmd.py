@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from calib.fit import CONFIDENCE, MIN_BAND, CalibrationError, calibration_tables, fit_by_kind, fit_statistics, judge, range_bins
+from calib.fit import BAND, CONFIDENCE, MIN_BAND, CalibrationError, calibration_tables, fit_by_kind, fit_statistics, judge, range_bins
 from calib.samples import as_arrays, read_samples, samples_from_steps, write_samples
 from onboard.landmarks.distance_correction import load_calibration
 from onboard.errors import LeggedMclError
@@ -390,7 +390,6 @@ def _distance_part(data):
 
 NEAREST_SAMPLE = 0.3  # m: the nearest distance `collect` asks for
 COLLECT_RATE = 30.0  # Hz: how often `collect` polls a robot for frames
-BAND = 0.5  # m: the bands of actual distance `fit` and `check` judge
 
 
 def _existing(path):

@@ -26,10 +26,9 @@ def add_arguments(p):
     p.add_argument("--field", help="field name or TOML path (default: the paper's field)")
     p.add_argument("--progress", type=float, default=5.0, help="simulated seconds between progress lines")
     p.add_argument("--vision", action="store_true", help="render camera frames and localize through vision "
-                                                         "(image-level simulator: rendering costs 20-40 ms a frame, more than the "
-                                                         f"robot's whole cycle; the distance calibration is first fitted on "
-                                                         f"{VISION_CALIBRATION_SECONDS:g} s of rendered frames, about "
-                                                         f"{VISION_CALIBRATION_SECONDS:g} s more)")
+                   "(image-level simulator: about 20 ms a frame rendered and seen on this project's 2-core machine; "
+                   f"the distance calibration is first fitted on {VISION_CALIBRATION_SECONDS:g} s of rendered frames, "
+                   "about 10 s there)")
     add_filter_options(p, seed_help="seed of the simulated run (the filter uses it too)")
 
 

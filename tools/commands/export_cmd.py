@@ -27,7 +27,7 @@ import json
 import os
 
 from onboard.errors import LeggedMclError
-from onboard.logs.log_format import LogReader
+from onboard.logs.log_format import LogReader, wall_clock_start
 from onboard.logs.records import ESTIMATE, FRAME, SCAN, STATS, TRUTH
 
 from tools.common import atomic_output, for_json, refuse_existing, warn_damage
@@ -172,12 +172,6 @@ def messages(reader, settings, world, frames, epoch=0.0):
                        key=lambda m: m[0])
 
 
-def wall_clock_epoch(header):
-    """The wall clock at loop time 0 (s since 1970) the header records (`wall_clock`), or 0."""
-    wall = header.get("wall_clock")
-    unix = wall.get("unix") if isinstance(wall, dict) else None
-    return float(unix) if isinstance(unix, (int, float)) and not isinstance(unix, bool) and 0 < unix < 1e11 else 0.0
-
 
 class McapOut:
     """Channels registered on first use, one per topic; log times never decrease."""
@@ -255,7 +249,7 @@ def export(log, out_path, encoding="json", estimate=True, map_path=None, force=F
         out = McapOut(stream, encoding, schemas)
         out.writer.add_metadata("legged-mcl header", {k: v if isinstance(v, str) else json.dumps(v)
                                                       for k, v in for_json(reader.header).items()})
-        for m in messages(reader, settings, world, frames, wall_clock_epoch(reader.header)):
+        for m in messages(reader, settings, world, frames, wall_clock_start(reader.header) or 0.0):
             out.write(*m)
         out.finish()
     return out.counts, reader, out

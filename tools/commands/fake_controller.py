@@ -41,6 +41,8 @@ import time
 import tty
 
 from hal.devices import serial_protocol as sp
+from onboard.angles import wrap_one
+from tools.importers.poses import relative
 from hal.sim.scenarios import truth_record
 from hal.sim.simulator import Simulator, load_sim_config
 from onboard.landmarks.field import load_field
@@ -274,16 +276,7 @@ def facing(field, landmark, distance, bearing_deg=0.0):
     # from the landmark back towards the field's centre, so the robot stands on the carpet
     away = math.atan2(-lm.y, -lm.x) if (lm.x, lm.y) != (0.0, 0.0) else 0.0
     x, y = lm.x + distance * math.cos(away), lm.y + distance * math.sin(away)
-    return x, y, math.atan2(lm.y - y, lm.x - x) - math.radians(bearing_deg)
-
-
-def relative(mark, pose):
-    """(ahead, left, turned) of `pose` from `mark`: m along the mark's heading, m to its
-    left, rad turned (wrapped to (-pi, pi])."""
-    dx, dy = pose[0] - mark[0], pose[1] - mark[1]
-    c, s = math.cos(mark[2]), math.sin(mark[2])
-    turned = math.atan2(math.sin(pose[2] - mark[2]), math.cos(pose[2] - mark[2]))
-    return c * dx + s * dy, -s * dx + c * dy, turned
+    return x, y, wrap_one(math.atan2(lm.y - y, lm.x - x) - math.radians(bearing_deg))
 
 
 def console_command(fake, field, line, state):
@@ -315,7 +308,7 @@ def console_command(fake, field, line, state):
     x, y, th = fake.pose
     out = f"at x {x:+.3f} m, y {y:+.3f} m, heading {math.degrees(th):+.1f} deg"
     if "mark" in state:
-        ahead, left, turned = relative(state["mark"], (x, y, th))
+        ahead, left, turned = relative(state["mark"], (x, y, th))  # along the mark's heading, to its left
         out += f"; since the mark: {ahead:+.3f} m ahead, {left:+.3f} m left, turned {math.degrees(turned):+.1f} deg"
     return out
 

@@ -10,11 +10,10 @@ that replay).
 
 import json
 import os
-import time
 
 from onboard.errors import LeggedMclError
 from onboard.logs import records as R
-from onboard.logs.log_format import LogReader
+from onboard.logs.log_format import LogReader, utc_text, wall_clock_start
 
 SILENCE = 1.0  # s: a stretch longer than this (and five typical intervals) without a sensor record is a gap
 
@@ -44,11 +43,11 @@ def describe(path, verify=True):
     start = min(first.values(), default=0.0)
     end = max(last.values(), default=0.0)
     duration = max(end - start, 0.0)
-    wall = header.get("wall_clock") if isinstance(header.get("wall_clock"), dict) else None
+    wall = wall_clock_start(header)
     out = {"path": str(path), "bytes": os.path.getsize(path), "version": header.get("version"),
            "source": header.get("source"), "hal": header.get("hal"), "duration_s": round(duration, 6),
-           "loop_time_s": [start, end], "start_utc": _utc(wall["unix"] + start) if _unix(wall) else None,
-           "end_utc": _utc(wall["unix"] + end) if _unix(wall) else None,
+           "loop_time_s": [start, end], "start_utc": None if wall is None else utc_text(wall + start),
+           "end_utc": None if wall is None else utc_text(wall + end),
            **_robot(header, path), "machine": header.get("machine"),
            "records": {k: {"count": n, "rate_hz": round(n / duration, 3) if duration > 0 and n > 1 else None,
                            "first_t": first[k], "last_t": last[k]} for k, n in sorted(counts.items())},
@@ -57,14 +56,6 @@ def describe(path, verify=True):
     if verify:
         out["verifies"] = _verifies(path, counts)
     return out
-
-
-def _unix(wall):
-    return isinstance(wall, dict) and isinstance(wall.get("unix"), (int, float)) and 0 < wall["unix"] < 1e11
-
-
-def _utc(unix):
-    return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(unix)) + f".{int(unix % 1 * 1e3):03d}Z"
 
 
 def _robot(header, path):
@@ -101,17 +92,15 @@ def _silences(times):
 
 def _verifies(path, counts):
     """Whether a replay reproduces the robot's estimates (replay --verify), or why it cannot say."""
-    import argparse
-
     from onboard.runtime.driver import replay
     from onboard.runtime.settings import build_driver, settings_from_header
-    from tools.commands.replay_cmd import _verification
+    from tools.commands.replay_cmd import verification_for
 
     if not counts.get(R.ESTIMATE):
         return {"verified": None, "why": "no estimate records: not a runtime recording"}
     reader = LogReader(path)
     driver = build_driver(settings_from_header(reader.header, where=f"{path}: header"))
-    check = _verification(argparse.Namespace(tolerance="0.05,0.05", resync=False), reader.header)
+    check = verification_for(reader.header)
     for rec, step in replay(driver, reader):
         check.check(rec, step, driver)
         if check.parted:

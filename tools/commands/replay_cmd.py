@@ -15,10 +15,12 @@ Options override what was recorded (and then the run is no longer the robot's)."
 
 import contextlib
 import json
+import math
 import sys
 
 import numpy as np
 
+from onboard.angles import wrap_one
 from onboard.errors import LeggedMclError, LogError
 from onboard.landmarks.config import RAW
 from onboard.landmarks.distance_correction import load_calibration
@@ -36,13 +38,16 @@ from tools.metrics import format_errors, paired_by_time, pose_errors, time_to_lo
 
 
 
+TOLERANCE = (0.05, 0.05)  # m, rad: --verify's default on other arithmetic
+
+
 def add_arguments(p):
     p.add_argument("log", metavar="LOG")
     p.add_argument("--out", metavar="EST.jsonl", help="estimates, one JSON line per camera frame or scan ('-' for stdout)")
     p.add_argument("--force", action="store_true", help="replace --out's file if it exists")
     p.add_argument("--verify", action="store_true", help="check the estimates against the ones the robot recorded: bit "
                    "for bit on the robot's arithmetic, within --tolerance on other arithmetic; exit 1 if not")
-    p.add_argument("--tolerance", metavar="M,RAD", default="0.05,0.05",
+    p.add_argument("--tolerance", metavar="M,RAD", default=",".join(map(str, TOLERANCE)),
                    help="--verify on other arithmetic: the largest position and heading deviation allowed")
     p.add_argument("--resync", action="store_true",
                    help="--verify re-synchronizing from the snapshots even on the robot's arithmetic")
@@ -95,7 +100,7 @@ def run(args):
     reader = LogReader(args.log)
     settings = settings_of(reader.header, args)
     driver = build_driver(settings)
-    verify = _verification(args, reader.header) if args.verify else None
+    verify = verification_for(reader.header, parse_tolerance(args.tolerance), args.resync) if args.verify else None
     with contextlib.ExitStack() as stack:
         if args.out == "-":
             out = sys.stdout
@@ -123,23 +128,26 @@ def run(args):
     return 0
 
 
-def _verification(args, header):
-    """Bit for bit on the robot's arithmetic, else (or with --resync) within the tolerance."""
+def parse_tolerance(text):
+    """--tolerance M,RAD -> (m, rad), two positive numbers."""
+    try:
+        xy, theta = (float(v) for v in text.split(","))
+        if xy > 0 and theta > 0:
+            return xy, theta
+    except ValueError:
+        pass
+    raise LeggedMclError(f"--tolerance must be M,RAD, two positive numbers, got {text!r}")
+
+
+def verification_for(header, tolerance=TOLERANCE, resync=False):
+    """A log's check: bit for bit on the robot's arithmetic (or when the log predates
+    `machine`), else, or with `resync`, within `tolerance` (m, rad)."""
     from onboard.runtime.machine import differences, fingerprint, same_arithmetic
 
-    try:
-        xy, theta = (float(v) for v in args.tolerance.split(","))
-        if not (xy > 0 and theta > 0):
-            raise ValueError
-    except ValueError:
-        raise LeggedMclError(f"--tolerance must be M,RAD, two positive numbers, got {args.tolerance!r}") from None
     recorded, mine = header.get("machine"), fingerprint()
-    if recorded is None and not args.resync:
-        return Verification()  # a log from before `machine` was recorded: as it always was, bit for bit
-    if same_arithmetic(recorded, mine) and not args.resync:
+    if not resync and (recorded is None or same_arithmetic(recorded, mine)):
         return Verification()
-    why = "; ".join(differences(recorded, mine)) or "--resync"
-    return Verification(tolerance=(xy, theta), why=why)
+    return Verification(tolerance=tolerance, why="; ".join(differences(recorded, mine)) or "--resync")
 
 
 class Verification:
@@ -177,14 +185,11 @@ class Verification:
             self.last = None
 
     def _deviation(self, rec):
-        import math
-
         if self.last is None:
             d = (math.inf, math.inf)
         else:
             e = self.last.estimate
-            d = (math.hypot(e.x - rec["x"], e.y - rec["y"]),
-                 abs(math.atan2(math.sin(e.theta - rec["theta"]), math.cos(e.theta - rec["theta"]))))
+            d = (math.hypot(e.x - rec["x"], e.y - rec["y"]), abs(wrap_one(e.theta - rec["theta"])))
         self.worst = tuple(max(a, b) for a, b in zip(self.worst, d))
         if self.beyond is None and (d[0] > self.tolerance[0] or d[1] > self.tolerance[1]):
             self.beyond = (self.index, rec, self.last)
